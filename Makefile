@@ -1,0 +1,40 @@
+# Python >= 3.12: override with `make PYTHON=/path/to/python3.12 ...`.
+# Default: pyenv's 3.12 when present (its shim needs PYENV_VERSION), else python3.12 / python3 on PATH.
+PYENV_312 := $(shell command -v pyenv >/dev/null 2>&1 && pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9]' | head -n1)
+ifeq ($(origin PYTHON), undefined)
+  ifneq ($(PYENV_312),)
+    PYTHON := $(shell pyenv root)/versions/$(PYENV_312)/bin/python
+  else
+    PYTHON := $(shell command -v python3.12 || command -v python3)
+  endif
+endif
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test test-fast bench clean
+
+$(STAMP): pyproject.toml policies_stub/pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null || \
+	  { echo "error: need Python >= 3.12 (found '$(PYTHON)'); run 'make PYTHON=/path/to/python3.12'" >&2; exit 1; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]" -e ./policies_stub
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m examples.demo --out demo_out
+
+test: $(STAMP)
+	$(PY) -m pytest -q --timeout=900
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)
+	$(PY) -m bench.run
+
+clean:
+	rm -rf demo_out .pytest_cache

@@ -1,0 +1,109 @@
+"""Robot schemas: per robot type its DOF, sensors, id, and the validity masks they imply.
+
+The built-in table lives in `schemas/robots.json`; users declare further robots in a JSON file of the
+same form (`register_robots_file`, or a path in the `KEPLER_ROBOTS` environment variable).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_kepler.features import EE_WINDOW_ROWS, MAX_JOINTS
+
+MOTOR_ROWS = MAX_JOINTS + 1  # rows 0..6 joints, row 7 gripper
+MOTOR_CHANNELS = 3  # joint row: [sin q, cos q, symlog dq]; gripper row: [symlog width, -, -]
+GRIPPER_ROW = MAX_JOINTS
+
+
+@dataclass(frozen=True)
+class RobotSchema:
+    name: str
+    robot_id: int
+    dof: int
+    joint_velocity: bool
+    force_sensor: bool
+
+    def motor_mask(self) -> np.ndarray:
+        """Validity of the 8x3 motor grid, [8, 3] bool (True = valid)."""
+        mask = np.zeros((MOTOR_ROWS, MOTOR_CHANNELS), dtype=bool)
+        mask[: self.dof, 0:2] = True
+        mask[: self.dof, 2] = self.joint_velocity
+        mask[GRIPPER_ROW, 0] = True
+        return mask
+
+    def ee_allowed(self) -> np.ndarray:
+        """Rows of the ee block this robot can ever fill, [13] bool: none without a F/T sensor."""
+        return np.full((EE_WINDOW_ROWS,), self.force_sensor, dtype=bool)
+
+
+_REGISTRY: dict[str, RobotSchema] = {}
+
+
+def _parse(table: dict, source: str) -> dict[str, RobotSchema]:
+    parsed = {}
+    for name, entry in table.items():
+        if name.startswith("_"):
+            continue
+        try:
+            schema = RobotSchema(
+                name=name,
+                robot_id=int(entry["robot_id"]),
+                dof=int(entry["dof"]),
+                joint_velocity=bool(entry["joint_velocity"]),
+                force_sensor=bool(entry["force_sensor"]),
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{source}: robot {name!r} needs robot_id, dof, joint_velocity, force_sensor ({err})") from err
+        if not 1 <= schema.dof <= MAX_JOINTS:
+            raise ValueError(f"{source}: robot {name!r} has dof={schema.dof}, must be within 1..{MAX_JOINTS}")
+        parsed[name] = schema
+    return parsed
+
+
+def _register(schemas: dict[str, RobotSchema], source: str) -> None:
+    for name, schema in schemas.items():
+        clash = [s.name for s in _REGISTRY.values() if s.robot_id == schema.robot_id and s.name != name]
+        if clash:
+            raise ValueError(f"{source}: robot {name!r} reuses robot_id {schema.robot_id} of {clash[0]!r}")
+        _REGISTRY[name] = schema
+
+
+def register_robots_file(path: str | os.PathLike) -> None:
+    """Declare further robots from a JSON file shaped like `schemas/robots.json`."""
+    path = Path(path)
+    try:
+        table = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: cannot read robot schema file ({err})") from err
+    _register(_parse(table, str(path)), str(path))
+
+
+def _load_builtin() -> None:
+    text = resources.files("lerobot_kepler").joinpath("schemas/robots.json").read_text()
+    _register(_parse(json.loads(text), "lerobot_kepler/schemas/robots.json"), "built-in")
+    if extra := os.environ.get("KEPLER_ROBOTS"):
+        register_robots_file(extra)
+
+
+def get_robot(robot_type: str) -> RobotSchema:
+    if not _REGISTRY:
+        _load_builtin()
+    try:
+        return _REGISTRY[robot_type]
+    except KeyError:
+        raise KeyError(
+            f"unknown robot_type {robot_type!r}; known: {sorted(_REGISTRY)}. "
+            "Declare it in a robot schema file (see lerobot_kepler/schemas/robots.json)."
+        ) from None
+
+
+def known_robots() -> dict[str, RobotSchema]:
+    if not _REGISTRY:
+        _load_builtin()
+    return dict(_REGISTRY)
