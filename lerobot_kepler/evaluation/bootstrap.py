@@ -1,0 +1,89 @@
+"""Cluster bootstrap over held-out groups (method notes, "Cluster bootstrap for an R^2 difference").
+
+Probes are fit once on train groups; each of B replicates resamples the held-out *groups* (scenes
+or (cfg, task, user) groups) with replacement and recomputes the statistic on the resampled rows.
+Rows of one group are never split, because frames of one scene are not independent.
+
+Replicate draws depend only on (groups, n_boot, seed), so two features scored on the same rows with
+the same seed see the same resamples: their replicate differences form the paired test.
+R^2 replicates are computed from per-group sufficient statistics, so 2000 replicates cost one
+[B, G] x [G, T] product instead of 2000 refits of the score.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+N_BOOT = 2000
+CI_LEVEL = 0.95
+
+
+def replicate_counts(groups, n_boot: int = N_BOOT, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """[N] group labels -> (counts [B, G] of each group in each replicate, row -> group index [N])."""
+    _, inverse = np.unique(np.asarray(groups), return_inverse=True)
+    n_groups = int(inverse.max()) + 1 if len(inverse) else 0
+    if n_groups < 2:
+        raise ValueError(f"cluster bootstrap needs at least two held-out groups, got {n_groups}")
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(n_groups, np.full(n_groups, 1.0 / n_groups), size=n_boot).astype(np.float64)
+    return counts, inverse.reshape(-1)
+
+
+def _group_sums(values: np.ndarray, inverse: np.ndarray, n_groups: int) -> np.ndarray:
+    out = np.zeros((n_groups,) + values.shape[1:])
+    np.add.at(out, inverse, values)
+    return out
+
+
+def r2_replicates(y_true, y_pred, groups, n_boot: int = N_BOOT, seed: int = 0) -> np.ndarray:
+    """Bootstrap replicates [B] of the column-averaged R^2 (metrics.r2_score) of [N, T] predictions."""
+    y_true = np.asarray(y_true, dtype=np.float64).reshape(len(y_true), -1)
+    y_pred = np.asarray(y_pred, dtype=np.float64).reshape(len(y_pred), -1)
+    counts, inverse = replicate_counts(groups, n_boot, seed)
+    n_groups = counts.shape[1]
+    shift = y_true.mean(0)  # R^2 is shift-invariant; centring keeps sum(y^2) - sum(y)^2/n accurate
+    yc = y_true - shift
+    n = counts @ _group_sums(np.ones((len(yc), 1)), inverse, n_groups)  # [B, 1]
+    sum_y = counts @ _group_sums(yc, inverse, n_groups)
+    sum_yy = counts @ _group_sums(yc**2, inverse, n_groups)
+    sse = counts @ _group_sums((y_true - y_pred) ** 2, inverse, n_groups)
+    sst = sum_yy - sum_y**2 / n
+    varies = sst > 1e-12 * n
+    r2 = np.where(varies, 1.0 - sse / np.where(varies, sst, 1.0), np.nan)
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(np.where(varies.any(1, keepdims=True), r2, 0.0), axis=1)
+
+
+def statistic_replicates(groups, statistic: Callable[[np.ndarray], float], n_boot: int = N_BOOT,
+                         seed: int = 0) -> np.ndarray:
+    """Replicates [B] of any statistic(row_indices) -> float under the group resampling (slower path,
+    for statistics without sufficient group sums, e.g. distance correlation)."""
+    counts, inverse = replicate_counts(groups, n_boot, seed)
+    rows_of_group = [np.flatnonzero(inverse == g) for g in range(counts.shape[1])]
+    out = np.empty(len(counts))
+    for b, row_counts in enumerate(counts.astype(int)):
+        idx = np.concatenate([np.tile(rows_of_group[g], c) for g, c in enumerate(row_counts) if c])
+        out[b] = statistic(idx)
+    return out
+
+
+def summarise(point: float, replicates: np.ndarray, level: float = CI_LEVEL) -> dict:
+    """{"se", "ci_low", "ci_high"}: replicate std and percentile interval."""
+    reps = np.asarray(replicates, dtype=np.float64)
+    reps = reps[np.isfinite(reps)]
+    if len(reps) == 0:
+        return {"se": float("nan"), "ci_low": float("nan"), "ci_high": float("nan")}
+    tail = (1.0 - level) / 2.0
+    low, high = np.quantile(reps, [tail, 1.0 - tail])
+    return {"se": float(reps.std(ddof=1)), "ci_low": float(low), "ci_high": float(high)}
+
+
+def paired_test(diff_point: float, diff_replicates: np.ndarray, level: float = CI_LEVEL) -> dict:
+    """Paired bootstrap test of a difference a - b from its replicates (same resamples for a and b):
+    {"diff", "se", "ci_low", "ci_high", "p"} with two-sided p = 2 min(P(d <= 0), P(d >= 0))."""
+    reps = np.asarray(diff_replicates, dtype=np.float64)
+    reps = reps[np.isfinite(reps)]
+    p = min(1.0, 2.0 * min((reps <= 0).mean(), (reps >= 0).mean())) if len(reps) else float("nan")
+    return {"diff": float(diff_point), **summarise(diff_point, reps, level), "p": float(p)}

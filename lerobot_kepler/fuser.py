@@ -1,0 +1,145 @@
+"""The cross-attention fuser (Section "Architecture", eqs. (3)-(9)), Perceiver-style.
+
+M learned queries cross-attend, through L pre-norm blocks, to the context C = [T_v ‖ T_m ‖ T_e] of
+projected vision, motor and ee tokens, then are mean-pooled into z. One extra always-visible learned
+null key/value is appended to C: the paper leaves open what a query does when every key is blocked
+(z_v of a robot with no camera frame, or a fully hidden context); the null key makes that case finite
+by construction instead of relying on softmax/SDPA edge behaviour (method-notes).
+
+Mask convention: every mask in this module is True = valid / may attend (the chunk-packet convention).
+The block mask of eq. (6) is its negation, applied as -inf logits in one place (`CrossAttention`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable
+
+import torch
+from torch import nn
+
+from lerobot_kepler.configuration_kepler import KeplerConfig
+
+MODALITIES = ("v", "m", "e")
+
+
+@dataclass
+class Context:
+    """Projected token set of eq. (5): tokens [B, N, d], valid [B, N] (True = valid), per-modality slices."""
+
+    tokens: torch.Tensor
+    valid: torch.Tensor
+    slices: dict[str, slice]
+
+    def modality(self, k: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tokens [B, N_k, d] and validity [B, N_k] of modality k (for per-modality SIGReg and targets)."""
+        return self.tokens[:, self.slices[k]], self.valid[:, self.slices[k]]
+
+
+class CrossAttention(nn.Module):
+    """Multi-head cross-attention of queries [V, B, M, d] to one context [B, N, d] under V masks [V, B, N].
+
+    The context is projected to keys/values once and shared by all V mask variants (z, each z^(\\k), z_v),
+    which is what makes the training step cheap."""
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.scale = (dim // heads) ** -0.5
+        self.to_q = nn.Linear(dim, dim, bias=False)
+        self.to_kv = nn.Linear(dim, 2 * dim, bias=False)
+        self.to_out = nn.Linear(dim, dim)
+
+    def forward(self, queries: torch.Tensor, context: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
+        v_, b, m, d = queries.shape
+        h = self.heads
+        q = self.to_q(queries).view(v_, b, m, h, d // h)
+        k, v = self.to_kv(context).view(b, -1, 2, h, d // h).unbind(2)  # [B, N, h, d/h] each
+        logits = torch.einsum("vbmhc,bnhc->vbhmn", q, k) * self.scale
+        logits = logits.masked_fill(~attend[:, :, None, None, :], float("-inf"))  # eq. (6) [eq:fuse]: blocked -> -inf
+        weights = logits.softmax(dim=-1)
+        out = torch.einsum("vbhmn,bnhc->vbmhc", weights, v).reshape(v_, b, m, d)
+        return self.to_out(out)
+
+
+class FuserBlock(nn.Module):
+    """One pre-norm block of eq. (6): Q~ = Q + CrossAttn(LN(Q), C, M); Q' = Q~ + FFN(LN(Q~))."""
+
+    def __init__(self, dim: int, heads: int, ffn_mult: int):
+        super().__init__()
+        self.norm_attn = nn.LayerNorm(dim)
+        self.attn = CrossAttention(dim, heads)
+        self.norm_ffn = nn.LayerNorm(dim)
+        self.ffn = nn.Sequential(nn.Linear(dim, ffn_mult * dim), nn.GELU(), nn.Linear(ffn_mult * dim, dim))
+
+    def forward(self, queries, context, attend):
+        queries = queries + self.attn(self.norm_attn(queries), context, attend)
+        return queries + self.ffn(self.norm_ffn(queries))
+
+
+class KeplerFuser(nn.Module):
+    """Tokenizer projections (eqs. (3)-(5)) + M queries through L blocks + mean pool (eqs. (6)-(7))."""
+
+    def __init__(self, config: KeplerConfig):
+        super().__init__()
+        if config.vision_dim is None:
+            raise ValueError("KeplerFuser needs config.vision_dim (KeplerEncoder fills it from the backbone)")
+        d = config.dim
+        self.config = config
+        self.proj_v = nn.Linear(config.vision_dim, d)  # W_v
+        self.proj_m = nn.Linear(2 * config.motor_channels, d)  # W_m on phi_m = [x ⊙ v ‖ v]
+        self.proj_e = nn.Linear(config.ee_channels, d)  # W_e
+        self.modality_embed = nn.ParameterDict({k: nn.Parameter(torch.randn(d) * 0.02) for k in MODALITIES})
+        self.pos_m = nn.Parameter(torch.randn(config.motor_rows, d) * 0.02)
+        self.pos_e = nn.Parameter(torch.randn(config.ee_rows, d) * 0.02)
+        self.null_token = nn.Parameter(torch.randn(d) * 0.02)
+        self.queries = nn.Parameter(torch.randn(config.num_queries, d) * 0.02)  # Q^(0) = {xi_i}
+        self.blocks = nn.ModuleList(FuserBlock(d, config.heads, config.ffn_mult) for _ in range(config.depth))
+
+    def embed(self, vision_tokens, motor, motor_mask, ee, ee_mask) -> Context:
+        """Project the streams to width d and concatenate them (eqs. (3)-(5)).
+
+        vision_tokens [B, N_v, D_v]; motor [B, 8, 3] or [B, 1, 8, 3]; motor_mask [B, 8, 3] bool;
+        ee [B, 13, 15]; ee_mask [B, 13] bool. A motor row is a valid token if any of its channels is."""
+        if motor.ndim == 4:
+            motor = motor[:, 0]  # the singleton time axis of the packet
+        motor_mask = motor_mask.to(motor.dtype)
+        phi_m = torch.cat([motor * motor_mask, motor_mask], dim=-1)  # eq. (3) [eq:motorfeat]
+        e = self.modality_embed
+        t_v = self.proj_v(vision_tokens) + e["v"]  # eq. (4) [eq:proj]
+        t_m = self.proj_m(phi_m) + e["m"] + self.pos_m
+        t_e = self.proj_e(ee * ee_mask[..., None].to(ee.dtype)) + e["e"] + self.pos_e
+        b, n_v = vision_tokens.shape[:2]
+        valid_v = torch.ones(b, n_v, dtype=torch.bool, device=vision_tokens.device)
+        tokens = torch.cat([t_v, t_m, t_e], dim=1)  # eq. (5) [eq:context]
+        valid = torch.cat([valid_v, motor_mask.bool().any(-1), ee_mask.bool()], dim=1)
+        n_m, n_e = t_m.shape[1], t_e.shape[1]
+        slices = {"v": slice(0, n_v), "m": slice(n_v, n_v + n_m), "e": slice(n_v + n_m, n_v + n_m + n_e)}
+        return Context(tokens, valid, slices)
+
+    @staticmethod
+    def attend_mask(ctx: Context, hide: Iterable[str] = ()) -> torch.Tensor:
+        """M_valid with the modalities in `hide` also blocked (eq. (8)): [B, N] bool, True = may attend."""
+        attend = ctx.valid.clone()
+        for k in hide:
+            if k not in MODALITIES:
+                raise ValueError(f"unknown modality {k!r}; modalities are {MODALITIES}")
+            attend[:, ctx.slices[k]] = False
+        return attend
+
+    def pool(self, tokens: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
+        """Fuse(C, M) of eqs. (6)-(7): tokens [B, N, d], attend [B, N] or [V, B, N] -> z [B, d] or [V, B, d]."""
+        single = attend.ndim == 2
+        attend = attend[None] if single else attend
+        n_variants, b = attend.shape[:2]
+        context = torch.cat([tokens, self.null_token.expand(b, 1, -1)], dim=1)
+        attend = torch.cat([attend, attend.new_ones(n_variants, b, 1)], dim=-1)
+        queries = self.queries.expand(n_variants, b, -1, -1)
+        for block in self.blocks:
+            queries = block(queries, context, attend)
+        z = queries.mean(dim=2)  # eq. (7) [eq:pool]: mean over the M queries
+        return z[0] if single else z
+
+    def forward(self, ctx: Context, hide: Iterable[str] = ()) -> torch.Tensor:
+        """z = Fuse(C, M_hide(S)) [B, d] (eq. (8))."""
+        return self.pool(ctx.tokens, self.attend_mask(ctx, hide))

@@ -1,0 +1,104 @@
+"""Checkpoint files of a Kepler encoder: config.json + model.safetensors + a model card README.md.
+
+Resolution of a name: a local folder is used as is; anything else is a Hugging Face hub repo id,
+downloaded with `huggingface_hub.snapshot_download` (honours HF_ENDPOINT, revision, the cache).
+Loading is strict: missing or unexpected keys and wrong shapes are errors that name the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from lerobot_kepler.configuration_kepler import CONFIG_NAME
+
+WEIGHTS_NAME = "model.safetensors"
+CARD_NAME = "README.md"
+CHECKPOINT_FILES = [CONFIG_NAME, WEIGHTS_NAME, CARD_NAME]
+
+
+def resolve_checkpoint(name_or_path: str | Path, revision: str | None = None, **hub_kwargs) -> Path:
+    """Local folder or hub repo id -> local folder holding config.json and model.safetensors."""
+    path = Path(name_or_path).expanduser()
+    if path.is_dir():
+        folder = path
+    elif str(name_or_path).startswith((".", "/", "~")) or path.suffix:
+        raise FileNotFoundError(f"{name_or_path}: no such encoder folder")
+    else:
+        from huggingface_hub import snapshot_download
+
+        folder = Path(snapshot_download(str(name_or_path), revision=revision, allow_patterns=CHECKPOINT_FILES, **hub_kwargs))
+    for required in (CONFIG_NAME, WEIGHTS_NAME):
+        if not (folder / required).is_file():
+            raise FileNotFoundError(f"{folder}: encoder checkpoint has no {required}")
+    return folder
+
+
+def has_prefix(path: Path, prefix: str) -> bool:
+    """Whether the safetensors file at `path` holds any key starting with `prefix` (reads the header only)."""
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            return any(key.startswith(prefix) for key in handle.keys())
+    except Exception as err:  # safetensors raises its own error types for corrupt files
+        raise ValueError(f"{path}: not a readable safetensors file ({err})") from err
+
+
+def save_weights(module: nn.Module, folder: Path, skip_prefixes: tuple[str, ...] = ()) -> Path:
+    state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items() if not k.startswith(skip_prefixes)}
+    path = folder / WEIGHTS_NAME
+    save_file(state, str(path), metadata={"format": "pt"})
+    return path
+
+
+def load_weights_strict(module: nn.Module, path: Path, skip_prefixes: tuple[str, ...] = ()) -> None:
+    """Load a safetensors state dict into `module`; any mismatch is a ValueError naming `path`."""
+    try:
+        state = load_file(str(path))
+    except Exception as err:  # safetensors raises its own error types for corrupt files
+        raise ValueError(f"{path}: not a readable safetensors file ({err})") from err
+    expected = {k: v for k, v in module.state_dict().items() if not k.startswith(skip_prefixes)}
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    wrong = [(k, tuple(state[k].shape), tuple(expected[k].shape)) for k in sorted(set(expected) & set(state)) if state[k].shape != expected[k].shape]
+    problems = []
+    if missing:
+        problems.append(f"missing keys {missing[:8]}{' ...' if len(missing) > 8 else ''}")
+    if unexpected:
+        problems.append(f"unexpected keys {unexpected[:8]}{' ...' if len(unexpected) > 8 else ''}")
+    if wrong:
+        problems.append("wrong shapes " + ", ".join(f"{k}: file {a} vs model {b}" for k, a, b in wrong[:8]))
+    if problems:
+        raise ValueError(f"{path}: checkpoint does not match the config: " + "; ".join(problems))
+    with torch.no_grad():
+        module.load_state_dict(state, strict=False)
+
+
+def write_model_card(folder: Path, config_dict: dict, trainable: int, self_contained: bool) -> Path:
+    lines = [
+        "---",
+        "library_name: lerobot-kepler",
+        "tags: [robotics, lerobot, kepler-encoder, multimodal]",
+        "---",
+        "# Kepler encoder",
+        "",
+        "Multimodal robot encoder (frozen ViT patch tokens + 8x3 motor grid + 13x15 end-effector block, fused by",
+        "M learned queries) from lerobot-kepler. Load it with:",
+        "",
+        "```python",
+        "from lerobot_kepler import KeplerEncoder",
+        "encoder = KeplerEncoder.from_pretrained(\"<this repo or folder>\")",
+        "z_v = encoder.encode_images(images)  # [B, 3, H, W] uint8 or float in [0, 1] -> [B, d]",
+        "```",
+        "",
+        f"- backbone: `{config_dict['backbone']}` (weights {'included' if self_contained else 'from ' + str(config_dict['backbone_weights'])})",
+        f"- d={config_dict['dim']}, M={config_dict['num_queries']} queries, L={config_dict['depth']} blocks, {config_dict['heads']} heads",
+        f"- trainable (fuser) parameters: {trainable:,}",
+        "",
+    ]
+    path = folder / CARD_NAME
+    path.write_text("\n".join(lines))
+    return path

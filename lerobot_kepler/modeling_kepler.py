@@ -1,0 +1,123 @@
+"""`KeplerEncoder`: frozen ViT backbone + cross-attention fuser, with the pretrained-model API.
+
+    encoder = KeplerEncoder.from_pretrained("user/kepler-encoder")   # or a local folder
+    z_v = encoder.encode_images(images)                               # [B, 3, H, W] -> [B, d]
+    z = encoder.encode(packet)                                        # all modalities
+    encoder.save_pretrained("out/")                                   # config.json, model.safetensors, README.md
+
+A packet (see `lerobot_kepler.packet`) holds `rgb` images or `vision_tokens` [B, N_v, D_v] (precomputed
+patch tokens, e.g. from a feature cache) and optionally motor / motor_mask / ee / ee_mask; an absent
+state stream must be hidden.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Iterable
+
+import torch
+from torch import nn
+
+from lerobot_kepler import hub
+from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.fuser import Context, KeplerFuser
+
+BACKBONE_PREFIX = "backbone."
+# Latents of eq. (8) that `latents()` returns in one pass, with the modalities each hides.
+LATENT_VARIANTS = {"z": (), "z_hide_v": ("v",), "z_hide_m": ("m",), "z_hide_e": ("e",), "z_v": ("m", "e")}
+
+
+class KeplerEncoder(nn.Module):
+    def __init__(self, config: KeplerConfig, load_backbone_weights: bool = True):
+        super().__init__()
+        self.backbone = FrozenViTBackbone(config, load_weights=load_backbone_weights)
+        if config.vision_dim is None:
+            config.vision_dim = self.backbone.vision_dim
+        elif config.vision_dim != self.backbone.vision_dim:
+            raise ValueError(f"config.vision_dim={config.vision_dim} but backbone {config.backbone} gives {self.backbone.vision_dim}")
+        self.config = config
+        self.fuser = KeplerFuser(config)
+
+    # ---- tokens ---------------------------------------------------------------------------------
+    def vision_tokens(self, packet: dict) -> torch.Tensor:
+        """Patch tokens [B, N_v, D_v] from `vision_tokens` if cached, else from `rgb` through the backbone."""
+        if "vision_tokens" in packet:
+            return packet["vision_tokens"].to(self.device, torch.float32)
+        if "rgb" in packet:
+            return self.backbone(packet["rgb"])
+        raise KeyError("packet needs 'rgb' (images) or 'vision_tokens' (patch tokens)")
+
+    def context(self, packet: dict) -> Context:
+        """Projected token set of eq. (5); absent motor / ee streams enter as fully invalid tokens."""
+        vision = self.vision_tokens(packet)
+        b, dev, cfg = vision.shape[0], vision.device, self.config
+        motor = packet.get("motor", torch.zeros(b, cfg.motor_rows, cfg.motor_channels, device=dev))
+        motor_mask = packet.get("motor_mask", torch.zeros(b, cfg.motor_rows, cfg.motor_channels, dtype=torch.bool, device=dev))
+        ee = packet.get("ee", torch.zeros(b, cfg.ee_rows, cfg.ee_channels, device=dev))
+        ee_mask = packet.get("ee_mask", torch.zeros(b, cfg.ee_rows, dtype=torch.bool, device=dev))
+        return self.fuser.embed(vision, motor.to(dev, torch.float32), motor_mask.to(dev), ee.to(dev, torch.float32), ee_mask.to(dev))
+
+    # ---- latents --------------------------------------------------------------------------------
+    def encode(self, packet: dict, hide: Iterable[str] = ()) -> torch.Tensor:
+        """z = Fuse(C, M_hide(S)) [B, d] for S = `hide` (eq. (8)); hide=("m", "e") gives z_v."""
+        return self.fuser(self.context(packet), hide=set(hide))
+
+    forward = encode
+
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """Vision-only latent z_v [B, d] (eq. (1)) of images [B, 3, H, W] (uint8 or float in [0, 1]), any B, H, W."""
+        return self.encode({"rgb": images}, hide=("m", "e"))
+
+    def latents(self, packet: dict) -> dict[str, torch.Tensor]:
+        """z, z^(\\k) for k in v, m, e, and z_v (eq. (8)), each [B, d], from one shared context."""
+        ctx = self.context(packet)
+        attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in LATENT_VARIANTS.values()])
+        fused = self.fuser.pool(ctx.tokens, attend)
+        return dict(zip(LATENT_VARIANTS, fused.unbind(0)))
+
+    # ---- bookkeeping ----------------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.fuser.queries.device
+
+    def num_trainable_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+    # ---- pretrained-model API -------------------------------------------------------------------
+    def save_pretrained(self, directory: str | Path, include_backbone: bool = True) -> Path:
+        """Write config.json, model.safetensors and README.md. Self-contained by default; with
+        include_backbone=False the file holds only the fuser and loading takes the backbone from
+        `config.backbone_weights` (which must then be set)."""
+        if not include_backbone and not self.config.backbone_weights:
+            raise ValueError("include_backbone=False needs config.backbone_weights: a random backbone must travel with the checkpoint")
+        folder = Path(directory)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.config.save(folder)
+        hub.save_weights(self, folder, skip_prefixes=() if include_backbone else (BACKBONE_PREFIX,))
+        hub.write_model_card(folder, self.config.to_dict(), self.num_trainable_parameters(), include_backbone)
+        return folder
+
+    @classmethod
+    def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None, map_location: str = "cpu", **hub_kwargs) -> "KeplerEncoder":
+        """Load from a local folder or a hub repo id (optionally at `revision`); strict about keys and shapes."""
+        folder = hub.resolve_checkpoint(name_or_path, revision=revision, **hub_kwargs)
+        config = KeplerConfig.load(folder)
+        weights = folder / hub.WEIGHTS_NAME
+        self_contained = hub.has_prefix(weights, BACKBONE_PREFIX)
+        if not self_contained and not config.backbone_weights:
+            raise ValueError(f"{weights}: holds no backbone weights and {folder / 'config.json'} names no backbone_weights")
+        model = cls(config, load_backbone_weights=not self_contained)
+        hub.load_weights_strict(model, weights, skip_prefixes=() if self_contained else (BACKBONE_PREFIX,))
+        return model.to(map_location).eval()
+
+    def push_to_hub(self, repo_id: str, private: bool | None = None, commit_message: str = "Upload Kepler encoder", **hub_kwargs) -> str:
+        """Save to a temporary folder and upload it as `repo_id`; returns the commit URL."""
+        from huggingface_hub import HfApi
+
+        api = HfApi(**hub_kwargs)
+        api.create_repo(repo_id, private=private, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            self.save_pretrained(tmp)
+            return str(api.upload_folder(repo_id=repo_id, folder_path=tmp, commit_message=commit_message))
