@@ -1,0 +1,199 @@
+"""RH20T -> one LeRobotDataset v3 per configuration: the Python API behind `python -m converters.rh20t`.
+
+    report = convert(src, out, configs=None, fps=10, workers=1)
+    summary(report)  # {cfg: {scenes, converted, episodes, frames, skipped: {reason: n}}}
+
+Crash safety: a configuration is built in `<out>/.rh20t_cfgN.partial/` (plan, shards, merged
+dataset) and renamed to `<out>/rh20t_cfgN` only once finalized, with `meta/rh20t_conversion.json`
+(the input fingerprint and the scene reports) inside; so a folder named `rh20t_cfgN` is always
+complete. A rerun keeps a finished dataset whose fingerprint matches, keeps the completed shards
+of a partial folder whose plan matches, and discards everything else of the partial folder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from converters.rh20t.scenes import ScenePlan, dataset_size, find_scenes, plan_scene
+from converters.rh20t.shards import skipped_report, merge_shards, write_json_atomic, write_shard
+from converters.rh20t.splits import write_splits
+
+CONVERTER_VERSION = 1
+CONVERSION_META = "meta/rh20t_conversion.json"
+
+
+@dataclass
+class ConfigJob:
+    """One configuration's conversion, shared by the local workers and the datatrove tasks."""
+
+    cfg: int
+    out: Path
+    fps: int
+    encoder: str
+    plans: list[ScenePlan]
+    size: tuple[int, int] | None
+    shards: list[list[ScenePlan]]  # contiguous runs of the convertible scenes, in name order
+    fingerprint: str
+
+    @property
+    def final(self) -> Path:
+        return self.out / f"rh20t_cfg{self.cfg}"
+
+    @property
+    def partial(self) -> Path:
+        return self.out / f".rh20t_cfg{self.cfg}.partial"
+
+    @property
+    def shards_dir(self) -> Path:
+        return self.partial / "shards"
+
+    def to_dict(self) -> dict:
+        return {
+            "cfg": self.cfg, "out": str(self.out), "fps": self.fps, "encoder": self.encoder,
+            "plans": [p.to_dict() for p in self.plans], "size": self.size,
+            "shards": [[p.name for p in s] for s in self.shards], "fingerprint": self.fingerprint,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ConfigJob:
+        plans = [ScenePlan.from_dict(p) for p in d["plans"]]
+        by_name = {p.name: p for p in plans}
+        return cls(d["cfg"], Path(d["out"]), d["fps"], d["encoder"], plans,
+                   tuple(d["size"]) if d["size"] else None,
+                   [[by_name[n] for n in s] for s in d["shards"]], d["fingerprint"])
+
+
+def _fingerprint(plans: list[ScenePlan], fps: int, encoder: str, n_shards: int) -> str:
+    """Hash of what determines a dataset: converter version, options, scene files and their sizes."""
+    h = hashlib.sha256(json.dumps([CONVERTER_VERSION, fps, encoder, n_shards]).encode())
+    for plan in plans:
+        root = Path(plan.path)
+        files = sorted((str(p.relative_to(root)), p.stat().st_size) for p in root.rglob("*") if p.is_file())
+        h.update(json.dumps([plan.name, files]).encode())
+    return h.hexdigest()
+
+
+def _contiguous(items: list, parts: int) -> list[list]:
+    n = len(items)
+    return [items[i * n // parts : (i + 1) * n // parts] for i in range(parts)]
+
+
+def prepare_config(plans: list[ScenePlan], out: Path, cfg: int, fps: int, workers: int, encoder: str) -> ConfigJob | None:
+    """Plan a configuration into its partial folder; None when a matching finished dataset exists."""
+    convertible = [p for p in plans if p.skip_reason is None]
+    n_shards = max(1, min(workers, len(convertible)))
+    job = ConfigJob(cfg, Path(out), fps, encoder, plans, dataset_size(plans), _contiguous(convertible, n_shards),
+                    _fingerprint(plans, fps, encoder, n_shards))
+    done = job.final / CONVERSION_META
+    if done.is_file() and json.loads(done.read_text()).get("fingerprint") == job.fingerprint:
+        return None
+    plan_file = job.partial / "plan.json"
+    if not (plan_file.is_file() and json.loads(plan_file.read_text()).get("fingerprint") == job.fingerprint):
+        shutil.rmtree(job.partial, ignore_errors=True)  # partial output of another plan: discard
+    job.shards_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(plan_file, job.to_dict())
+    return job
+
+
+def load_job(partial: Path) -> ConfigJob:
+    return ConfigJob.from_dict(json.loads((Path(partial) / "plan.json").read_text()))
+
+
+def run_shard(job: ConfigJob, rank: int) -> dict:
+    return write_shard(job.shards[rank], job.shards_dir, rank, job.cfg, job.fps, job.size, job.encoder)
+
+
+def finish_config(job: ConfigJob) -> None:
+    """Merge the shards, write the conversion record, and rename the dataset into place."""
+    results = [json.loads((job.shards_dir / f"shard-{r:05d}.json").read_text()) for r in range(len(job.shards))]
+    merged = job.partial / "dataset"
+    rows = merge_shards(job.shards_dir, results, job.cfg, merged)
+    scenes = {s["scene"]: s for r in results for s in r["scenes"]}
+    scenes.update({p.name: skipped_report(p, p.skip_reason, p.detail) for p in job.plans if p.skip_reason})
+    record = {"fingerprint": job.fingerprint, "cfg": job.cfg, "has_dataset": bool(rows),
+              "scenes": [scenes[p.name] for p in job.plans]}
+    if job.final.exists():  # stale dataset of other inputs: moved aside, deleted below
+        os.replace(job.final, job.partial / "stale")
+    if rows:
+        write_json_atomic(merged / CONVERSION_META, record)
+        os.replace(merged, job.final)  # atomic: the finished dataset appears in one step
+    shutil.rmtree(job.partial, ignore_errors=True)
+    if not rows:  # nothing converted: keep the record (no dataset folder) for the report
+        write_json_atomic(job.out / f".rh20t_cfg{job.cfg}.empty.json", record)
+
+
+def _record(job_or_final: Path, cfg: int) -> dict:
+    done = job_or_final / f"rh20t_cfg{cfg}" / CONVERSION_META
+    if done.is_file():
+        return json.loads(done.read_text())
+    return json.loads((job_or_final / f".rh20t_cfg{cfg}.empty.json").read_text())
+
+
+def plan_all(src: Path, configs: list[int] | None) -> dict[int, list[ScenePlan]]:
+    by_cfg: dict[int, list[ScenePlan]] = {}
+    for path in find_scenes(src):
+        plan = plan_scene(path)
+        if configs is None or plan.cfg in configs:
+            by_cfg.setdefault(plan.cfg, []).append(plan)
+    return dict(sorted(by_cfg.items()))
+
+
+def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: str = "fast") -> dict:
+    """Convert an RH20T tree; writes `<out>/rh20t_cfgN`, splits.csv, conversion_report.json; returns the report."""
+    src, out = Path(src), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stray in out.glob(".rh20t_cfg*.empty.json"):
+        stray.unlink()
+    plans_by_cfg = plan_all(src, None if configs is None else [int(c) for c in configs])
+    for cfg, plans in plans_by_cfg.items():
+        job = prepare_config(plans, out, cfg, fps, workers, encoder)
+        if job is None:
+            continue
+        if len(job.shards) > 1:
+            ctx = multiprocessing.get_context("spawn")  # no inherited threads or open encoders
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                list(pool.map(run_shard, [job] * len(job.shards), range(len(job.shards))))
+        else:
+            run_shard(job, 0)
+        finish_config(job)
+    return write_report(src, out, fps, encoder, list(plans_by_cfg))
+
+
+def write_report(src: Path, out: Path, fps: int, encoder: str, cfgs: list[int]) -> dict:
+    """conversion_report.json and splits.csv from the per-configuration records."""
+    records = {cfg: _record(out, cfg) for cfg in cfgs}
+    scenes = [s for cfg in cfgs for s in records[cfg]["scenes"]]
+    report = {
+        "src": str(src), "fps": fps, "encoder": encoder,
+        "datasets": {str(cfg): (f"rh20t_cfg{cfg}" if rec["has_dataset"] else None) for cfg, rec in records.items()},
+        "scenes": scenes,
+    }
+    report["summary"] = {str(k): v for k, v in summary(report).items()}
+    write_splits(out)
+    tmp = out / "conversion_report.json.tmp"
+    tmp.write_text(json.dumps(report, indent=1))
+    os.replace(tmp, out / "conversion_report.json")
+    return report
+
+
+def summary(report: dict) -> dict[int, dict]:
+    """Per configuration: scenes, converted, episodes, frames, skipped {reason: count}."""
+    out: dict[int, dict] = {}
+    for s in report["scenes"]:
+        row = out.setdefault(int(s["cfg"]), {"scenes": 0, "converted": 0, "episodes": 0, "frames": 0, "skipped": Counter()})
+        row["scenes"] += 1
+        if s["status"] == "converted":
+            row["converted"] += 1
+            row["episodes"] += s["episodes"]
+            row["frames"] += s["frames"]
+        else:
+            row["skipped"][s["reason"]] += 1
+    return {cfg: {**row, "skipped": dict(sorted(row["skipped"].items()))} for cfg, row in sorted(out.items())}

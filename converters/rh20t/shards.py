@@ -1,0 +1,150 @@
+"""Write planned scenes into a LeRobotDataset shard, and merge shards with LeRobot's aggregator.
+
+A shard is `<shards>/shard-RRRRR/` (a LeRobotDataset, absent when no scene of the shard converted)
+plus `<shards>/shard-RRRRR.json` (its scene reports and sidecar rows). The json is written last
+and atomically: it is the shard's completion marker, so an interrupted shard is redone from
+scratch and a completed one is kept.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from converters.rh20t.configs import CONFIGS
+from converters.rh20t.reader import SceneFileError
+from converters.rh20t.scenes import LoadedScene, ScenePlan, load_scene
+from converters.rh20t.video import create_kwargs
+from lerobot.datasets.aggregate import aggregate_datasets
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot_kepler import features as F
+
+logger = logging.getLogger(__name__)
+
+SIDECAR = "meta/rh20t_episodes.parquet"
+
+
+def repo_id_of(cfg: int) -> str:
+    return f"local/rh20t_cfg{cfg}"
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def shard_paths(shards_dir: Path, rank: int) -> tuple[Path, Path]:
+    return shards_dir / f"shard-{rank:05d}", shards_dir / f"shard-{rank:05d}.json"
+
+
+def task_string(plan: ScenePlan) -> str:
+    return f"RH20T task_{plan.task:04d}"
+
+
+def _frames_of(episode, frames: np.ndarray, task: str):
+    for i, k in enumerate(episode.frame_index):
+        yield {
+            F.IMAGE: frames[k],
+            F.STATE: episode.state[i],
+            F.JOINT_VELOCITY: episode.joint_velocity[i],
+            F.TCP_POSE: episode.tcp_pose[i],
+            F.FORCE_TORQUE: episode.force_torque[i],
+            F.EE_WINDOW: episode.ee_window[i],
+            F.EE_WINDOW_MASK: episode.ee_window_mask[i],
+            F.EE_WINDOW_DT_MS: episode.ee_window_dt_ms[i],
+            F.SOURCE_TIMESTAMP_MS: episode.source_timestamp_ms[i : i + 1],
+            F.ACTION: episode.action[i],
+            "task": task,
+        }
+
+
+def _sidecar_rows(plan: ScenePlan, loaded: LoadedScene) -> list[dict]:
+    return [
+        {
+            "scene_folder": plan.name,
+            "cfg": plan.cfg,
+            "task": plan.task,
+            "user": plan.user,
+            "scene": plan.scene,
+            "camera_serial": plan.camera,
+            "segment": ep.segment,
+            "rating": loaded.rating,
+            "num_frames": len(ep),
+            "first_source_timestamp_ms": int(ep.source_timestamp_ms[0]),
+            "last_source_timestamp_ms": int(ep.source_timestamp_ms[-1]),
+        }
+        for ep in loaded.episodes
+    ]
+
+
+def skipped_report(plan: ScenePlan, reason: str, detail: str) -> dict:
+    return {"scene": plan.name, "cfg": plan.cfg, "status": "skipped", "reason": reason, "detail": detail}
+
+
+def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, fps: int, size: tuple[int, int], encoder: str) -> dict:
+    """Convert `plans` (in order) into shard `rank`; returns (and stores) its result json."""
+    root, marker = shard_paths(shards_dir, rank)
+    if marker.is_file():
+        return json.loads(marker.read_text())
+    shutil.rmtree(root, ignore_errors=True)  # an interrupted attempt: start over
+    shards_dir.mkdir(parents=True, exist_ok=True)
+    dataset = None
+    reports, rows = [], []
+    for plan in tqdm(plans, desc=f"rh20t cfg{cfg} shard {rank}", leave=False):
+        if plan.skip_reason is not None:
+            reports.append(skipped_report(plan, plan.skip_reason, plan.detail))
+            continue
+        try:
+            loaded = load_scene(plan, size)
+        except SceneFileError as err:
+            reports.append(skipped_report(plan, err.reason, str(err)))
+            continue
+        if dataset is None:
+            dataset = LeRobotDataset.create(
+                repo_id_of(cfg), fps, F.converted_features(size[1], size[0]), root=root,
+                robot_type=CONFIGS[cfg].robot_type, video_backend="pyav", **create_kwargs(encoder),
+            )
+        task = task_string(plan)
+        for episode in loaded.episodes:
+            for frame in _frames_of(episode, loaded.frames, task):
+                dataset.add_frame(frame)
+            dataset.save_episode()
+        rows.extend(_sidecar_rows(plan, loaded))
+        reports.append({
+            "scene": plan.name, "cfg": plan.cfg, "status": "converted", "camera": plan.camera,
+            "episodes": len(loaded.episodes), "frames": int(sum(len(e) for e in loaded.episodes)),
+            "repairs": loaded.repairs, "dropped_ticks": loaded.dropped_ticks,
+        })
+    if dataset is not None:
+        dataset.finalize()
+    result = {"rank": rank, "has_dataset": dataset is not None, "scenes": reports, "episodes": rows}
+    write_json_atomic(marker, result)
+    return result
+
+
+def merge_shards(shards_dir: Path, results: list[dict], cfg: int, dest: Path) -> list[dict]:
+    """Assemble shard datasets (in rank order) into `dest`; returns the sidecar rows in episode order.
+
+    One non-empty shard is moved as is; several are merged with `aggregate_datasets`."""
+    with_data = [r for r in sorted(results, key=lambda r: r["rank"]) if r["has_dataset"]]
+    roots = [shard_paths(shards_dir, r["rank"])[0] for r in with_data]
+    shutil.rmtree(dest, ignore_errors=True)
+    if len(roots) == 1:
+        shutil.move(str(roots[0]), str(dest))
+    elif roots:
+        aggregate_datasets([repo_id_of(cfg)] * len(roots), repo_id_of(cfg), roots=roots, aggr_root=dest)
+    rows = [row for r in with_data for row in r["episodes"]]
+    if roots:
+        sidecar = pd.DataFrame(rows)
+        sidecar.insert(0, "episode_index", np.arange(len(rows), dtype=np.int64))
+        sidecar["rating"] = sidecar["rating"].astype("Int64")  # nullable: metadata may lack it
+        sidecar.to_parquet(dest / SIDECAR, index=False)
+    return rows

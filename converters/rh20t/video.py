@@ -1,0 +1,42 @@
+"""Video encoder settings handed to `LeRobotDataset.create`, and a PSNR helper.
+
+Encoding dominates conversion time (lerobot issue 1434). Two settings, both through the real
+LeRobotDataset writer:
+- "baseline": LeRobot 0.6.1 defaults: every frame is written as a PNG, and `save_episode`
+  encodes the PNGs with libsvtav1 (crf 30, g=2, preset 12).
+- "fast" (the converter's default): `streaming_encoding=True` feeds frames straight to a PyAV
+  encoder thread (no PNG round trip) and libx264 `preset=ultrafast`, crf 18, g=2 (LeRobot's
+  keyframe interval, so random access stays cheap when training). The encoder queue is made large
+  enough that the streaming encoder never drops a frame (it drops on a full queue), at the cost of
+  holding up to one episode's frames twice in memory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lerobot.configs import RGBEncoderConfig
+
+ENCODERS = ("fast", "baseline")
+# StreamingVideoEncoder drops frames when its queue stays full for 0.1 s; the converter produces
+# frames faster than any encoder, so the queue must hold a whole episode.
+STREAMING_QUEUE_FRAMES = 1 << 20
+
+
+def create_kwargs(encoder: str) -> dict:
+    """Keyword arguments of `LeRobotDataset.create` for an encoder setting name."""
+    if encoder == "baseline":
+        return {}
+    if encoder == "fast":
+        return {
+            "rgb_encoder": RGBEncoderConfig(vcodec="h264", preset="ultrafast", crf=18, g=2),
+            "streaming_encoding": True,
+            "encoder_queue_maxsize": STREAMING_QUEUE_FRAMES,
+        }
+    raise ValueError(f"unknown encoder setting {encoder!r}; choose one of {ENCODERS}")
+
+
+def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio of two uint8 image stacks of the same shape (inf when equal)."""
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10.0 * np.log10(255.0**2 / mse))
