@@ -77,11 +77,17 @@ def _register(schemas: dict[str, RobotSchema], source: str) -> None:
 def register_robots_file(path: str | os.PathLike) -> None:
     """Declare further robots from a JSON file shaped like `schemas/robots.json`."""
     path = Path(path)
+    _ensure_loaded()
     try:
         table = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: cannot read robot schema file ({err})") from err
     _register(_parse(table, str(path)), str(path))
+
+
+def _ensure_loaded() -> None:
+    if not _REGISTRY:
+        _load_builtin()
 
 
 def _load_builtin() -> None:
@@ -92,8 +98,7 @@ def _load_builtin() -> None:
 
 
 def get_robot(robot_type: str) -> RobotSchema:
-    if not _REGISTRY:
-        _load_builtin()
+    _ensure_loaded()
     try:
         return _REGISTRY[robot_type]
     except KeyError:
@@ -104,6 +109,5 @@ def get_robot(robot_type: str) -> RobotSchema:
 
 
 def known_robots() -> dict[str, RobotSchema]:
-    if not _REGISTRY:
-        _load_builtin()
+    _ensure_loaded()
     return dict(_REGISTRY)

@@ -1,0 +1,61 @@
+import pytest
+import timm
+import torch
+from safetensors.torch import save_file
+
+from lerobot_kepler import KeplerConfig
+from lerobot_kepler.backbone import FrozenViTBackbone
+
+
+@pytest.fixture(scope="module")
+def backbone():
+    return FrozenViTBackbone(KeplerConfig.tiny())
+
+
+def test_patch_tokens_drop_prefix_and_follow_final_norm(backbone):
+    images = torch.rand(2, 3, 224, 224)
+    tokens = backbone(images)
+    assert tokens.shape == (2, 196, 192)
+    full = backbone.vit.forward_features(backbone.preprocess(images))
+    assert torch.equal(tokens, full[:, 1:])
+
+
+def test_any_size_and_uint8_or_float(backbone):
+    uint8 = torch.randint(0, 256, (3, 3, 96, 128), dtype=torch.uint8)
+    from_uint8 = backbone(uint8)
+    from_float = backbone(uint8.float() / 255)
+    from_channels_last = backbone(uint8.permute(0, 2, 3, 1))
+    assert from_uint8.shape == (3, 196, 192)
+    torch.testing.assert_close(from_uint8, from_float)
+    torch.testing.assert_close(from_uint8, from_channels_last)
+
+
+def test_stays_frozen_in_train_mode(backbone):
+    backbone.train()
+    assert not backbone.training and not backbone.vit.training
+    assert not any(p.requires_grad for p in backbone.parameters())
+    images = torch.rand(1, 3, 64, 64, requires_grad=True)
+    assert not backbone(images).requires_grad
+
+
+def test_random_backbone_is_reproducible_from_its_seed():
+    a, b = FrozenViTBackbone(KeplerConfig.tiny()), FrozenViTBackbone(KeplerConfig.tiny())
+    c = FrozenViTBackbone(KeplerConfig.tiny(backbone_seed=1))
+    assert a.weights_hash() == b.weights_hash() != c.weights_hash()
+
+
+def test_loads_local_safetensors_and_rejects_a_mismatch(tmp_path):
+    config = KeplerConfig.tiny()
+    donor = timm.create_model(config.backbone, pretrained=False, num_classes=0, **config.backbone_kwargs)
+    path = tmp_path / "vit.safetensors"
+    save_file({k: v.contiguous() for k, v in donor.state_dict().items()}, str(path))
+    loaded = FrozenViTBackbone(KeplerConfig.tiny(backbone_weights=str(path), backbone_seed=7))
+    assert torch.equal(loaded.vit.pos_embed, donor.pos_embed)
+    (tmp_path / "model.safetensors").write_bytes(path.read_bytes())
+    from_folder = FrozenViTBackbone(KeplerConfig.tiny(backbone_weights=str(tmp_path), backbone_seed=7))
+    assert from_folder.weights_hash() == loaded.weights_hash()
+    wrong = KeplerConfig.tiny(backbone_weights=str(path), backbone_kwargs={"depth": 3})
+    with pytest.raises(ValueError, match="vit.safetensors.*missing"):
+        FrozenViTBackbone(wrong)
+    with pytest.raises(FileNotFoundError, match="not found"):
+        FrozenViTBackbone(KeplerConfig.tiny(backbone_weights=str(tmp_path / "absent.safetensors")))

@@ -1,0 +1,88 @@
+import pytest
+import torch
+from torch import nn
+
+from lerobot_kepler.fuser import CrossAttention
+
+
+def _perturbed(packet, key, rows=None):
+    out = dict(packet)
+    noise = torch.randn_like(packet[key]) * 5
+    if rows is not None:
+        keep = torch.zeros_like(packet[key], dtype=torch.bool)
+        keep[rows] = True
+        noise = noise * keep
+    out[key] = packet[key] + noise
+    return out
+
+
+@pytest.mark.parametrize("hidden, keys", [(("m", "e"), ("motor", "ee")), (("v",), ("vision_tokens",)), (("e",), ("ee",)), (("m",), ("motor",))])
+def test_hidden_modalities_have_no_influence(tiny_encoder, random_packet, hidden, keys):
+    packet = random_packet()
+    z = tiny_encoder.encode(packet, hide=hidden)
+    for key in keys:
+        assert torch.equal(tiny_encoder.encode(_perturbed(packet, key), hide=hidden), z)
+    visible = next(k for k in ("vision_tokens", "motor", "ee") if k not in keys)
+    assert not torch.allclose(tiny_encoder.encode(_perturbed(packet, visible), hide=hidden), z)
+
+
+def test_invalid_tokens_have_no_influence(tiny_encoder, random_packet):
+    packet = random_packet()
+    z = tiny_encoder.encode(packet)
+    invalid_ee = dict(packet, ee=packet["ee"].clone())
+    invalid_ee["ee"][:, 10:] = 1e3  # rows the mask marks as padding
+    invalid_motor = dict(packet, motor=packet["motor"].clone())
+    invalid_motor["motor"][:, 0, 6] = 1e3  # the masked seventh joint row of a 6-DOF robot
+    assert torch.equal(tiny_encoder.encode(invalid_ee), z)
+    assert torch.equal(tiny_encoder.encode(invalid_motor), z)
+
+
+def test_everything_hidden_stays_finite(tiny_encoder, random_packet):
+    packet = random_packet()
+    packet["ee_mask"][:] = False
+    z = tiny_encoder.encode(packet, hide=("v", "m", "e"))
+    assert torch.isfinite(z).all()
+    z_no_ee = tiny_encoder.encode(packet, hide=("v", "m"))  # ee visible but all rows invalid
+    assert torch.isfinite(z_no_ee).all() and torch.equal(z_no_ee, z)
+
+
+def test_latents_match_separate_encodes(tiny_encoder, random_packet):
+    packet = random_packet()
+    latents = tiny_encoder.latents(packet)
+    expected = {"z": (), "z_hide_v": ("v",), "z_hide_m": ("m",), "z_hide_e": ("e",), "z_v": ("m", "e")}
+    for name, hide in expected.items():
+        torch.testing.assert_close(latents[name], tiny_encoder.encode(packet, hide=hide), atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(latents["z"], latents["z_v"])
+
+
+def test_unknown_modality_is_an_error(tiny_encoder, random_packet):
+    with pytest.raises(ValueError, match="unknown modality"):
+        tiny_encoder.encode(random_packet(), hide=("force",))
+
+
+def test_cross_attention_matches_torch_multihead_attention_convention():
+    """Our masks are True = attend; nn.MultiheadAttention's key_padding_mask is True = ignore."""
+    torch.manual_seed(0)
+    dim, heads, b, m, n = 32, 4, 3, 5, 11
+    ours = CrossAttention(dim, heads)
+    ref = nn.MultiheadAttention(dim, heads, batch_first=True)
+    with torch.no_grad():
+        ref.in_proj_bias.zero_()
+        wk, wv = ours.to_kv.weight.chunk(2, dim=0)
+        ref.in_proj_weight.copy_(torch.cat([ours.to_q.weight, wk, wv]))
+        ref.out_proj.weight.copy_(ours.to_out.weight)
+        ref.out_proj.bias.copy_(ours.to_out.bias)
+    queries, context = torch.randn(b, m, dim), torch.randn(b, n, dim)
+    attend = torch.rand(b, n) > 0.4
+    attend[:, 0] = True
+    expected, _ = ref(queries, context, context, key_padding_mask=~attend)
+    torch.testing.assert_close(ours(queries[None], context, attend[None])[0], expected, atol=1e-5, rtol=1e-5)
+
+
+def test_paper_size_has_about_two_million_trainable_parameters():
+    from lerobot_kepler import KeplerConfig
+    from lerobot_kepler.fuser import KeplerFuser
+
+    fuser = KeplerFuser(KeplerConfig(vision_dim=768))
+    count = sum(p.numel() for p in fuser.parameters())
+    assert 1.5e6 < count < 2.5e6

@@ -1,0 +1,106 @@
+import json
+
+import pytest
+import timm
+import torch
+from safetensors.torch import load_file, save_file
+
+from lerobot_kepler import KeplerConfig, KeplerEncoder
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory, tiny_encoder):
+    folder = tmp_path_factory.mktemp("encoder")
+    tiny_encoder.save_pretrained(folder)
+    return folder
+
+
+def test_checkpoint_files(saved):
+    assert {p.name for p in saved.iterdir()} == {"config.json", "model.safetensors", "README.md"}
+    config = json.loads((saved / "config.json").read_text())
+    assert config["model_type"] == "kepler_encoder" and config["config_version"] == 1 and config["vision_dim"] == 192
+    assert any(k.startswith("backbone.") for k in load_file(str(saved / "model.safetensors")))  # self-contained
+    assert "from_pretrained" in (saved / "README.md").read_text()
+
+
+def test_round_trip_gives_identical_outputs(saved, tiny_encoder, random_packet):
+    reloaded = KeplerEncoder.from_pretrained(saved)
+    images = torch.randint(0, 256, (5, 3, 90, 120), dtype=torch.uint8)
+    assert torch.equal(reloaded.encode_images(images), tiny_encoder.encode_images(images))
+    packet = random_packet()
+    for name, value in tiny_encoder.latents(packet).items():
+        assert torch.equal(reloaded.latents(packet)[name], value), name
+
+
+def test_encode_images_takes_any_batch_and_dtype(tiny_encoder):
+    images = torch.randint(0, 256, (7, 3, 60, 80), dtype=torch.uint8)
+    z_v = tiny_encoder.encode_images(images)
+    assert z_v.shape == (7, 64) and torch.isfinite(z_v).all()
+    torch.testing.assert_close(tiny_encoder.encode_images(images.float() / 255), z_v)
+    torch.testing.assert_close(tiny_encoder.encode_images(images[:1])[0], z_v[0], atol=1e-5, rtol=1e-4)
+
+
+def test_z_v_ignores_state_but_z_does_not(tiny_encoder, random_packet):
+    packet = random_packet()
+    images = torch.rand(packet["motor"].shape[0], 3, 64, 64)
+    with_images = {k: v for k, v in packet.items() if k != "vision_tokens"} | {"rgb": images}
+    assert torch.equal(tiny_encoder.encode(with_images, hide=("m", "e")), tiny_encoder.encode_images(images))
+    assert not torch.allclose(tiny_encoder.encode(with_images), tiny_encoder.encode_images(images))
+
+
+def _copy(saved, tmp_path):
+    for p in saved.iterdir():
+        (tmp_path / p.name).write_bytes(p.read_bytes())
+    return tmp_path
+
+
+def test_missing_key_is_reported(saved, tmp_path):
+    folder = _copy(saved, tmp_path)
+    state = load_file(str(folder / "model.safetensors"))
+    del state["fuser.queries"]
+    save_file(state, str(folder / "model.safetensors"))
+    with pytest.raises(ValueError, match=r"model\.safetensors.*missing keys \['fuser\.queries'\]"):
+        KeplerEncoder.from_pretrained(folder)
+
+
+def test_unexpected_key_and_wrong_shape_are_reported(saved, tmp_path):
+    folder = _copy(saved, tmp_path)
+    state = load_file(str(folder / "model.safetensors"))
+    state["fuser.extra"] = torch.zeros(1)
+    state["fuser.queries"] = torch.zeros(3, 64)
+    save_file(state, str(folder / "model.safetensors"))
+    with pytest.raises(ValueError, match=r"unexpected keys \['fuser\.extra'\].*wrong shapes fuser\.queries"):
+        KeplerEncoder.from_pretrained(folder)
+
+
+def test_unknown_config_version_and_field_are_reported(saved, tmp_path):
+    folder = _copy(saved, tmp_path)
+    config = json.loads((folder / "config.json").read_text())
+    (folder / "config.json").write_text(json.dumps(config | {"config_version": 99}))
+    with pytest.raises(ValueError, match="config.json: unknown config_version 99"):
+        KeplerEncoder.from_pretrained(folder)
+    (folder / "config.json").write_text(json.dumps(config | {"num_experts": 4}))
+    with pytest.raises(ValueError, match=r"unknown config fields \['num_experts'\]"):
+        KeplerEncoder.from_pretrained(folder)
+
+
+def test_missing_folder_is_reported(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such encoder folder"):
+        KeplerEncoder.from_pretrained(tmp_path / "nope")
+    with pytest.raises(FileNotFoundError, match="no model.safetensors"):
+        (tmp_path / "config.json").write_text("{}")
+        KeplerEncoder.from_pretrained(tmp_path)
+
+
+def test_checkpoint_without_backbone_reloads_it_from_backbone_weights(tmp_path):
+    config = KeplerConfig.tiny()
+    donor = timm.create_model(config.backbone, pretrained=False, num_classes=0, **config.backbone_kwargs)
+    weights = tmp_path / "vit.safetensors"
+    save_file({k: v.contiguous() for k, v in donor.state_dict().items()}, str(weights))
+    encoder = KeplerEncoder(KeplerConfig.tiny(backbone_weights=str(weights)))
+    encoder.save_pretrained(tmp_path / "slim", include_backbone=False)
+    assert not any(k.startswith("backbone.") for k in load_file(str(tmp_path / "slim" / "model.safetensors")))
+    images = torch.rand(2, 3, 224, 224)
+    assert torch.equal(KeplerEncoder.from_pretrained(tmp_path / "slim").encode_images(images), encoder.encode_images(images))
+    with pytest.raises(ValueError, match="random backbone must travel"):
+        KeplerEncoder(KeplerConfig.tiny()).save_pretrained(tmp_path / "x", include_backbone=False)

@@ -1,0 +1,65 @@
+import numpy as np
+import torch
+
+from lerobot_kepler import features as F
+from lerobot_kepler.encodings import quat_to_rot6d, sincos_to_angle, symexp
+from lerobot_kepler.packet import build_packet
+from lerobot_kepler.robots import get_robot
+
+
+def _frame(batch=3, seed=0):
+    rng = np.random.default_rng(seed)
+    window_mask = np.zeros((batch, F.EE_WINDOW_ROWS), np.float32)
+    window_mask[:, :9] = 1
+    return {
+        F.STATE: rng.uniform(-3, 3, (batch, F.STATE_DIM)).astype(np.float32),
+        F.JOINT_VELOCITY: rng.normal(size=(batch, F.MAX_JOINTS)).astype(np.float32),
+        F.EE_WINDOW: rng.normal(size=(batch, F.EE_WINDOW_ROWS, F.EE_SAMPLE_DIM)).astype(np.float32) * 20,
+        F.EE_WINDOW_MASK: window_mask,
+        F.SOURCE_TIMESTAMP_MS: np.arange(batch, dtype=np.int64)[:, None] + 1631270670081,
+    }
+
+
+def test_packet_shapes_match_the_paper_table():
+    packet = build_packet(_frame(), get_robot("flexiv"))
+    assert packet["motor"].shape == (3, 1, 8, 3) and packet["motor_mask"].shape == (3, 8, 3)
+    assert packet["ee"].shape == (3, 13, 15) and packet["ee_mask"].shape == (3, 13)
+    assert packet["robot_id"].tolist() == [0, 0, 0] and packet["ts"][0] == 1631270670081
+
+
+def test_motor_grid_decodes_back_to_the_state():
+    frame = _frame()
+    motor = build_packet(frame, get_robot("kuka"))["motor"][:, 0]
+    q = frame[F.STATE][:, :7]
+    np.testing.assert_allclose(sincos_to_angle(motor[:, :7, :2]), np.angle(np.exp(1j * q)), atol=1e-5)
+    np.testing.assert_allclose(symexp(motor[:, :7, 2]), frame[F.JOINT_VELOCITY], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(symexp(motor[:, 7, 0]), frame[F.STATE][:, 7] * 1000, rtol=1e-5)
+
+
+def test_invalid_entries_are_zero():
+    packet = build_packet(_frame(), get_robot("ur5"))
+    assert (packet["motor"][:, 0][~packet["motor_mask"]] == 0).all()
+    assert not packet["motor_mask"][:, 6].any()
+    assert packet["ee_mask"][:, :9].all() and not packet["ee_mask"][:, 9:].any()
+    assert (packet["ee"][:, 9:] == 0).all()
+
+
+def test_robot_without_force_sensor_gets_no_ee_tokens():
+    packet = build_packet(_frame(), get_robot("franka"))
+    assert not packet["ee_mask"].any() and (packet["ee"] == 0).all()
+
+
+def test_ee_row_layout():
+    frame = _frame(batch=1)
+    ee = build_packet(frame, get_robot("flexiv"))["ee"][0, 0]
+    row = frame[F.EE_WINDOW][0, 0]
+    np.testing.assert_allclose(symexp(ee[:9]), row[:9], rtol=1e-4)
+    np.testing.assert_allclose(ee[9:], quat_to_rot6d(row[9:13]), atol=1e-6)
+
+
+def test_torch_batch_equals_numpy():
+    frame = _frame()
+    torch_packet = build_packet({k: torch.from_numpy(v) for k, v in frame.items()}, get_robot("ur5"))
+    numpy_packet = build_packet(frame, get_robot("ur5"))
+    for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
+        np.testing.assert_allclose(torch_packet[key].numpy(), numpy_packet[key], atol=1e-6)
