@@ -1,0 +1,66 @@
+"""Kepler encoders downloaded from a (locally served) hub load exactly as from their folders."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import pytest
+import torch
+
+from lerobot_kepler import KeplerConfig, KeplerEncoder
+
+REPO_ID = "kepler-tests/tiny-encoder"
+
+
+def _saved_encoder(folder: Path, seed: int) -> Path:
+    torch.manual_seed(seed)  # the fuser's init; the backbone follows backbone_seed
+    KeplerEncoder(KeplerConfig.tiny(backbone_seed=seed)).save_pretrained(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def two_versions(tmp_path_factory):
+    """Two different saved encoders: the first is published and tagged v1, the second on top of it."""
+    base = tmp_path_factory.mktemp("encoders")
+    return _saved_encoder(base / "v1", seed=1), _saved_encoder(base / "v2", seed=2)
+
+
+@pytest.fixture(scope="module")
+def images():
+    return torch.randint(0, 256, (3, 3, 96, 128), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+
+
+def _z_v(encoder: KeplerEncoder, images: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        return encoder.encode_images(images)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_download_by_branch_tag_and_commit_matches_local_folders(local_hub, two_versions, images, tmp_path):
+    v1, v2 = two_versions
+    commit_v1 = local_hub.publish(v1, REPO_ID, tag="v1", message="v1")
+    commit_v2 = local_hub.publish(v2, REPO_ID, message="v2")
+    assert commit_v1 != commit_v2
+
+    expected_v1, expected_v2 = _z_v(KeplerEncoder.from_pretrained(v1), images), _z_v(KeplerEncoder.from_pretrained(v2), images)
+    assert not torch.allclose(expected_v1, expected_v2)  # the versions are distinguishable
+
+    assert torch.equal(_z_v(KeplerEncoder.from_pretrained(REPO_ID), images), expected_v2)  # main = newest
+    assert torch.equal(_z_v(KeplerEncoder.from_pretrained(REPO_ID, revision="v1"), images), expected_v1)
+    assert torch.equal(_z_v(KeplerEncoder.from_pretrained(REPO_ID, revision=commit_v1), images), expected_v1)
+
+    # The bytes really came through the hub cache, per commit.
+    snapshots = tmp_path / "hf-cache" / f"models--{REPO_ID.replace('/', '--')}" / "snapshots"
+    assert {p.name for p in snapshots.iterdir()} == {commit_v1, commit_v2}
+    assert _sha256(snapshots / commit_v1 / "model.safetensors") == _sha256(v1 / "model.safetensors")
+
+
+def test_unknown_repo_is_an_error(local_hub):
+    from huggingface_hub.errors import RepositoryNotFoundError
+
+    with pytest.raises(RepositoryNotFoundError):
+        KeplerEncoder.from_pretrained("kepler-tests/no-such-encoder")
