@@ -1,0 +1,125 @@
+"""The `kepler_latent` processor step inside real LeRobot pipelines, datasets and robot-style observations."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
+from lerobot.datasets import LeRobotDataset
+from lerobot.processor import (
+    AddBatchDimensionProcessorStep,
+    DeviceProcessorStep,
+    PolicyProcessorPipeline,
+    ProcessorStepRegistry,
+)
+
+from lerobot_kepler import features as F
+from lerobot_kepler.processor_kepler import KEPLER_LATENT, KeplerLatentProcessorStep
+
+
+@pytest.fixture(scope="module")
+def encoder_dir(tiny_encoder, tmp_path_factory):
+    return tiny_encoder.save_pretrained(tmp_path_factory.mktemp("encoder"))
+
+
+def _z_v(encoder, images):
+    with torch.no_grad():
+        return encoder.encode_images(images)
+
+
+def _images(batch=2, seed=0):
+    return torch.rand(batch, 3, 48, 64, generator=torch.Generator().manual_seed(seed))
+
+
+def test_registered_under_its_name():
+    assert ProcessorStepRegistry.get("kepler_latent") is KeplerLatentProcessorStep
+
+
+def test_step_in_a_pipeline_adds_z_v_and_keeps_the_rest(encoder_dir, tiny_encoder):
+    pipeline = PolicyProcessorPipeline(steps=[KeplerLatentProcessorStep(encoder_path=str(encoder_dir))], name="pre")
+    images, state = _images(), torch.randn(2, F.STATE_DIM)
+    out = pipeline({F.IMAGE: images, F.STATE: state, "action": torch.zeros(2, F.STATE_DIM)})
+    z_v = out[KEPLER_LATENT]
+    assert z_v.shape == (2, tiny_encoder.config.dim) and z_v.dtype == torch.float32
+    torch.testing.assert_close(z_v, _z_v(tiny_encoder, images))
+    assert not torch.allclose(z_v[0], z_v[1])  # depends on the frame
+    assert torch.equal(out[F.IMAGE], images) and torch.equal(out[F.STATE], state)
+
+
+def test_custom_keys_unbatched_and_robot_numpy_frames(encoder_dir, tiny_encoder):
+    step = KeplerLatentProcessorStep(encoder_path=str(encoder_dir), camera_key="observation.images.front", output_key="observation.z_front")
+    pipeline = PolicyProcessorPipeline(steps=[step], name="pre")
+    frame = torch.randint(0, 256, (3, 48, 64), dtype=torch.uint8)
+    expected = _z_v(tiny_encoder, frame[None])[0]
+    single = pipeline({"observation.images.front": frame})["observation.z_front"]
+    assert single.shape == (tiny_encoder.config.dim,)
+    torch.testing.assert_close(single, expected)
+    # A robot hands over channels-last uint8 numpy frames.
+    from_numpy = step.observation({"observation.images.front": frame.permute(1, 2, 0).numpy()})["observation.z_front"]
+    torch.testing.assert_close(from_numpy, expected)
+
+
+def test_transform_features_declares_the_latent(encoder_dir, tiny_encoder):
+    step = KeplerLatentProcessorStep(encoder_path=str(encoder_dir))
+    camera = PolicyFeature(type=FeatureType.VISUAL, shape=(3, 48, 64))
+    out = step.transform_features({PipelineFeatureType.OBSERVATION: {F.IMAGE: camera}, PipelineFeatureType.ACTION: {}})
+    obs = out[PipelineFeatureType.OBSERVATION]
+    assert obs[F.IMAGE] == camera
+    assert obs[KEPLER_LATENT] == PolicyFeature(type=FeatureType.STATE, shape=(tiny_encoder.config.dim,))
+
+
+def test_pipeline_saves_and_reloads_by_registry_name(encoder_dir, tmp_path):
+    pipeline = PolicyProcessorPipeline(steps=[KeplerLatentProcessorStep(encoder_path=str(encoder_dir))], name="pre")
+    images = _images(seed=1)
+    before = pipeline({F.IMAGE: images})[KEPLER_LATENT]
+    pipeline.save_pretrained(tmp_path)
+    saved = json.loads((tmp_path / "pre.json").read_text())["steps"][0]
+    assert saved["registry_name"] == "kepler_latent"
+    assert saved["config"]["encoder_path"] == str(encoder_dir)
+    assert "state_file" not in saved  # weights are named by encoder_path, not copied
+    reloaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="pre.json")
+    assert torch.equal(reloaded({F.IMAGE: images})[KEPLER_LATENT], before)
+
+
+def test_encoder_loads_lazily_and_a_bad_path_is_reported_on_use(tmp_path):
+    missing = tmp_path / "no-encoder-here"
+    step = KeplerLatentProcessorStep(encoder_path=str(missing))  # building (or deserialising) reads nothing
+    with pytest.raises(FileNotFoundError, match="no-encoder-here"):
+        step.observation({F.IMAGE: _images()})
+
+
+def test_bad_inputs_are_reported(encoder_dir):
+    with pytest.raises(ValueError, match="encoder_path"):
+        KeplerLatentProcessorStep()
+    step = KeplerLatentProcessorStep(encoder_path=str(encoder_dir))
+    with pytest.raises(KeyError, match="observation.images.primary"):
+        step.observation({"observation.images.wrist": _images()})
+    with pytest.raises(ValueError, match=r"\[B, 3, H, W\]"):
+        step.observation({F.IMAGE: torch.rand(2, 48, 64, 3)})
+
+
+def test_on_lerobot_dataset_batches_before_the_device_step(encoder_dir, tiny_encoder, tmp_path):
+    """Real LeRobotDataset (mp4 frames decoded with PyAV) -> DataLoader -> preprocessor with the step."""
+    features = F.converted_features(48, 64)
+    dataset = LeRobotDataset.create("local/kepler_latent", fps=10, features=features, root=tmp_path / "ds",
+                                    robot_type="flexiv", use_videos=True, video_backend="pyav")
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        frame = {k: rng.standard_normal(spec["shape"]).astype(np.float32) for k, spec in features.items() if spec["dtype"] == "float32"}
+        frame[F.IMAGE] = rng.integers(0, 256, features[F.IMAGE]["shape"], dtype=np.uint8)
+        frame[F.SOURCE_TIMESTAMP_MS] = np.zeros(1, np.int64)
+        dataset.add_frame({**frame, "task": "t"})
+    dataset.save_episode()
+    dataset.finalize()
+
+    batch = next(iter(torch.utils.data.DataLoader(LeRobotDataset("local/kepler_latent", root=tmp_path / "ds", video_backend="pyav"), batch_size=4)))
+    pipeline = PolicyProcessorPipeline(
+        steps=[AddBatchDimensionProcessorStep(), KeplerLatentProcessorStep(encoder_path=str(encoder_dir)), DeviceProcessorStep(device="cpu")],
+        name="pre",
+    )
+    out = pipeline(batch)
+    assert out[KEPLER_LATENT].shape == (4, tiny_encoder.config.dim)
+    torch.testing.assert_close(out[KEPLER_LATENT], _z_v(tiny_encoder, batch[F.IMAGE]))
