@@ -12,17 +12,22 @@ import json
 import logging
 import os
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from converters.rh20t.configs import CONFIGS
 from converters.rh20t.reader import SceneFileError
 from converters.rh20t.scenes import LoadedScene, ScenePlan, load_scene
 from converters.rh20t.video import create_kwargs
+import lerobot.datasets.aggregate as lerobot_aggregate
 from lerobot.datasets.aggregate import aggregate_datasets
+from lerobot.datasets.io_utils import write_table_one_row_group_per_episode
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot_kepler import features as F
 
@@ -130,6 +135,30 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
     return result
 
 
+@contextmanager
+def _multidim_safe_data_writes(schema: pa.Schema):
+    """Work around a LeRobot 0.6.1 bug: `aggregate_data` re-writes data files through
+    `pa.Table.from_pandas`, which fails on 2-D features (our (13, 13) ee_window is read back by
+    pandas as a `datasets` array extension column). While aggregating, array cells are turned into
+    nested lists and written with the shards' own arrow schema; values are unchanged
+    (tests/converters/test_parallel.py checks the merge against a single-worker conversion)."""
+    original = lerobot_aggregate.to_parquet_one_row_group_per_episode
+
+    def to_parquet(df: pd.DataFrame, path: Path) -> None:
+        df = df.copy()
+        for name in df.columns:
+            first = df[name].iloc[0] if len(df) else None
+            if isinstance(first, np.ndarray) and first.ndim > 1:
+                df[name] = pd.Series([cell.tolist() for cell in df[name]], dtype=object, index=df.index)
+        write_table_one_row_group_per_episode(pa.Table.from_pandas(df, schema=schema, preserve_index=False), path)
+
+    lerobot_aggregate.to_parquet_one_row_group_per_episode = to_parquet
+    try:
+        yield
+    finally:
+        lerobot_aggregate.to_parquet_one_row_group_per_episode = original
+
+
 def merge_shards(shards_dir: Path, results: list[dict], cfg: int, dest: Path) -> list[dict]:
     """Assemble shard datasets (in rank order) into `dest`; returns the sidecar rows in episode order.
 
@@ -140,7 +169,10 @@ def merge_shards(shards_dir: Path, results: list[dict], cfg: int, dest: Path) ->
     if len(roots) == 1:
         shutil.move(str(roots[0]), str(dest))
     elif roots:
-        aggregate_datasets([repo_id_of(cfg)] * len(roots), repo_id_of(cfg), roots=roots, aggr_root=dest)
+        schema = pq.read_schema(next((roots[0] / "data").rglob("*.parquet")))
+        with _multidim_safe_data_writes(schema):
+            aggregate_datasets([repo_id_of(cfg)] * len(roots), repo_id_of(cfg), roots=roots, aggr_root=dest,
+                               concatenate_data=False)
     rows = [row for r in with_data for row in r["episodes"]]
     if roots:
         sidecar = pd.DataFrame(rows)
