@@ -76,7 +76,7 @@ def external_camera_pose(index: int, rng: np.random.Generator) -> np.ndarray:
     """Extrinsics of the index-th fixed camera: front, left, right, overhead, then around again."""
     stations = [(1.5, 0.0, 0.6), (0.5, 1.1, 0.7), (0.5, -1.1, 0.7), (0.6, 0.05, 1.6), (1.2, 0.8, 1.0), (1.2, -0.8, 1.0)]
     position = np.asarray(stations[index % len(stations)]) + rng.uniform(-0.1, 0.1, 3)
-    target = np.array([0.55, 0.0, 0.3]) + rng.uniform(-0.05, 0.05, 3)
+    target = np.array([0.5, 0.0, 0.4]) + rng.uniform(-0.05, 0.05, 3)
     return look_at(position, target)
 
 
@@ -199,10 +199,13 @@ def video_codec() -> str:
 
 
 def write_mp4(path: Path, frames: list[np.ndarray], fps: float, crf: int = 18) -> None:
-    """Encode RGB frames [H, W, 3] uint8 as yuv420p video, one frame per camera tick."""
+    """Encode RGB frames [H, W, 3] uint8 as yuv420p video, one frame per camera tick.
+
+    The index (moov atom) goes first, so a file cut short still decodes up to the cut.
+    """
     height, width = frames[0].shape[:2]
     codec = video_codec()
-    with av.open(str(path), "w") as container:
+    with av.open(str(path), "w", options={"movflags": "faststart"}) as container:
         stream = container.add_stream(codec, rate=Fraction(round(fps * 1000), 1000))
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
         if codec == "libx264":

@@ -51,7 +51,9 @@ def write_calib(cfg_root: Path, cfg: int) -> Path:
     return folder
 
 
-def _render_camera(data: SceneData, serial: str, states: StateSamples) -> list[np.ndarray]:
+def render_camera_frames(data: SceneData, serial: str) -> list[np.ndarray]:
+    """The frames [H, W, 3] uint8 camera `serial` records at its ticks, before video encoding."""
+    states = data.camera_states[serial]
     camera, size, human = data.cameras[serial], data.spec.image_size, data.spec.human
     k = camera.scaled_intrinsics(size)
     backdrop = None if camera.in_hand else Backdrop.compute(k, camera.extrinsics, size, data.table.z)
@@ -68,7 +70,7 @@ def _render_camera(data: SceneData, serial: str, states: StateSamples) -> list[n
 
 
 def count_decodable_frames(path: Path) -> int:
-    """How many frames PyAV decodes from `path` (0 when it is missing or cannot be opened)."""
+    """How many frames PyAV decodes from `path` before the end or the first error (0 when missing)."""
     if not path.exists():
         return 0
     count = 0
@@ -129,7 +131,7 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         cam_dir.mkdir(exist_ok=True)
         ticks = [int(t) for t in data.camera_states[s].wall_ms]
         _save(cam_dir / "timestamps.npy", {"color": ticks, "depth": list(ticks)})
-        frames = _render_camera(data, s, data.camera_states[s])
+        frames = render_camera_frames(data, s)
         if mismatch and s == trap_camera:
             frames = frames[: -MISMATCH_DROP["video"]]
         video = cam_dir / "color.mp4"
@@ -137,7 +139,7 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
             write_mp4(video, frames, data.fps)
             if "truncated_mp4" in traps and s == trap_camera:
                 blob = video.read_bytes()
-                video.write_bytes(blob[: len(blob) // 2])
+                video.write_bytes(blob[: len(blob) * 3 // 5])  # decodes about half its frames, then fails
         video_frames[s] = count_decodable_frames(video)
     _write_audio(folder / "audio_mixed", data)
 
