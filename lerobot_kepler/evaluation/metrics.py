@@ -68,9 +68,10 @@ def rankme(z, eps: float = RANKME_EPS) -> float:
 
 def temporal_classes(episode_index, frame_index, window: int = 4) -> np.ndarray:
     """Class label per row: rows of one episode whose frame_index falls in the same block of
-    `window` consecutive frames are views of one class (same-scene temporal neighbours). [N] -> [N] int."""
-    episode_index, frame_index = np.asarray(episode_index), np.asarray(frame_index)
-    keys = np.stack([episode_index.astype(np.int64), frame_index.astype(np.int64) // window], 1)
+    `window` consecutive frames are views of one class (same-scene temporal neighbours).
+    episode_index: [N] labels of any type; frame_index: [N] int -> [N] int."""
+    episode = np.unique(np.asarray(episode_index), return_inverse=True)[1].reshape(-1)  # any labels
+    keys = np.stack([episode, np.asarray(frame_index).astype(np.int64) // window], 1)
     return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1)
 
 
@@ -154,7 +155,8 @@ def uniformity(z, n_pairs: int = 20_000, seed: int = 0) -> float:
 
 def temporal_neighbour_pairs(episode_index, frame_index) -> np.ndarray:
     """[P, 2] row pairs (i, j) where j is the next frame of i's episode (positives for `alignment`)."""
-    episode_index, frame_index = np.asarray(episode_index), np.asarray(frame_index)
+    episode_index = np.unique(np.asarray(episode_index), return_inverse=True)[1].reshape(-1)
+    frame_index = np.asarray(frame_index)
     order = np.lexsort((frame_index, episode_index))
     same = episode_index[order[1:]] == episode_index[order[:-1]]
     return np.stack([order[:-1][same], order[1:][same]], 1)

@@ -1,0 +1,97 @@
+"""`probe(datasets, features, out, ...)`: the Python API behind `kepler-probe`.
+
+    from lerobot_kepler.evaluation import probe
+    records = probe(["converted/"], "kepler:runs/kev01,ptvit,pca256", "probe_out/")
+
+Loads every dataset (a converted folder or a folder of them), assigns the group-held-out split,
+extracts each feature once per dataset (cached under <out>/cache), derives PCA-256, runs the
+experiments the given features allow, and writes <out>/results.json, <out>/report.md and figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import report
+from .data import find_datasets, load_dataset
+from .experiments import EXPERIMENTS, Runner
+from .extractors import Extractor, by_seed, extract, parse_features
+from .scoring import RobotRows, assemble
+from .targets import TargetSpec
+
+PCA_DIM = 256
+
+
+def pca_feature(arrays: list[np.ndarray], train_masks: list[np.ndarray], dim: int = PCA_DIM) -> tuple[list[np.ndarray], str | None]:
+    """Project each dataset's [N_i, D] features onto the top `dim` principal directions of the
+    pooled train rows. The width clamps to min(dim, n_train - 1, D), the rank of the centred train
+    rows (a direction without train variance would blow up under the probe's standardisation);
+    the returned note says so."""
+    train = np.concatenate([a[m] for a, m in zip(arrays, train_masks)]).astype(np.float64)
+    k = min(dim, len(train) - 1, train.shape[1])
+    note = None if k == dim else f"PCA width clamped from {dim} to {k} (n_train={len(train)}, dim={train.shape[1]})"
+    mean = train.mean(0)
+    _, _, vt = np.linalg.svd(train - mean, full_matrices=False)
+    basis = vt[:k].T
+    return [((a - mean) @ basis).astype(np.float32) for a in arrays], note
+
+
+def _possible_experiments(names: set[str]) -> list[str]:
+    can = ["main", "geometry"]
+    if "kepler.z" in names:
+        can += ["storage", "probe_transfer"]
+    if "kepler.z_v" in names:
+        can.append("force")
+    if any(n.startswith("spec_") for n in names):
+        can.append("matrix")
+    if any(n.startswith("loro_") for n in names):
+        can.append("loro")
+    if "matched.z_v" in names:
+        can.append("matched")
+    return can
+
+
+def probe(datasets, features, out, split=None, backbone=None, experiments=None, cache_dir=None,
+          n_boot: int = 2000, targets: list[str] | None = None, group_key: str = "episode_index",
+          mlp_epochs: int | None = None, batch_size: int = 32, figures: bool = True) -> list[dict]:
+    """Run the probe report; returns the records also written to <out>/results.json.
+
+    datasets: paths (dataset folders or folders of them). features: the CLI string
+    ("kepler:DIR,ptvit,pca256") or a list of such strings and `Extractor` objects. split: a
+    splits.csv (default: the one beside each dataset). backbone: timm name or weights for PT-ViT
+    when no Kepler encoder is given. experiments: names from `experiments.EXPERIMENTS` (default:
+    every one the features allow). targets: "name=feature[:i,j]" overrides of the probe targets."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = find_datasets([datasets] if isinstance(datasets, (str, Path)) else datasets)
+    loaded = [load_dataset(p, split, group_key) for p in paths]
+    extractors, derived = [], []
+    for item in [features] if isinstance(features, str) else features:
+        if isinstance(item, Extractor):
+            extractors.append(item)
+        else:
+            ex, der = parse_features(item, backbone)
+            extractors += ex
+            derived += der
+    if not extractors:
+        raise ValueError("no features to probe (pass e.g. 'kepler:DIR,ptvit,pca256')")
+    cache = Path(cache_dir) if cache_dir else out / "cache"
+    per_dataset = [by_seed(extract(d, extractors, cache, batch_size)) for d in loaded]
+    notes = [f"{d.name}: split from {d.split_source}; {int(d.held_out.sum())}/{len(d)} rows held out" for d in loaded]
+    for name in derived:
+        projected, note = pca_feature([f["ptvit"][0] for f in per_dataset], [~d.held_out for d in loaded])
+        for f, p in zip(per_dataset, projected):
+            f[name] = [p]
+        if note:
+            notes.append(f"{name}: {note}")
+    specs = [TargetSpec.parse(t) for t in targets] if targets else None
+    robots: dict[str, RobotRows] = {}
+    for robot in sorted({d.robot_type for d in loaded}):
+        robots[robot] = assemble(robot, [(d, f) for d, f in zip(loaded, per_dataset) if d.robot_type == robot], specs)
+    names = set().union(*(set(r.features) for r in robots.values()))
+    chosen = list(experiments) if experiments else _possible_experiments(names)
+    records = Runner(robots, n_boot=n_boot, mlp_epochs=mlp_epochs).run(chosen)
+    report.write(out, records, robots if figures else None, notes)
+    return records

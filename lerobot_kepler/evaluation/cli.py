@@ -1,0 +1,53 @@
+"""`kepler-probe`: probe frozen features of LeRobot datasets and write report.md + results.json.
+
+    kepler-probe --dataset converted/ --features kepler:runs/kev01,ptvit,pca256 --out probe_out/
+    kepler-probe --dataset converted/ --features kepler:runs/kev01,vo:runs/vo,spec_ur5=kepler:runs/ur5,ptvit,pca256 \\
+        --experiments main,matrix --out probe_out/
+
+See `lerobot_kepler.evaluation.extractors` (feature options) and `.experiments` (experiments and the
+feature names each one reads).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .api import probe
+from .experiments import EXPERIMENTS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kepler-probe", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", nargs="+", required=True, help="converted dataset folder(s) or folder(s) of them")
+    p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, ptvit, pca256, linhead:FILE, NAME=...")
+    p.add_argument("--out", required=True, help="output folder (results.json, report.md, figures, cache/)")
+    p.add_argument("--split", default=None, help="splits.csv (default: the one in each dataset folder's parent)")
+    p.add_argument("--backbone", default=None, help="timm name or ViT weights for PT-ViT when no Kepler encoder is given")
+    p.add_argument("--experiments", default=None, help=f"comma-separated subset of {','.join(EXPERIMENTS)} (default: all the features allow)")
+    p.add_argument("--target", action="append", default=None, help="custom target NAME=FEATURE[:i,j,...] (repeatable)")
+    p.add_argument("--group-key", default="episode_index", help="split group column for datasets without splits.csv")
+    p.add_argument("--n-boot", type=int, default=2000, help="cluster-bootstrap replicates")
+    p.add_argument("--mlp-epochs", type=int, default=None, help="MLP probe epochs (default 300)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--cache-dir", default=None, help="feature cache (default: OUT/cache)")
+    p.add_argument("--no-figures", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        records = probe(args.dataset, args.features, args.out, split=args.split, backbone=args.backbone,
+                        experiments=args.experiments.split(",") if args.experiments else None,
+                        cache_dir=args.cache_dir, n_boot=args.n_boot, targets=args.target, group_key=args.group_key,
+                        mlp_epochs=args.mlp_epochs, batch_size=args.batch_size, figures=not args.no_figures)
+    except (ValueError, FileNotFoundError, KeyError) as err:
+        print(f"kepler-probe: error: {err}", file=sys.stderr)
+        return 2
+    print(f"kepler-probe: {len(records)} records -> {args.out}/results.json, {args.out}/report.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""Datasets to probe: discovery, per-row numeric columns, and the group-held-out split.
+
+Split rules (paper, "Splits and filtering"):
+- Converted RH20T datasets carry meta/rh20t_episodes.parquet (episode_index -> cfg, task, user,
+  scene). A row is held out when its (cfg, task, user) group is marked held out in `splits.csv`
+  (columns cfg, task, user, split; default: the splits.csv in the dataset folder's parent).
+  `split` values "train" train; "test", "val", "heldout", "held_out", "eval" hold out.
+- Any other LeRobot dataset (or one without a splits file): rows are grouped by `group_key`
+  (default `episode_index`, any per-row column works, e.g. `task_index`) and a group is held out
+  when sha256("<dataset>/<key>=<value>") falls in the lowest `HASH_HELD_OUT_FRACTION` of the hash
+  range: deterministic, and stable when groups are added. At least one group lands on each side.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_kepler.robots import RobotSchema, get_robot, known_robots
+
+EPISODES_META = "meta/rh20t_episodes.parquet"
+SPLITS_FILE = "splits.csv"
+TRAIN_LABELS = {"train"}
+HELD_OUT_LABELS = {"test", "val", "heldout", "held_out", "eval"}
+HASH_HELD_OUT_FRACTION = 0.3
+GROUP_COLUMNS = ("cfg", "task", "user")
+
+
+@dataclass
+class ProbeDataset:
+    """One dataset's rows: numeric columns [N, ...], group labels, held-out mask, robot schema."""
+
+    root: Path
+    robot_type: str
+    robot: RobotSchema | None  # None for a robot type without a Kepler schema (generic targets only)
+    fps: int
+    columns: dict[str, np.ndarray]
+    group: np.ndarray  # [N] str, the unit of the split and of the cluster bootstrap
+    held_out: np.ndarray  # [N] bool
+    split_source: str
+    video_keys: list[str] = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @property
+    def episode_index(self) -> np.ndarray:
+        return self.columns["episode_index"]
+
+    @property
+    def frame_index(self) -> np.ndarray:
+        return self.columns["frame_index"]
+
+    @property
+    def scene(self) -> np.ndarray:
+        """[N] episode identity unique across datasets ("<dataset>/<episode_index>")."""
+        return np.char.add(f"{self.name}/", self.episode_index.astype(str))
+
+    def __len__(self) -> int:
+        return len(self.held_out)
+
+
+def find_datasets(paths) -> list[Path]:
+    """Each path is a LeRobot dataset folder (has meta/info.json) or a folder of them."""
+    found = []
+    for raw in paths:
+        path = Path(raw)
+        if (path / "meta" / "info.json").is_file():
+            found.append(path)
+            continue
+        children = sorted(p for p in path.iterdir() if (p / "meta" / "info.json").is_file()) if path.is_dir() else []
+        if not children:
+            raise FileNotFoundError(f"{path}: neither a LeRobot dataset (meta/info.json) nor a folder of them")
+        found.extend(children)
+    return found
+
+
+def _id(value) -> int | str:
+    """Normalise a split key: "cfg3", "0003", 3 and "task_0003" all become 3."""
+    digits = re.findall(r"\d+", str(value))
+    return int(digits[-1]) if digits else str(value).strip()
+
+
+def read_splits(path: Path) -> dict[tuple, bool]:
+    """splits.csv -> {(cfg, task, user): held_out}."""
+    try:
+        table = pd.read_csv(path)
+    except (OSError, pd.errors.ParserError) as err:
+        raise ValueError(f"{path}: cannot read split file ({err})") from err
+    missing = [c for c in (*GROUP_COLUMNS, "split") if c not in table.columns]
+    if missing:
+        raise ValueError(f"{path}: split file lacks columns {missing} (needs cfg, task, user, split)")
+    out = {}
+    for row in table.itertuples(index=False):
+        label = str(row.split).strip().lower()
+        if label not in TRAIN_LABELS | HELD_OUT_LABELS:
+            raise ValueError(f"{path}: unknown split {row.split!r}; use one of {sorted(TRAIN_LABELS | HELD_OUT_LABELS)}")
+        out[tuple(_id(getattr(row, c)) for c in GROUP_COLUMNS)] = label in HELD_OUT_LABELS
+    return out
+
+
+def _hash_fraction(text: str) -> float:
+    return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16) / float(16**12)
+
+
+def hash_split(dataset_name: str, group_key: str, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic group split of rows by `values` -> (group labels [N] str, held_out [N] bool)."""
+    groups = np.array([f"{group_key}={v}" for v in values])
+    unique = np.unique(groups)
+    score = {g: _hash_fraction(f"{dataset_name}/{g}") for g in unique}
+    held = {g: score[g] < HASH_HELD_OUT_FRACTION for g in unique}
+    if len(unique) >= 2 and not any(held.values()):
+        held[min(unique, key=score.get)] = True
+    if len(unique) >= 2 and all(held.values()):
+        held[max(unique, key=score.get)] = False
+    return groups, np.array([held[g] for g in groups], dtype=bool)
+
+
+def _rh20t_split(root: Path, episode_index: np.ndarray, split_file: Path):
+    meta_path = root / EPISODES_META
+    episodes = pd.read_parquet(meta_path)
+    missing = [c for c in ("episode_index", *GROUP_COLUMNS) if c not in episodes.columns]
+    if missing:
+        raise ValueError(f"{meta_path}: lacks columns {missing}")
+    splits = read_splits(split_file)
+    key_of = {int(r.episode_index): tuple(_id(getattr(r, c)) for c in GROUP_COLUMNS) for r in episodes.itertuples()}
+    unknown_eps = sorted(set(np.unique(episode_index).tolist()) - set(key_of))
+    if unknown_eps:
+        raise ValueError(f"{meta_path}: no entry for episode_index {unknown_eps[:5]}")
+    absent = sorted({key_of[e] for e in np.unique(episode_index).tolist()} - set(splits), key=str)
+    if absent:
+        raise ValueError(f"{split_file}: no split for (cfg, task, user) groups {absent[:5]} of {root}")
+    keys = [key_of[int(e)] for e in episode_index]
+    groups = np.array([f"cfg{c}/task{t}/user{u}" for c, t, u in keys])
+    return groups, np.array([splits[k] for k in keys], dtype=bool)
+
+
+def load_dataset(root, split: str | Path | None = None, group_key: str = "episode_index") -> ProbeDataset:
+    """Read one dataset's numeric columns and assign its split (see module docstring)."""
+    root = Path(root)
+    ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
+    robot_type = ds.meta.robot_type or "unknown"
+    robot = get_robot(robot_type) if robot_type in known_robots() else None
+    numeric = [k for k, spec in ds.features.items() if spec["dtype"] not in ("video", "image", "string")]
+    table = ds.hf_dataset.with_format("numpy").select_columns(numeric)[:]
+    columns = {k: np.asarray(table[k]) for k in numeric}
+    split_file = Path(split) if split else root.parent / SPLITS_FILE
+    if (root / EPISODES_META).is_file() and split_file.is_file():
+        group, held_out = _rh20t_split(root, columns["episode_index"], split_file)
+        source = str(split_file)
+    else:
+        if split:
+            raise FileNotFoundError(f"{split_file} given as split, but {root / EPISODES_META} is missing")
+        if group_key not in columns:
+            raise ValueError(f"{root}: group key {group_key!r} is not a per-row column ({sorted(columns)})")
+        group, held_out = hash_split(root.name, group_key, columns[group_key].reshape(len(columns[group_key]), -1)[:, 0])
+        source = f"hash({group_key})"
+    if held_out.all() or not held_out.any():
+        raise ValueError(f"{root}: split {source} leaves {'no train' if held_out.all() else 'no held-out'} rows")
+    return ProbeDataset(root, robot_type, robot, int(ds.fps), columns, group, held_out, source, list(ds.meta.video_keys))

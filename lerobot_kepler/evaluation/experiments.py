@@ -1,0 +1,186 @@
+"""The paper's experiments as record producers, one function per table family.
+
+Feature naming convention (the `NAME=` prefix of `--features`):
+
+| name | role | used by |
+|------|------|---------|
+| `kepler` | the Kepler encoder under test (z_v, z, z_state) | main, geometry, storage, probe_transfer, force |
+| `vo` | the vision-only control encoder (z_v^vo) | main, geometry, force |
+| `ptvit`, `pca256`, `linhead`, callables | frozen baselines | main, geometry, force (ptvit) |
+| `spec_<robot>` | per-robot specialist encoders | matrix (specialist transfer matrix) |
+| `loro_<robot>` | encoder trained without `<robot>` | loro (probed on `<robot>` only) |
+| `matched` | data-budget-matched encoder | matched |
+
+| experiment | paper table | records |
+|------------|-------------|---------|
+| `main` | main + per-embodiment break-out (phase1diag, phase1rankme, crossmodal) + gripper | ridge R^2 motor/ee per robot and mean ("all"), RankMe, gripper accuracy/AUROC, paired bootstrap of kepler.z_v against every baseline |
+| `geometry` | geometry + secondary ablations | d_corr, R_LDA, alignment, uniformity |
+| `storage` | storage | full-context z (and state-only latent) ridge + MLP |
+| `probe_transfer` | transfer | ridge fit on z, scored on z_v |
+| `force` | forceonly | force, pose, force-perp-pose; seed t-tests |
+| `matrix` | phase1matrix | every specialist on every robot |
+| `loro` | loro | each loro_<robot> on its held-out robot |
+| `matched` | matched | matched encoder's motor R^2 |
+| `mlp` | state read-out | MLP probe (2 x 512, trained to convergence) on motor for the main features |
+
+"all" averages the robots that carry every main target (the paper's flexiv/ur5/kuka mean: robots
+without a F/T sensor have no ee target and are reported per robot only).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from . import bootstrap
+from .scoring import (RobotRows, geometry_records, gripper_records, mean_over_robots, paired_r2_records,
+                      r2_records, rankme_record)
+
+EXPERIMENTS = ("main", "geometry", "storage", "probe_transfer", "force", "matrix", "loro", "matched", "mlp")
+PAPER_TARGETS = ("motor", "ee")
+FORCE_TARGETS = ("force", "pose", "force_perp_pose")
+ENCODER_ROLES = ("spec_", "loro_", "matched")
+MAIN_ENCODER, CONTROL = "kepler.z_v", "vo.z_v"
+
+
+def main_features(names) -> list[str]:
+    """Features of the main table: z_v of kepler / vo / other named encoders, and frozen baselines."""
+    out = []
+    for name in names:
+        role = name.split(".")[0]
+        if role.startswith(ENCODER_ROLES):
+            continue
+        if "." not in name or name.endswith(".z_v"):
+            out.append(name)
+    order = {MAIN_ENCODER: 0, CONTROL: 1, "linhead": 2, "pca256": 3, "ptvit": 4}
+    return sorted(out, key=lambda n: (order.get(n, 5), n))
+
+
+def main_targets(rows: RobotRows) -> list[str]:
+    paper = [t for t in PAPER_TARGETS if t in rows.targets]
+    if "motor" in rows.targets:
+        return paper
+    return sorted(t for t in rows.targets if t not in FORCE_TARGETS)  # generic datasets: state, force, user targets
+
+
+def _aggregate_robots(all_rows: dict[str, RobotRows]) -> list[str]:
+    wanted = set().union(*(main_targets(r) for r in all_rows.values()))
+    return [name for name, rows in all_rows.items() if wanted <= set(rows.targets)]
+
+
+class Runner:
+    """Runs experiments over robots; collects records and bootstrap replicates for the means."""
+
+    def __init__(self, robots: dict[str, RobotRows], n_boot: int = bootstrap.N_BOOT, mlp_epochs: int | None = None):
+        self.robots, self.n_boot, self.mlp_epochs = robots, n_boot, mlp_epochs
+        self.replicates: dict[tuple, np.ndarray] = {}
+        self.mean_robots = _aggregate_robots(robots)
+
+    def _r2(self, rows, feature, target, experiment, probe="ridge", fit_on=None, **extra):
+        rec, reps, _ = r2_records(rows, feature, target, probe, fit_on, self.n_boot, self.mlp_epochs)
+        self.replicates[(feature, target, probe, fit_on, rows.robot)] = reps
+        return {**rec, "experiment": experiment, **extra}
+
+    def _with_mean(self, records: list[dict], experiment: str, robots=None) -> list[dict]:
+        robots = robots or self.mean_robots
+        return records + [{**r, "experiment": experiment}
+                          for r in mean_over_robots(records, robots, self.replicates)] if robots else records
+
+    def main(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            feats = [f for f in main_features(rows.features)]
+            for feature in feats:
+                out += [self._r2(rows, feature, t, "main") for t in main_targets(rows)]
+                out.append({**rankme_record(rows, feature), "experiment": "main"})
+                out += [{**r, "experiment": "main"} for r in gripper_records(rows, feature)]
+            if MAIN_ENCODER in rows.features:
+                for other in (f for f in feats if f != MAIN_ENCODER):
+                    out += [{**paired_r2_records(rows, MAIN_ENCODER, other, t, self.n_boot), "experiment": "main"}
+                            for t in main_targets(rows)]
+        return self._with_mean(out, "main")
+
+    def geometry(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            for feature in main_features(rows.features):
+                out += [{**r, "experiment": "geometry"} for r in geometry_records(rows, feature, main_targets(rows))]
+        return self._with_mean(out, "geometry")
+
+    def storage(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            for feature in ("kepler.z", "kepler.z_state"):
+                if feature in rows.features:
+                    for t in main_targets(rows):
+                        out.append(self._r2(rows, feature, t, "storage"))
+                        if feature == "kepler.z":
+                            out.append(self._r2(rows, feature, t, "storage", probe="mlp"))
+        return self._with_mean(out, "storage")
+
+    def probe_transfer(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            if {"kepler.z", MAIN_ENCODER} <= set(rows.features):
+                out += [self._r2(rows, MAIN_ENCODER, t, "probe_transfer", fit_on="kepler.z") for t in main_targets(rows)]
+        return self._with_mean(out, "probe_transfer")
+
+    def force(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            feats = [f for f in (MAIN_ENCODER, CONTROL, "ptvit") if f in rows.features]
+            for feature in feats:
+                out += [self._r2(rows, feature, t, "force") for t in FORCE_TARGETS if t in rows.targets]
+            for other in feats[1:]:
+                test = self._seed_test(out, rows.robot, MAIN_ENCODER, other)
+                if test:
+                    out.append(test)
+        return out
+
+    @staticmethod
+    def _seed_test(records, robot, feature_a, feature_b) -> dict | None:
+        """Paired t-test over training seeds of force R^2 (one-sample against b's value when b has one seed)."""
+        pick = {r["feature"]: r for r in records if r["robot"] == robot and r["target"] == "force" and r["metric"] == "r2"}
+        if feature_a not in pick or feature_b not in pick:
+            return None
+        a = np.array(pick[feature_a].get("seed_values", [pick[feature_a]["value"]]))
+        b = np.array(pick[feature_b].get("seed_values", [pick[feature_b]["value"]]))
+        if len(a) < 2:
+            return None
+        test = stats.ttest_rel(a, b) if len(b) == len(a) else stats.ttest_1samp(a, float(b.mean()))
+        return {"experiment": "force", "feature": f"{feature_a} - {feature_b}", "target": "force", "robot": robot,
+                "metric": "r2_diff", "value": float(a.mean() - b.mean()), "p": float(test.pvalue),
+                "test": "paired t over seeds" if len(b) == len(a) else "one-sample t over seeds", "n_seeds": int(len(a))}
+
+    def matrix(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            for feature in sorted(f for f in rows.features if f.startswith("spec_") and f.endswith(".z_v")):
+                train_robot = feature[len("spec_"): -len(".z_v")]
+                out += [self._r2(rows, feature, t, "matrix", train_robot=train_robot) for t in main_targets(rows)]
+        return out
+
+    def loro(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            feature = f"loro_{rows.robot}.z_v"
+            if feature in rows.features:
+                out += [self._r2(rows, feature, t, "loro", held_out_robot=rows.robot) for t in main_targets(rows)]
+        return out
+
+    def matched(self) -> list[dict]:
+        return [self._r2(rows, "matched.z_v", "motor", "matched") for rows in self.robots.values()
+                if "matched.z_v" in rows.features and "motor" in rows.targets]
+
+    def mlp(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            target = "motor" if "motor" in rows.targets else main_targets(rows)[0]
+            out += [self._r2(rows, f, target, "mlp", probe="mlp") for f in main_features(rows.features)]
+        return self._with_mean(out, "mlp")
+
+    def run(self, experiments=EXPERIMENTS) -> list[dict]:
+        unknown = sorted(set(experiments) - set(EXPERIMENTS))
+        if unknown:
+            raise ValueError(f"unknown experiments {unknown}; choose from {list(EXPERIMENTS)}")
+        return [rec for name in EXPERIMENTS if name in experiments for rec in getattr(self, name)()]

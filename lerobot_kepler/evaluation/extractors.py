@@ -1,0 +1,234 @@
+"""Feature extractors: frozen features of every row of a dataset, streamed and cached to disk.
+
+Named options (`parse_features` reads the CLI form, comma-separated):
+
+| spec | feature names | what |
+|------|---------------|------|
+| `kepler:DIR` | `kepler.z_v`, `kepler.z`, `kepler.z_state` | Kepler encoder: vision-only z_v (motor + ee hidden, the exported embedding), full-context z, state-only latent (vision hidden) |
+| `vo:DIR` | `vo.z_v` | the vision-only control encoder z_v^vo (a Kepler encoder trained with state masked) |
+| `ptvit` | `ptvit` | PT-ViT: mean-pooled frozen patch tokens of the backbone |
+| `pca256` | `pca256` | PCA-256 of PT-ViT, fit on train rows only (derived in `experiments`, not extracted) |
+| `linhead:FILE` | `linhead` | "ViT + finetuned linear head": PT-ViT through a trained 768->256 projection (`linear_head.py`) |
+| `NAME=...` | `NAME.*` | any of the above under another name (e.g. `spec_ur5=kepler:DIR`) |
+
+`DIR` is an encoder folder (config.json + model.safetensors) or a folder of them (training
+seeds); every feature is then a list with one [N, D] array per seed. Python callers may also pass
+a `CallableFeature` wrapping any function of images. Extraction decodes each dataset once and runs
+each distinct backbone once per batch (features sharing a backbone share its patch tokens).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import weakref
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from lerobot_kepler import features as F
+from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.configuration_kepler import CONFIG_NAME, KeplerConfig
+from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.packet import build_packet
+
+from .data import ProbeDataset
+from .frames import iter_frames
+from .targets import is_converted
+
+PACKET_COLUMNS = (F.STATE, F.JOINT_VELOCITY, F.EE_WINDOW, F.EE_WINDOW_MASK, F.SOURCE_TIMESTAMP_MS)
+SEED_SEP = "#"  # "kepler.z_v#2" = feature kepler.z_v of the encoder of training seed 2
+
+
+def by_seed(features: dict[str, np.ndarray]) -> dict[str, list[np.ndarray]]:
+    """{"kepler.z_v#0": a, "kepler.z_v#1": b, "ptvit": c} -> {"kepler.z_v": [a, b], "ptvit": [c]}."""
+    grouped: dict[str, list] = {}
+    for key in sorted(features, key=lambda k: (k.split(SEED_SEP)[0], int(k.split(SEED_SEP)[1]) if SEED_SEP in k else 0)):
+        grouped.setdefault(key.split(SEED_SEP)[0], []).append(features[key])
+    return grouped
+
+
+def encoder_dirs(path: str | Path) -> list[Path]:
+    """An encoder folder -> [it]; a folder of encoder folders (seeds) -> them, sorted."""
+    path = Path(path)
+    if (path / CONFIG_NAME).is_file():
+        return [path]
+    seeds = sorted(p for p in path.iterdir() if (p / CONFIG_NAME).is_file()) if path.is_dir() else []
+    if not seeds:
+        raise FileNotFoundError(f"{path}: no {CONFIG_NAME} here or in its subfolders (not a Kepler encoder)")
+    return seeds
+
+
+def make_backbone(spec: str | None) -> FrozenViTBackbone:
+    """--backbone: a timm model name, or a .safetensors file / hub id of ViT-B/16 weights."""
+    if spec is None:
+        return FrozenViTBackbone(KeplerConfig())
+    if spec.endswith(".safetensors") or Path(spec).exists() or "/" in spec:
+        return FrozenViTBackbone(KeplerConfig(backbone_weights=spec))
+    return FrozenViTBackbone(KeplerConfig(backbone=spec))
+
+
+class Extractor:
+    """One extractor: `outputs` feature names, a `backbone` whose patch tokens it reads (or None),
+    `cache_key`, and `__call__(tokens [B, Nv, Dv] | None, images [B, H, W, 3] uint8, packet | None)`
+    -> {output name: [B, D] float32}."""
+
+    backbone: FrozenViTBackbone | None = None
+    outputs: tuple[str, ...] = ()
+    cache_key: str = ""
+
+
+class PTViT(Extractor):
+    """Mean-pooled frozen patch tokens [B, Dv]."""
+
+    def __init__(self, backbone: FrozenViTBackbone, name: str = "ptvit"):
+        self.backbone, self.outputs = backbone, (name,)
+        self.cache_key = f"{name}-{_backbone_key(backbone)[:16]}"
+
+    def __call__(self, tokens, images, packet):
+        return {self.outputs[0]: tokens.mean(1)}
+
+
+class KeplerLatents(Extractor):
+    """A trained Kepler encoder: z_v, z (all modalities visible) and the state-only latent z_state
+    (vision hidden). `vision_only=True` keeps only z_v (the control encoder, generic datasets)."""
+
+    def __init__(self, directory: str | Path, name: str = "kepler", vision_only: bool = False, seed: int = 0):
+        self.directory = Path(directory)
+        self.encoder = KeplerEncoder.from_pretrained(self.directory).eval()
+        self.backbone = self.encoder.backbone
+        self.vision_only, self.suffix = vision_only, f"{SEED_SEP}{seed}"
+        self.latent_names = {"z_v": f"{name}.z_v"} if vision_only else {
+            "z_v": f"{name}.z_v", "z": f"{name}.z", "z_hide_v": f"{name}.z_state"}
+        self.outputs = tuple(n + self.suffix for n in self.latent_names.values())
+        digest = hashlib.sha256((self.directory / "model.safetensors").read_bytes()).hexdigest()[:16]
+        self.cache_key = f"kepler-{digest}-{'v' if vision_only else 'all'}"
+
+    @torch.no_grad()
+    def __call__(self, tokens, images, packet):
+        if packet is None:  # no state streams in this dataset: only z_v exists
+            z_v = self.encoder.encode({"vision_tokens": tokens}, hide=("m", "e"))
+            return {self.latent_names["z_v"] + self.suffix: z_v}
+        latents = self.encoder.latents({**packet, "vision_tokens": tokens})
+        return {name + self.suffix: latents[key] for key, name in self.latent_names.items()}
+
+
+class CallableFeature(Extractor):
+    """Any function images [B, H, W, 3] uint8 tensor -> [B, D] as a feature. Cached only when a
+    `version` string is given (it must change whenever the function does)."""
+
+    def __init__(self, name: str, fn, version: str | None = None):
+        self.fn, self.outputs = fn, (name,)
+        self.cache_key = f"callable-{name}-{version}" if version else ""
+
+    def __call__(self, tokens, images, packet):
+        return {self.outputs[0]: self.fn(images)}
+
+
+def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extractor], list[str]]:
+    """CLI --features -> (extractors, derived feature names such as "pca256"); see module docstring.
+
+    PT-ViT (and so PCA-256) uses the first Kepler encoder's frozen backbone when one is given,
+    else `backbone` (a timm name or weights)."""
+    from .linear_head import LinearHeadFeature
+
+    kepler, others, derived = [], [], []
+    for raw in filter(None, (t.strip() for t in text.split(","))):
+        name, _, body = raw.rpartition("=") if "=" in raw.split(":")[0] else ("", "", raw)
+        kind, _, arg = body.partition(":")
+        if kind in ("kepler", "vo"):
+            if not arg:
+                raise ValueError(f"feature {raw!r}: needs a directory ({kind}:DIR)")
+            for seed, directory in enumerate(encoder_dirs(arg)):
+                kepler.append((seed, KeplerLatents(directory, name or kind, vision_only=kind == "vo", seed=seed)))
+        elif kind in ("ptvit", "pca256", "linhead"):
+            others.append((name or kind, kind, arg))
+        else:
+            raise ValueError(f"feature {raw!r}: unknown kind {kind!r} (kepler, vo, ptvit, pca256, linhead)")
+    shared = kepler[0][1].backbone if kepler else None
+    extractors = [e for _, e in kepler]
+    for name, kind, arg in others:
+        shared = shared or make_backbone(backbone)
+        if kind == "ptvit" or (kind == "pca256" and not any(isinstance(e, PTViT) for e in extractors)):
+            if not any(isinstance(e, PTViT) for e in extractors):
+                extractors.append(PTViT(shared))
+        if kind == "pca256":
+            derived.append(name)
+        if kind == "linhead":
+            extractors.append(LinearHeadFeature(shared, arg, name))
+    return extractors, derived
+
+
+def dataset_fingerprint(data: ProbeDataset) -> str:
+    info = (data.root / "meta" / "info.json").read_text()
+    return hashlib.sha256(json.dumps([str(data.root.resolve()), info, len(data)]).encode()).hexdigest()[:16]
+
+
+def _packet(data: ProbeDataset, rows: np.ndarray, device) -> dict | None:
+    if not is_converted(data) or not all(c in data.columns for c in PACKET_COLUMNS):
+        return None
+    frame = {c: torch.as_tensor(data.columns[c][rows]) for c in PACKET_COLUMNS}
+    packet = build_packet(frame, data.robot)
+    return {k: v.to(device) for k, v in packet.items()}
+
+
+_BACKBONE_KEYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _backbone_key(backbone: FrozenViTBackbone) -> str:
+    """Backbones with equal weights share one forward pass per batch (hash computed once each)."""
+    if backbone not in _BACKBONE_KEYS:
+        _BACKBONE_KEYS[backbone] = backbone.weights_hash()
+    return _BACKBONE_KEYS[backbone]
+
+
+def extract(data: ProbeDataset, extractors: list[Extractor], cache_dir: str | Path | None = None,
+            batch_size: int = 32, device: str = "cpu") -> dict[str, np.ndarray]:
+    """Every output of every extractor over all rows of `data` -> {name: [N, D] float32}.
+
+    Frames are decoded once (`frames.iter_frames`); results are cached as
+    <cache_dir>/<dataset fingerprint>/<extractor cache_key>.npz."""
+    folder = Path(cache_dir) / dataset_fingerprint(data) if cache_dir else None
+    result, todo = {}, []
+    for ex in extractors:
+        cached = folder / f"{ex.cache_key}.npz" if folder and ex.cache_key else None
+        if cached and cached.is_file():
+            with np.load(cached) as npz:
+                result.update({k: npz[k] for k in ex.outputs})
+        else:
+            todo.append((ex, cached))
+    if not todo:
+        return result
+    if not data.video_keys:
+        raise ValueError(f"{data.root}: dataset has no video feature to extract image features from")
+    video_key = F.IMAGE if F.IMAGE in data.video_keys else data.video_keys[0]
+    parts: dict[str, list] = {name: [] for ex, _ in todo for name in ex.outputs}
+    order = []
+    with tqdm(total=len(data), desc=f"features {data.name}", unit="frame") as bar:
+        for rows, frames in iter_frames(data.root, video_key, data.episode_index, data.columns["timestamp"],
+                                        batch_size=batch_size, fps=data.fps):
+            images = torch.as_tensor(frames)
+            packet = _packet(data, rows, device)
+            tokens_by_backbone: dict[str, torch.Tensor] = {}
+            for ex, _ in todo:
+                tokens = None
+                if ex.backbone is not None:
+                    key = _backbone_key(ex.backbone)
+                    if key not in tokens_by_backbone:
+                        tokens_by_backbone[key] = ex.backbone.to(device)(images.to(device))
+                    tokens = tokens_by_backbone[key]
+                with torch.no_grad():
+                    for name, value in ex(tokens, images, packet).items():
+                        parts[name].append(torch.as_tensor(value).float().cpu().numpy())
+            order.append(rows)
+            bar.update(len(rows))
+    inverse = np.argsort(np.concatenate(order))
+    for ex, cached in todo:
+        arrays = {name: np.concatenate(parts[name])[inverse] for name in ex.outputs}
+        result.update(arrays)
+        if cached:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(cached, **arrays)
+    return result

@@ -1,0 +1,153 @@
+"""report.md + results.json (+ figures) from one list of records.
+
+Every number in the Markdown is read from a record by `cell`, and the same records are dumped to
+results.json, so the two cannot disagree. Cells show "value +- std" (training seeds) when a record
+has several seeds, else "value +- se" (cluster bootstrap), as in the paper's tables.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from .experiments import CONTROL, MAIN_ENCODER, main_features
+
+LABELS = {MAIN_ENCODER: "Kepler z_v", CONTROL: "vision-only control (z_v^vo)", "linhead": "ViT + finetuned linear head",
+          "pca256": "pretrained ViT (PCA 256)", "ptvit": "pretrained ViT (PT-ViT)", "kepler.z": "full-context z",
+          "kepler.z_state": "state-only latent"}
+ONE_DECIMAL = {"rankme", "r_lda"}
+
+
+def _num(value: float, metric: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "nan"
+    return f"{value:.1f}" if metric in ONE_DECIMAL else f"{value:.3f}"
+
+
+def cell(rec: dict | None) -> str:
+    """One table cell from one record."""
+    if rec is None:
+        return "---"
+    text = _num(rec["value"], rec["metric"])
+    spread = rec.get("std", rec.get("se"))
+    if spread is not None and math.isfinite(spread):
+        text += f" ± {_num(spread, rec['metric'])}"
+    return text
+
+
+def find(records, **match) -> dict | None:
+    """The record whose fields equal `match` (fields given as None must be absent)."""
+    for r in records:
+        if all(r.get(k) == v for k, v in match.items()):
+            return r
+    return None
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def _robots(records) -> list[str]:
+    names = sorted({r["robot"] for r in records} - {"all"})
+    return (["all"] if any(r["robot"] == "all" for r in records) else []) + names
+
+
+def _targets(records, experiment) -> list[str]:
+    found = {r["target"] for r in records if r["experiment"] == experiment and r["metric"] == "r2"}
+    order = ["motor", "ee", "force", "pose", "force_perp_pose"]
+    return [t for t in order if t in found] + sorted(found - set(order))
+
+
+def main_table_markdown(records: list[dict], robot: str | None = None) -> str:
+    """The paper's main table (feature, dim, RankMe, ridge R^2 per target) for `robot` (default:
+    the mean over robots, "all", when present, else the first robot)."""
+    main = [r for r in records if r.get("experiment") == "main"]
+    robot = robot or _robots(main)[0]
+    feats = main_features({r["feature"] for r in main if r["metric"] == "r2"})
+    targets = _targets(main, "main")
+    rows = []
+    for f in feats:
+        rank = find(main, feature=f, robot=robot, metric="rankme")
+        dim = find(main, feature=f, metric="rankme")
+        rows.append([LABELS.get(f, f), str(dim["dim"]) if dim else "---", cell(rank)]
+                    + [cell(find(main, feature=f, robot=robot, metric="r2", target=t, probe="ridge")) for t in targets])
+    return f"robot: {robot}\n\n" + _table(["feature", "dim", "RankMe"] + [f"{t} R²" for t in targets], rows)
+
+
+def _per_robot(records, experiment, metric="r2", probe="ridge") -> str:
+    recs = [r for r in records if r["experiment"] == experiment and r["metric"] == metric and r.get("probe", probe) == probe]
+    feats = sorted({r["feature"] for r in recs}, key=lambda f: (main_features([f]) == [], f))
+    targets = _targets(records, experiment) if metric == "r2" else sorted({r["target"] for r in recs})
+    header = ["robot"] + [f"{LABELS.get(f, f)} {t}".removesuffix(" none") for t in targets for f in feats]
+    rows = [[robot] + [cell(find(recs, feature=f, robot=robot, target=t, fit_on=None)) for t in targets for f in feats]
+            for robot in _robots(recs)]
+    return _table(header, rows)
+
+
+def _listing(records, experiment, metrics, extra=()) -> str:
+    recs = [r for r in records if r["experiment"] == experiment and r["metric"] in metrics]
+    rows = [[LABELS.get(r["feature"], r["feature"]), r["target"], r["robot"], r["metric"], r.get("probe", ""),
+             cell(r)] + [_num(r[k], r["metric"]) if isinstance(r.get(k), float) else str(r.get(k, "")) for k in extra]
+            for r in recs]
+    return _table(["feature", "target", "robot", "metric", "probe", "value"] + list(extra), rows)
+
+
+def _matrix(records) -> str:
+    recs = [r for r in records if r["experiment"] == "matrix"]
+    evals = sorted({r["robot"] for r in recs})
+    out = ""
+    for t in _targets(records, "matrix"):
+        rows = [[f"{tr} spec"] + [cell(find(recs, train_robot=tr, robot=ev, target=t)) for ev in evals]
+                for tr in sorted({r["train_robot"] for r in recs})]
+        out += f"\n{t}\n\n" + _table(["train ↓ / eval →"] + evals, rows)
+    return out
+
+
+def render(records: list[dict], notes=(), figures=()) -> str:
+    present = {r["experiment"] for r in records}
+    parts = ["# Kepler probe report\n", "Ridge probes (standardised features, alpha 10) fit on train rows, R² on held-out rows; "
+             "± is the std over training seeds where a feature has several, else the cluster-bootstrap SE over held-out groups "
+             "(2000 replicates). Every number here is a record of results.json.\n"]
+    if "main" in present:
+        parts += ["## Main table\n", main_table_markdown(records), "\n## Per-embodiment break-out\n",
+                  _per_robot(records, "main"), "\n## RankMe per robot\n", _per_robot(records, "main", "rankme"),
+                  "\n## Paired cluster bootstrap (Kepler z_v minus baseline)\n",
+                  _listing(records, "main", {"r2_diff"}, ("ci_low", "ci_high", "p")),
+                  "\n## Gripper classification\n", _listing(records, "main", {"accuracy", "auroc"})]
+    sections = [("geometry", "Latent organisation (d_corr, R_LDA, alignment, uniformity)",
+                 lambda: _listing(records, "geometry", {"dcorr", "r_lda", "alignment", "uniformity"})),
+                ("storage", "Storage check (full-context z)", lambda: _listing(records, "storage", {"r2"})),
+                ("probe_transfer", "Probe transfer (fit on z, evaluate on z_v)",
+                 lambda: _listing(records, "probe_transfer", {"r2"}, ("fit_on",))),
+                ("force", "Force isolated from pose", lambda: _per_robot(records, "force")
+                 + "\n" + _listing(records, "force", {"r2_diff"}, ("p", "test"))),
+                ("matrix", "Specialist transfer matrix", lambda: _matrix(records)),
+                ("loro", "Leave-one-robot-out (zero-shot)", lambda: _listing(records, "loro", {"r2"})),
+                ("matched", "Data-budget-matched encoder", lambda: _listing(records, "matched", {"r2"})),
+                ("mlp", "MLP read-out (2 x 512, trained to convergence)", lambda: _listing(records, "mlp", {"r2"}))]
+    for name, title, build in sections:
+        if name in present:
+            parts += [f"\n## {title}\n", build()]
+    if figures:
+        parts += ["\n## Figures\n"] + [f"![{Path(f).stem}]({Path(f).name})\n" for f in figures]
+    if notes:
+        parts += ["\n## Notes\n"] + [f"- {n}\n" for n in notes]
+    return "\n".join(parts)
+
+
+def write(out: str | Path, records: list[dict], robots=None, notes=()) -> tuple[Path, Path]:
+    """Write results.json and report.md (and figures when `robots` rows are given)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = []
+    if robots:
+        from .figures import make_figures
+
+        figures = make_figures(out, records, robots)
+    results = out / "results.json"
+    results.write_text(json.dumps(records, indent=1, allow_nan=True) + "\n")
+    md = out / "report.md"
+    md.write_text(render(records, notes, figures))
+    return results, md

@@ -1,0 +1,199 @@
+"""Score features on one robot's rows: probes fit on train rows, scores on held-out rows, as records.
+
+A record is one number: {"feature", "target", "robot", "metric", "value", ...}. Features hold one
+[N, D] array per training seed; "value" is the mean over seeds and "std" their spread. For a
+single-seed feature "se"/"ci_low"/"ci_high" are the cluster bootstrap over held-out groups
+(`bootstrap.py`); with several seeds they are the bootstrap of seed 0 (the table's +- is "std").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import bootstrap, metrics
+from .data import ProbeDataset
+from .probes import LogisticProbe, MLPProbe, RidgeProbe
+from .targets import gripper_labels, is_converted, regression_targets
+
+MIN_CLUSTERS = 5  # fewer held-out groups than this: bootstrap over episodes instead (noted in the record)
+
+
+@dataclass
+class RobotRows:
+    """All rows of one robot type (datasets of one robot concatenated, e.g. cfg1 + cfg2 = flexiv)."""
+
+    robot: str
+    dof: int | None
+    features: dict[str, list[np.ndarray]]
+    targets: dict[str, np.ndarray]
+    held_out: np.ndarray
+    group: np.ndarray
+    scene: np.ndarray
+    frame_index: np.ndarray
+    gripper: np.ndarray | None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def train(self) -> np.ndarray:
+        return ~self.held_out
+
+    @property
+    def clusters(self) -> tuple[np.ndarray, str]:
+        """Held-out rows' bootstrap clusters: split groups, or episodes when groups are too few."""
+        groups = self.group[self.held_out]
+        if len(np.unique(groups)) >= MIN_CLUSTERS:
+            return groups, "group"
+        return self.scene[self.held_out], "episode"
+
+
+def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarray]]]], target_specs=None) -> RobotRows:
+    """Concatenate datasets of one robot type with their extracted features (name -> seed arrays)."""
+    names = sorted(set.intersection(*(set(f) for _, f in parts)))
+    target_sets = [regression_targets(d, target_specs) for d, _ in parts]
+    target_names = sorted(set.intersection(*(set(t) for t in target_sets)))
+    data0 = parts[0][0]
+    converted = all(is_converted(d) for d, _ in parts)
+    cat = np.concatenate
+    return RobotRows(
+        robot=robot,
+        dof=data0.robot.dof if data0.robot is not None else None,
+        features={n: [cat([f[n][s] for _, f in parts]) for s in range(len(parts[0][1][n]))] for n in names},
+        targets={t: cat([ts[t] for ts in target_sets]) for t in target_names},
+        held_out=cat([d.held_out for d, _ in parts]),
+        group=cat([np.char.add(f"{d.name}:", d.group.astype(str)) for d, _ in parts]),
+        scene=cat([d.scene for d, _ in parts]),
+        frame_index=cat([d.frame_index for d, _ in parts]),
+        gripper=cat([gripper_labels(d) for d, _ in parts]) if converted and not target_specs else None,
+    )
+
+
+def _record(feature, target, robot, metric, values, **extra) -> dict:
+    values = np.asarray(values, dtype=np.float64)
+    rec = {"feature": feature, "target": target, "robot": robot, "metric": metric,
+           "value": float(np.mean(values)), "n_seeds": int(len(values))}
+    if len(values) > 1:
+        rec["std"] = float(np.std(values, ddof=1))
+        rec["seed_values"] = [float(v) for v in values]
+    rec.update(extra)
+    return rec
+
+
+def fit_predict(rows: RobotRows, x_fit: np.ndarray, y: np.ndarray, x_eval: np.ndarray, probe: str, seed: int = 0,
+                mlp_epochs: int | None = None) -> np.ndarray:
+    """Fit a probe on train rows of x_fit, predict the held-out rows of x_eval."""
+    model = RidgeProbe() if probe == "ridge" else MLPProbe(seed=seed, **({"epochs": mlp_epochs} if mlp_epochs else {}))
+    return model.fit(x_fit[rows.train], y[rows.train]).predict(x_eval[rows.held_out])
+
+
+def r2_records(rows: RobotRows, feature: str, target: str, probe: str = "ridge", fit_on: str | None = None,
+               n_boot: int = bootstrap.N_BOOT, mlp_epochs: int | None = None, keep_predictions: bool = False):
+    """R^2 of `target` from `feature` (probe fit on `fit_on`'s train rows when given: probe transfer).
+    Returns (record, bootstrap replicates of seed 0 [B], held-out predictions per seed)."""
+    y = rows.targets[target]
+    fit_arrays = rows.features[fit_on or feature]
+    preds = [fit_predict(rows, xf, y, xe, probe, seed=s, mlp_epochs=mlp_epochs)
+             for s, (xf, xe) in enumerate(zip(fit_arrays, rows.features[feature]))]
+    y_held = y[rows.held_out]
+    scores = [metrics.r2_score(y_held, p) for p in preds]
+    clusters, cluster_kind = rows.clusters
+    reps = bootstrap.r2_replicates(y_held, preds[0], clusters, n_boot)
+    extra = {"probe": probe, "n": int(rows.held_out.sum()), "cluster": cluster_kind, **bootstrap.summarise(scores[0], reps)}
+    if fit_on:
+        extra["fit_on"] = fit_on
+    rec = _record(feature, target, rows.robot, "r2", scores, **extra)
+    return rec, reps, preds if keep_predictions else None
+
+
+def paired_r2_records(rows: RobotRows, feature_a: str, feature_b: str, target: str, n_boot: int = bootstrap.N_BOOT) -> dict:
+    """Paired cluster bootstrap of R^2(a) - R^2(b) on the same held-out resamples, per seed of a
+    (b's seed 0 when b has fewer seeds); value = mean difference, p = largest p over seeds."""
+    y = rows.targets[target]
+    y_held = y[rows.held_out]
+    clusters, cluster_kind = rows.clusters
+    pred_b = [fit_predict(rows, x, y, x, "ridge") for x in rows.features[feature_b]]
+    tests = []
+    for s, xa in enumerate(rows.features[feature_a]):
+        pa, pb = fit_predict(rows, xa, y, xa, "ridge"), pred_b[min(s, len(pred_b) - 1)]
+        diff = metrics.r2_score(y_held, pa) - metrics.r2_score(y_held, pb)
+        reps = bootstrap.r2_replicates(y_held, pa, clusters, n_boot) - bootstrap.r2_replicates(y_held, pb, clusters, n_boot)
+        tests.append(bootstrap.paired_test(diff, reps))
+    rec = _record(f"{feature_a} - {feature_b}", target, rows.robot, "r2_diff", [t["diff"] for t in tests],
+                  cluster=cluster_kind, n=int(rows.held_out.sum()), p=max(t["p"] for t in tests),
+                  ci_low=tests[0]["ci_low"], ci_high=tests[0]["ci_high"], se=tests[0]["se"])
+    return rec
+
+
+def rankme_record(rows: RobotRows, feature: str) -> dict:
+    arrays = rows.features[feature]
+    return _record(feature, "none", rows.robot, "rankme", [metrics.rankme(a[rows.held_out]) for a in arrays],
+                   dim=int(arrays[0].shape[1]), n=int(rows.held_out.sum()))
+
+
+def gripper_records(rows: RobotRows, feature: str) -> list[dict]:
+    """Gripper closed/open classification on held-out rows: accuracy and AUROC."""
+    labels = rows.gripper
+    if labels is None or len(np.unique(labels[rows.train])) < 2 or len(np.unique(labels[rows.held_out])) < 2:
+        return []
+    acc, auc = [], []
+    for x in rows.features[feature]:
+        probe = LogisticProbe().fit(x[rows.train], labels[rows.train])
+        score = probe.decision_function(x[rows.held_out])
+        acc.append(float(((score > 0) == labels[rows.held_out]).mean()))
+        auc.append(metrics.auroc(labels[rows.held_out], score))
+    n = int(rows.held_out.sum())
+    return [_record(feature, "gripper", rows.robot, "accuracy", acc, n=n),
+            _record(feature, "gripper", rows.robot, "auroc", auc, n=n)]
+
+
+def geometry_records(rows: RobotRows, feature: str, targets=("motor", "ee"), n_pairs: int = 20_000,
+                     lda_window: int = 4) -> list[dict]:
+    """d_corr per target, R_LDA (views = `lda_window` consecutive frames of one scene), alignment
+    (consecutive frames) and uniformity, all on held-out rows."""
+    held = rows.held_out
+    classes = metrics.temporal_classes(rows.scene[held], rows.frame_index[held], lda_window)
+    pairs = metrics.temporal_neighbour_pairs(rows.scene[held], rows.frame_index[held])
+    out, n = [], int(held.sum())
+    for target in targets:
+        if target in rows.targets:
+            values = [metrics.distance_correlation(x[held], rows.targets[target][held], n_pairs) for x in rows.features[feature]]
+            out.append(_record(feature, target, rows.robot, "dcorr", values, n=n, n_pairs=n_pairs))
+    arrays = [x[held] for x in rows.features[feature]]
+    out.append(_record(feature, "none", rows.robot, "r_lda", [metrics.lda_effective_rank(x, classes) for x in arrays],
+                       n=n, window=lda_window, dim=int(arrays[0].shape[1])))
+    if len(pairs):
+        out.append(_record(feature, "none", rows.robot, "alignment",
+                           [metrics.alignment(x[pairs[:, 0]], x[pairs[:, 1]]) for x in arrays], n=n))
+    out.append(_record(feature, "none", rows.robot, "uniformity", [metrics.uniformity(x) for x in arrays], n=n))
+    return out
+
+
+def mean_over_robots(records: list[dict], robots: list[str], replicates: dict | None = None, **extra) -> list[dict]:
+    """Per (feature, target, metric, probe, fit_on): the mean over `robots` (per seed, then mean
+    +- std over seeds) as a record with robot "all"; only keys scored on every one of `robots`.
+    `replicates` {(feature, target, probe, fit_on, robot): [B]} gives the mean's bootstrap SE/CI
+    (robots resampled independently, so the replicate means are a stratified bootstrap)."""
+    keyed: dict[tuple, dict[str, dict]] = {}
+    for r in records:
+        if r["robot"] in robots:
+            key = (r["feature"], r["target"], r["metric"], r.get("probe"), r.get("fit_on"))
+            keyed.setdefault(key, {})[r["robot"]] = r
+    out = []
+    for (feature, target, metric, probe, fit_on), per_robot in keyed.items():
+        if set(per_robot) != set(robots):
+            continue
+        seeds = [per_robot[r].get("seed_values", [per_robot[r]["value"]]) for r in robots]
+        if len({len(s) for s in seeds}) != 1:
+            continue
+        per_seed = np.mean(np.array(seeds), axis=0)
+        rec = _record(feature, target, "all", metric, per_seed, robots=list(robots), **extra)
+        reps = [(replicates or {}).get((feature, target, probe, fit_on, r)) for r in robots]
+        if metric == "r2" and all(x is not None for x in reps):
+            rec.update(bootstrap.summarise(float(per_seed[0]), np.mean(reps, axis=0)))
+        if probe:
+            rec["probe"] = probe
+        if fit_on:
+            rec["fit_on"] = fit_on
+        out.append(rec)
+    return out
