@@ -87,6 +87,7 @@ def generate_corpus(
                 traps=traps_for(cfg, CONFIGS[cfg].hf_stream, robot_index, traps),
                 ft_files_without_sensor="estimate" if k % 2 == 0 else "absent",
                 hf_empty_form="lists" if robot_index % 2 == 0 else "dict",
+                missing_camera_part="color.mp4" if robot_index % 4 < 2 else "timestamps.npy",
                 kuka_extra="torque" if cfg == 6 else "acceleration",
             )
             specs.append(spec)

@@ -51,6 +51,7 @@ class SceneSpec:
     kuka_extra: str = "torque"  # what joint.npy entries 14..20 of KUKA hold: "torque" | "acceleration" (unverified)
     ft_files_without_sensor: str = "estimate"  # cfg5: force_torque*.npy hold robot_ft ("estimate") or are "absent"
     hf_empty_form: str = "lists"  # hf_empty writes {key: []} ("lists") or {} ("dict")
+    missing_camera_part: str = "color.mp4"  # what missing_camera_file removes: "color.mp4" | "timestamps.npy"
 
     @property
     def config(self) -> RH20TConfig:
@@ -154,6 +155,14 @@ def simulate(spec: SceneSpec) -> SceneData:
     """Everything about one scene that the files will show, as arrays."""
     if spec.cfg not in CONFIGS:
         raise ValueError(f"unknown RH20T configuration {spec.cfg}; known: {sorted(CONFIGS)}")
+    for name, value, allowed in [
+        ("kuka_extra", spec.kuka_extra, ("torque", "acceleration")),
+        ("ft_files_without_sensor", spec.ft_files_without_sensor, ("estimate", "absent")),
+        ("hf_empty_form", spec.hf_empty_form, ("lists", "dict")),
+        ("missing_camera_part", spec.missing_camera_part, ("color.mp4", "timestamps.npy")),
+    ]:
+        if value not in allowed:
+            raise ValueError(f"SceneSpec.{name}={value!r}: must be one of {allowed}")
     if spec.n_frames < 8:
         raise ValueError(f"n_frames={spec.n_frames}: a synthetic scene needs at least 8 frames per camera")
     w, h = spec.image_size

@@ -6,7 +6,8 @@ Semantics (every one is recorded in synth_manifest.json with the ground truth a 
 - hf_absent: no high_freq_data.npy at all.
 - gap: a recording gap > 500 ms in every stream, splitting the scene into two segments.
 - past_finish: the last frames of every camera lie after metadata finish_time.
-- missing_camera_file: the trap camera's color.mp4 is missing (its timestamps.npy stays).
+- missing_camera_file: the trap camera's color.mp4 is missing (its timestamps.npy stays), or with
+  SceneSpec.missing_camera_part="timestamps.npy" its timestamps.npy (its color.mp4 stays).
 - truncated_mp4: the trap camera's color.mp4 is cut to 3/5 of its bytes: its first frames decode, then decoding fails.
 - nan: NaN in some tcp / force / joint entries of the trap camera and in one hf sample.
 - length_mismatch: the trap camera's video, tcp lists and force lists have different lengths.

@@ -125,17 +125,20 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         del metadata["rating"]
     (folder / "metadata.json").write_text(json.dumps(metadata))
 
-    video_frames = {}
+    video_frames, written_ticks = {}, {}
     for s in serials:
         cam_dir = folder / f"cam_{s}"
         cam_dir.mkdir(exist_ok=True)
+        missing = spec.missing_camera_part if "missing_camera_file" in traps and s == trap_camera else None
         ticks = [int(t) for t in data.camera_states[s].wall_ms]
-        _save(cam_dir / "timestamps.npy", {"color": ticks, "depth": list(ticks)})
+        written_ticks[s] = 0 if missing == "timestamps.npy" else len(ticks)
+        if missing != "timestamps.npy":
+            _save(cam_dir / "timestamps.npy", {"color": ticks, "depth": list(ticks)})
         frames = render_camera_frames(data, s)
         if mismatch and s == trap_camera:
             frames = frames[: -MISMATCH_DROP["video"]]
         video = cam_dir / "color.mp4"
-        if not ("missing_camera_file" in traps and s == trap_camera):
+        if missing != "color.mp4":
             write_mp4(video, frames, data.fps)
             if "truncated_mp4" in traps and s == trap_camera:
                 blob = video.read_bytes()
@@ -148,7 +151,8 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         "human": spec.human, "seed": spec.seed, "traps": sorted(traps), "cameras": serials,
         "in_hand": [s for s in serials if data.cameras[s].in_hand], "trap_camera": trap_camera,
         "calib": data.calib_ts, "finish_time": data.finish_time, "rating": metadata.get("rating"),
-        "timestamps": n, "video_frames": video_frames, "fps": data.fps, "image_size": list(spec.image_size),
+        "timestamps": written_ticks, "video_frames": video_frames,
+        "missing_camera_part": spec.missing_camera_part if "missing_camera_file" in traps else None, "fps": data.fps, "image_size": list(spec.image_size),
         "frames_within_finish": {s: int((data.camera_states[s].wall_ms <= data.finish_time).sum()) for s in serials},
         "gap": list(data.gap) if data.gap else None, "gap_threshold_ms": GAP_THRESHOLD_MS,
         "segments": 2 if data.gap else 1,
@@ -156,16 +160,23 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         "table_z": data.table.z,
         "contact_fraction": {s: float((data.camera_states[s].wrench[:, 2] > 0.5).mean()) for s in serials},
     }
-    if spec.human:
-        entry["usable_frames"] = {s: min(n[s], video_frames[s]) for s in serials}
-        return folder, entry
-    entry.update(_write_transformed(folder / "transformed", data, serials, trap_camera, rng, mismatch))
-    lengths = entry.pop("_lengths")
-    entry["usable_frames"] = {s: min([n[s], video_frames[s]] + lengths[s]) for s in serials}
+    lengths = {s: [] for s in serials}
+    if not spec.human:
+        entry.update(_write_transformed(folder / "transformed", data, serials, trap_camera, rng, mismatch))
+        lengths = entry.pop("_lengths")
+    entry["usable_frames"] = {s: min([written_ticks[s], video_frames[s]] + lengths[s]) for s in serials}
+    # What a careful reader keeps per camera: the frames every stream has, up to finish_time, split at gaps.
+    entry["expected"] = {}
+    for s in serials:
+        keep = min(entry["usable_frames"][s], entry["frames_within_finish"][s])
+        entry["expected"][s] = {"frames": keep, "segments": _segment_lengths(data.camera_states[s].wall_ms[:keep])}
     return folder, entry
 
 
 def _segment_lengths(wall_ms: np.ndarray) -> list[int]:
+    """Lengths of the runs of ticks no further than GAP_THRESHOLD_MS apart."""
+    if len(wall_ms) == 0:
+        return []
     cuts = np.flatnonzero(np.diff(wall_ms) > GAP_THRESHOLD_MS) + 1
     return [len(part) for part in np.split(wall_ms, cuts)]
 

@@ -132,6 +132,8 @@ def test_ticks_are_irregular_7_to_15_hz_and_hf_100_to_125_hz(corpus):
     for entry in scenes_with(manifest):
         scene = out / entry["path"]
         for s in entry["cameras"]:
+            if not entry["timestamps"][s]:
+                continue  # missing_camera_file took this camera's timestamps.npy
             steps = np.diff(load(scene / f"cam_{s}" / "timestamps.npy")["color"])
             steps = steps[steps <= 500]  # a recording gap is no tick interval
             assert steps.min() >= 1000 / 15 - 1 and steps.max() <= 1000 / 7 + 1 and len(set(steps)) > 3
@@ -167,18 +169,20 @@ def test_traps_show_up_as_specified(corpus):
         assert "rating" not in json.loads((out / entry["path"] / "metadata.json").read_text())
     for entry in scenes_with(manifest, "gap"):
         assert entry["segments"] == 2
-        for s in entry["cameras"]:
+        for s in (s for s in entry["cameras"] if entry["timestamps"][s]):
             steps = np.diff(load(out / entry["path"] / f"cam_{s}" / "timestamps.npy")["color"])
             assert (steps > 500).sum() == 1 and len(entry["segment_lengths"][s]) == 2
     for entry in scenes_with(manifest, "past_finish"):
-        for s in entry["cameras"]:
+        for s in (s for s in entry["cameras"] if entry["timestamps"][s]):
             stamps = np.array(load(out / entry["path"] / f"cam_{s}" / "timestamps.npy")["color"])
             inside = int((stamps <= entry["finish_time"]).sum())
             assert inside == entry["frames_within_finish"][s] < len(stamps)
     for entry in scenes_with(manifest, "missing_camera_file"):
-        cam = out / entry["path"] / f"cam_{entry['trap_camera']}"
-        assert (cam / "timestamps.npy").exists() and not (cam / "color.mp4").exists()
-        assert entry["usable_frames"][entry["trap_camera"]] == 0
+        cam, gone = out / entry["path"] / f"cam_{entry['trap_camera']}", entry["missing_camera_part"]
+        kept = {"color.mp4": "timestamps.npy", "timestamps.npy": "color.mp4"}[gone]
+        assert (cam / kept).exists() and not (cam / gone).exists()
+        assert entry["usable_frames"][entry["trap_camera"]] == entry["expected"][entry["trap_camera"]]["frames"] == 0
+    assert {e["missing_camera_part"] for e in scenes_with(manifest, "missing_camera_file")} == {"color.mp4", "timestamps.npy"}
     for entry in scenes_with(manifest, "truncated_mp4"):
         s = entry["trap_camera"]
         assert 0 < entry["video_frames"][s] < entry["timestamps"][s]
@@ -199,6 +203,19 @@ def test_traps_show_up_as_specified(corpus):
             assert np.isnan(list(load(t / "joint.npy")[s].values())[i_joint]).any()
         clean = [i for i in range(entry["timestamps"][s] - 3) if i not in entry["nan_frames"][s]]
         assert not np.isnan([load(t / "tcp_base.npy")[s][i]["tcp"] for i in clean]).any()
+
+
+def test_manifest_expectations_combine_traps(corpus):
+    _, manifest = corpus
+    for entry in manifest["scenes"]:
+        for s in entry["cameras"]:
+            expected = entry["expected"][s]
+            assert sum(expected["segments"]) == expected["frames"]
+            assert expected["frames"] == min(entry["usable_frames"][s], entry["frames_within_finish"][s])
+            if not set(entry["traps"]) & {"past_finish", "length_mismatch", "missing_camera_file", "truncated_mp4"}:
+                assert expected["frames"] == entry["timestamps"][s]
+            if "gap" in entry["traps"] and expected["frames"]:
+                assert len(expected["segments"]) == 2
 
 
 def test_config_specific_streams(corpus):
