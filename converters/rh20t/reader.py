@@ -6,11 +6,10 @@ Python dicts, so this module is the ONLY place in the project that calls
 files you do not trust.
 
 Documented rules implemented here (see converters/README.md):
-- Camera choice: the external cameras (serial not in the config's in-hand serials) that have both
-  `color.mp4` and `timestamps.npy` are tried in ascending serial order; the first whose
-  timestamps load (a non-empty 'color' list) and whose mp4 opens and decodes its first frame is
-  chosen. A camera failing a check is noted and the next serial is tried (the fallback); with none
-  left the scene is skipped.
+- Camera probe (`usable_cameras`): an external camera (serial not among the config's in-hand
+  serials) is usable when it has both `color.mp4` and `timestamps.npy`, the timestamps load (a
+  non-empty 'color' list) and the mp4 opens and decodes its first frame. The choice among usable
+  cameras (lowest serial whose video decodes without error) is made in scenes.load_scene.
 - Streams are keyed per serial. The chosen serial's samples are used; when a file has no entry for
   that serial, the samples of all its serials are pooled (values are in the base frame, so any
   serial's sample is a native sample of the robot) and the tick matcher picks the nearest.
@@ -238,7 +237,6 @@ class CameraChoice:
     serial: str
     width: int
     height: int
-    notes: tuple[str, ...] = ()  # cameras tried before this one and why they were passed over
 
 
 def probe_video(path: Path) -> tuple[int, int]:
@@ -262,9 +260,9 @@ def external_serials(scene_dir: Path, cfg: RH20TConfig) -> list[str]:
     return sorted(s for s in serials if s not in cfg.in_hand_serials)
 
 
-def choose_camera(scene_dir: Path, cfg: RH20TConfig) -> CameraChoice:
-    """The lowest external serial with a readable color.mp4 and timestamps.npy (module docstring)."""
-    notes = []
+def usable_cameras(scene_dir: Path, cfg: RH20TConfig) -> tuple[list[CameraChoice], list[str]]:
+    """External cameras passing the probe, in ascending serial order, and why the others failed."""
+    usable, notes = [], []
     for serial in external_serials(scene_dir, cfg):
         cam = scene_dir / f"cam_{serial}"
         try:
@@ -276,28 +274,39 @@ def choose_camera(scene_dir: Path, cfg: RH20TConfig) -> CameraChoice:
         except SceneFileError as err:
             notes.append(f"camera {serial} passed over: {err}")
             continue
-        return CameraChoice(serial, width, height, tuple(notes))
-    detail = "; ".join(notes) or "no external cam_<serial> folder"
-    raise SceneFileError(scene_dir, f"no readable external camera ({detail})", reason="no_readable_camera")
+        usable.append(CameraChoice(serial, width, height))
+    if not usable:
+        detail = "; ".join(notes) or "no external cam_<serial> folder"
+        raise SceneFileError(scene_dir, f"no readable external camera ({detail})", reason="no_readable_camera")
+    return usable, notes
 
 
-def decode_frames(path: Path, size: tuple[int, int], log: StreamLog) -> np.ndarray:
-    """All decodable frames of an mp4 as uint8 [n, H, W, 3], scaled to size=(W, H) where it differs.
-
-    A decode error after k frames keeps frames [0, k) (a truncated file) and is logged as a repair.
-    """
+def _decode(path: Path, size: tuple[int, int], threaded: bool) -> tuple[list[np.ndarray], str | None]:
     width, height = size
     frames = []
     try:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
+            if threaded:
+                stream.thread_type = "AUTO"
             for frame in container.decode(stream):
                 if (frame.width, frame.height) != (width, height):
                     frame = frame.reformat(width=width, height=height)
                 frames.append(frame.to_ndarray(format="rgb24"))
     except Exception as err:  # truncated or corrupt packet: keep what decoded
-        log.repairs.append(f"{path}: decode stopped after {len(frames)} frame(s) ({type(err).__name__}: {err})")
+        return frames, f"{type(err).__name__}: {err}"
+    return frames, None
+
+
+def decode_frames(path: Path, size: tuple[int, int]) -> tuple[np.ndarray, str | None]:
+    """Decodable frames of an mp4 as uint8 [n, H, W, 3], scaled to size=(W, H) where it differs,
+    and the decode error (None for a clean file). On an error the file is decoded again without
+    frame threading, which would otherwise lose the frames in flight, so [0, k) is every frame
+    before the damage."""
+    frames, error = _decode(path, size, threaded=True)
+    if error is not None:
+        frames, error = _decode(path, size, threaded=False)
+        error = error or "frame-threaded decode failed"
     if not frames:
-        raise SceneFileError(path, "no decodable frame", reason="no_readable_camera")
-    return np.stack(frames)
+        return np.zeros((0, size[1], size[0], 3), dtype=np.uint8), error or "no frame"
+    return np.stack(frames), error

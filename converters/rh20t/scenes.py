@@ -1,7 +1,12 @@
-"""Find the scenes of an RH20T tree, plan each one (skip or convert with which camera), and load it.
+"""Find the scenes of an RH20T tree, plan each one (skip, or convert with which cameras), and load it.
 
 Planning is cheap (folder names, file presence, one probed frame per camera) and deterministic, so
-every worker or cluster task can agree on the same scene order and dataset resolution.
+every worker or cluster task agrees on the same scene order and dataset resolution.
+
+Camera rule: among the usable external cameras (reader.usable_cameras, ascending serial), the
+first whose color.mp4 decodes to the end without error is used. Fallback: when every usable
+camera's video is damaged, the one with the most decodable frames (lowest serial on ties) is used
+with its decodable prefix, noted as a repair.
 """
 
 from __future__ import annotations
@@ -16,7 +21,6 @@ from converters.rh20t.episodes import Episode, SceneStreams, build_episodes
 from converters.rh20t.reader import (
     SceneFileError,
     StreamLog,
-    choose_camera,
     decode_frames,
     read_color_timestamps,
     read_gripper_stream,
@@ -24,6 +28,7 @@ from converters.rh20t.reader import (
     read_joint_stream,
     read_list_stream,
     read_metadata,
+    usable_cameras,
 )
 from lerobot_kepler.features import FT_DIM, TCP_DIM
 
@@ -38,10 +43,16 @@ class ScenePlan:
     scene: int
     skip_reason: str | None = None  # set: the scene is skipped (reason code, detail below)
     detail: str = ""
-    camera: str | None = None
-    width: int = 0
-    height: int = 0
+    cameras: list[list] = field(default_factory=list)  # usable [serial, width, height], ascending serial
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def width(self) -> int:
+        return self.cameras[0][1]
+
+    @property
+    def height(self) -> int:
+        return self.cameras[0][2]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -53,6 +64,7 @@ class ScenePlan:
 
 @dataclass
 class LoadedScene:
+    camera: str
     episodes: list[Episode]
     frames: np.ndarray  # [n, H, W, 3] uint8, indexed by Episode.frame_index
     rating: int | None
@@ -83,9 +95,8 @@ def plan_scene(path: Path) -> ScenePlan:
         plan.skip_reason, plan.detail = "missing_joint", f"{transformed / 'joint.npy'}: file not found"
     else:
         try:
-            choice = choose_camera(path, CONFIGS[plan.cfg])
-            plan.camera, plan.width, plan.height = choice.serial, choice.width, choice.height
-            plan.notes = list(choice.notes)
+            usable, plan.notes = usable_cameras(path, CONFIGS[plan.cfg])
+            plan.cameras = [[c.serial, c.width, c.height] for c in usable]
         except SceneFileError as err:
             plan.skip_reason, plan.detail = err.reason, str(err)
     return plan
@@ -101,13 +112,33 @@ def dataset_size(plans: list[ScenePlan]) -> tuple[int, int] | None:
     return None
 
 
+def _pick_camera(plan: ScenePlan, size: tuple[int, int], log: StreamLog) -> tuple[str, np.ndarray]:
+    """The camera rule of the module docstring: (serial, decoded frames)."""
+    best = None
+    for serial, width, height in plan.cameras:
+        path = Path(plan.path) / f"cam_{serial}" / "color.mp4"
+        frames, error = decode_frames(path, size)
+        if error is None:
+            if (width, height) != tuple(size):
+                log.repairs.append(f"{path}: {width}x{height} rescaled to {size[0]}x{size[1]}")
+            return serial, frames
+        log.repairs.append(f"{path}: decode error after {len(frames)} frame(s) ({error})")
+        if best is None or len(frames) > len(best[1]):
+            best = (serial, frames)
+    if best is None or len(best[1]) == 0:
+        raise SceneFileError(Path(plan.path), "no external camera video decodes", reason="no_readable_camera")
+    log.repairs.append(f"camera {best[0]}: every video is damaged; kept its {len(best[1])} decodable frame(s)")
+    return best
+
+
 def load_scene(plan: ScenePlan, size: tuple[int, int]) -> LoadedScene:
     """Read and decode a planned scene into episodes; SceneFileError when it must be skipped."""
     cfg = CONFIGS[plan.cfg]
-    scene_dir, serial = Path(plan.path), plan.camera
+    scene_dir = Path(plan.path)
     transformed = scene_dir / "transformed"
     log = StreamLog(repairs=list(plan.notes))
     meta = read_metadata(scene_dir)
+    serial, frames = _pick_camera(plan, size, log)
     cam = scene_dir / f"cam_{serial}"
     tick_ts = read_color_timestamps(cam / "timestamps.npy")
     ft = None
@@ -131,9 +162,6 @@ def load_scene(plan: ScenePlan, size: tuple[int, int]) -> LoadedScene:
         stream = getattr(streams, name)
         if stream is not None and len(stream) == 0:
             raise SceneFileError(transformed, f"no usable {name} sample for camera {serial}", reason="empty_stream")
-    if (plan.width, plan.height) != tuple(size):
-        log.repairs.append(f"{cam / 'color.mp4'}: {plan.width}x{plan.height} rescaled to {size[0]}x{size[1]}")
-    frames = decode_frames(cam / "color.mp4", size, log)
     if len(frames) != len(tick_ts):
         log.repairs.append(
             f"{cam}: color.mp4 has {len(frames)} frames, timestamps.npy {len(tick_ts)}; "
@@ -142,4 +170,4 @@ def load_scene(plan: ScenePlan, size: tuple[int, int]) -> LoadedScene:
     episodes, dropped = build_episodes(streams, len(frames), cfg.has_force_sensor)
     if not episodes:
         raise SceneFileError(scene_dir, f"no segment of >= 10 valid frames (dropped ticks: {dropped})", reason="no_episode")
-    return LoadedScene(episodes, frames, meta["rating"], log.repairs, dropped)
+    return LoadedScene(serial, episodes, frames, meta["rating"], log.repairs, dropped)

@@ -79,7 +79,7 @@ def _sidecar_rows(plan: ScenePlan, loaded: LoadedScene) -> list[dict]:
             "task": plan.task,
             "user": plan.user,
             "scene": plan.scene,
-            "camera_serial": plan.camera,
+            "camera_serial": loaded.camera,
             "segment": ep.segment,
             "rating": loaded.rating,
             "num_frames": len(ep),
@@ -124,7 +124,7 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
             dataset.save_episode()
         rows.extend(_sidecar_rows(plan, loaded))
         reports.append({
-            "scene": plan.name, "cfg": plan.cfg, "status": "converted", "camera": plan.camera,
+            "scene": plan.name, "cfg": plan.cfg, "status": "converted", "camera": loaded.camera,
             "episodes": len(loaded.episodes), "frames": int(sum(len(e) for e in loaded.episodes)),
             "repairs": loaded.repairs, "dropped_ticks": loaded.dropped_ticks,
         })

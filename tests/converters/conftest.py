@@ -1,0 +1,59 @@
+"""Fixtures of the converter tests: a trap-free corpus with its simulated ground truth, and readers
+of converted datasets (all non-video columns; decoded frames)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from lerobot_kepler.features import IMAGE
+
+
+def dataset_columns(root: Path) -> dict[str, np.ndarray]:
+    """Every non-video column of a converted dataset, concatenated in episode order."""
+    files = sorted((Path(root) / "data").rglob("*.parquet"))
+    frame = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True).sort_values("index", kind="stable")
+    return {name: np.stack([np.asarray(v) for v in frame[name]]) for name in frame.columns}
+
+
+def decoded_frames(root: Path, step: int = 1) -> np.ndarray:
+    """Frames [n, H, W, 3] uint8 of every `step`-th dataset index, decoded by LeRobot with PyAV."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    dataset = LeRobotDataset(f"local/{Path(root).name}", root=root, video_backend="pyav")
+    frames = [dataset[i][IMAGE] for i in range(0, len(dataset), step)]
+    return np.stack([(f.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for f in frames])
+
+
+@pytest.fixture(scope="session")
+def truth_corpus(tmp_path_factory):
+    """One trap-free scene per configuration (kuka21 stays on for cfg6/7), converted.
+
+    Returns (src, out, {scene folder name: SceneData}); cfg5 alternates nothing here: its F/T files
+    hold the robot estimate, which the converter must ignore."""
+    from converters.rh20t.convert import convert
+    from converters.rh20t.synth import SceneSpec, generate_scene_with_truth
+
+    src = tmp_path_factory.mktemp("rh20t_truth_src")
+    truth = {}
+    for cfg in range(1, 8):
+        spec = SceneSpec(cfg=cfg, task=10 + cfg, user=3, scene=1, n_frames=24, image_size=(96, 64), seed=5,
+                         traps=frozenset({"kuka21"} if cfg in (6, 7) else ()))
+        folder, _, data = generate_scene_with_truth(src, spec)
+        truth[folder.name] = data
+    out = tmp_path_factory.mktemp("rh20t_truth_out")
+    report = convert(src, out)
+    return src, out, truth, report
+
+
+@pytest.fixture(scope="session")
+def columns_of():
+    return dataset_columns
+
+
+@pytest.fixture(scope="session")
+def frames_of():
+    return decoded_frames
