@@ -1,0 +1,75 @@
+"""Split assignment, one-pass frame decoding against LeRobotDataset, and probe targets."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_kepler import features as F
+from lerobot_kepler.evaluation import data as D
+from lerobot_kepler.evaluation.frames import iter_frames
+from lerobot_kepler.evaluation.targets import TargetSpec, joint_angles, partial_out, regression_targets
+
+
+def test_splits_csv_holds_out_whole_groups(tiny_converted_root):
+    ds = D.load_dataset(tiny_converted_root / "rh20t_cfg3")
+    table = pd.read_csv(tiny_converted_root / "splits.csv")
+    held_groups = {f"cfg{r.cfg}/task{r.task}/user{r.user}" for r in table.itertuples() if r.split == "test"}
+    assert set(ds.group[ds.held_out]) == held_groups & set(ds.group)
+    assert not set(ds.group[ds.held_out]) & set(ds.group[~ds.held_out])
+    assert ds.split_source.endswith("splits.csv")
+
+
+def test_hash_split_is_deterministic_and_two_sided():
+    values = np.repeat(np.arange(6), 3)
+    groups, held = D.hash_split("ds", "episode_index", values)
+    again = D.hash_split("ds", "episode_index", values)[1]
+    assert (held == again).all() and held.any() and not held.all()
+    for g in np.unique(groups):
+        assert len(set(held[groups == g])) == 1
+
+
+def test_unknown_split_label_is_named(tmp_path):
+    path = tmp_path / "splits.csv"
+    pd.DataFrame([{"cfg": 1, "task": 1, "user": 1, "split": "later"}]).to_csv(path, index=False)
+    with pytest.raises(ValueError, match="unknown split 'later'"):
+        D.read_splits(path)
+
+
+def test_not_a_dataset_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="meta/info.json"):
+        D.find_datasets([tmp_path])
+
+
+def test_sequential_decode_matches_lerobot_random_access(tiny_converted_root):
+    root = tiny_converted_root / "rh20t_cfg6"
+    ds = D.load_dataset(root)
+    frames = {}
+    for rows, batch in iter_frames(root, F.IMAGE, ds.episode_index, ds.columns["timestamp"], batch_size=7, fps=ds.fps):
+        frames.update(zip(rows.tolist(), batch))
+    assert sorted(frames) == list(range(len(ds)))
+    reference = LeRobotDataset("local/x", root=root, video_backend="pyav")
+    for i in (0, 11, 12, len(ds) - 1):
+        expected = (reference[i][F.IMAGE] * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+        np.testing.assert_array_equal(frames[i], expected)
+
+
+def test_targets_follow_the_packet_encodings(tiny_converted_root):
+    ds = D.load_dataset(tiny_converted_root / "rh20t_cfg3")  # ur5: 6 joints, F/T sensor
+    targets = regression_targets(ds)
+    assert targets["motor"].shape[1] == 2 * 6 + 1 and targets["ee"].shape[1] == 15
+    q = ds.columns[F.STATE][:, :6]
+    np.testing.assert_allclose(joint_angles(targets["motor"], 6), np.arctan2(np.sin(q), np.cos(q)), atol=1e-5)
+    residual = targets["force_perp_pose"][~ds.held_out]
+    design = np.concatenate([targets["pose"][~ds.held_out], np.ones((len(residual), 1))], 1)
+    np.testing.assert_allclose(design.T @ residual, 0, atol=1e-3)  # orthogonal to pose on train rows
+    custom = regression_targets(ds, [TargetSpec.parse("fz=observation.force_torque:2")])
+    np.testing.assert_array_equal(custom["fz"][:, 0], ds.columns[F.FORCE_TORQUE][:, 2])
+
+
+def test_partial_out_removes_a_linear_pose_component():
+    rng = np.random.default_rng(0)
+    pose = rng.normal(size=(200, 3))
+    force = pose @ rng.normal(size=(3, 2)) + 0.01 * rng.normal(size=(200, 2))
+    assert np.abs(partial_out(force, pose, np.ones(200, bool))).max() < 0.05

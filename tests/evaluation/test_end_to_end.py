@@ -1,0 +1,81 @@
+"""End to end on the tiny converted corpus: kepler-probe writes a report that agrees with its
+results.json, caches features, trains the linear-head baseline, and a trained encoder beats an
+untrained one on held-out motor state."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.evaluation import probe
+from lerobot_kepler.evaluation.cli import main as cli_main
+from lerobot_kepler.evaluation.data import load_dataset
+from lerobot_kepler.evaluation.extractors import PTViT, extract
+from lerobot_kepler.evaluation.linear_head import LinearHeadFeature, crop_tokens, train_linear_head
+from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler import features as F
+
+NUMBER = re.compile(r"-?\d+\.\d+")
+
+
+@pytest.fixture(scope="module")
+def untrained_encoder(tmp_path_factory):
+    torch.manual_seed(0)
+    return KeplerEncoder(KeplerConfig.tiny()).save_pretrained(tmp_path_factory.mktemp("enc") / "untrained")
+
+
+@pytest.mark.slow
+def test_cli_report_numbers_are_results_json_numbers(tiny_converted_root, untrained_encoder, tmp_path):
+    out = tmp_path / "probe"
+    code = cli_main(["--dataset", str(tiny_converted_root), "--features", f"kepler:{untrained_encoder},ptvit,pca256",
+                     "--out", str(out), "--n-boot", "100", "--mlp-epochs", "3",
+                     "--experiments", "main,geometry,storage,probe_transfer,force"])
+    assert code == 0
+    records = json.loads((out / "results.json").read_text())
+    assert {"main", "geometry", "storage", "probe_transfer", "force"} <= {r["experiment"] for r in records}
+    for r in records:
+        assert {"feature", "target", "robot", "metric", "value"} <= set(r)
+    assert any(r["robot"] == "all" and r["metric"] == "r2" and r["feature"] == "kepler.z_v" for r in records)
+    allowed = set()
+    for r in records:
+        for key in ("value", "std", "se", "ci_low", "ci_high", "p"):
+            if isinstance(r.get(key), float) and np.isfinite(r[key]):
+                allowed |= {f"{r[key]:.3f}", f"{r[key]:.1f}"}
+        allowed |= {str(r.get("dim"))}
+    report = (out / "report.md").read_text()
+    tables = [line for line in report.splitlines() if line.startswith("|") and not line.startswith("|---")]
+    cells = [n for line in tables for c in line.split("|")[1:-1] for n in NUMBER.findall(c)]
+    assert cells and set(cells) <= allowed
+    assert {"joint_angles.png", "crossmodal_gain.png", "pca_gripper.png", "spectra.png"} <= {p.name for p in out.iterdir()}
+    assert list((out / "cache").rglob("*.npz"))  # features cached per dataset
+
+
+def test_cli_names_a_bad_dataset(tmp_path, capsys):
+    assert cli_main(["--dataset", str(tmp_path), "--features", "ptvit", "--out", str(tmp_path / "o")]) == 2
+    assert "meta/info.json" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_linear_head_baseline_trains_and_extracts(tiny_converted_root, untrained_encoder, tmp_path):
+    data = load_dataset(tiny_converted_root / "rh20t_cfg3")
+    backbone = KeplerEncoder.from_pretrained(untrained_encoder).backbone
+    views = crop_tokens(data, backbone, F.IMAGE, max_frames=12)
+    assert views.shape == (12, 6, backbone.vision_dim)
+    head = train_linear_head(views, tmp_path / "head.safetensors", epochs=3)
+    feats = extract(data, [LinearHeadFeature(backbone, head), PTViT(backbone)])
+    assert feats["linhead"].shape == (len(data), 256) and np.isfinite(feats["linhead"]).all()
+
+
+@pytest.mark.slow
+def test_trained_encoder_beats_untrained_on_held_out_motor(tiny_converted_root, untrained_encoder, tmp_path):
+    training = pytest.importorskip("lerobot_kepler.training.train", reason="training helper's train() not available yet")
+    trained = training.train(training.TrainConfig(
+        datasets=[str(tiny_converted_root / "rh20t_cfg3"), str(tiny_converted_root / "rh20t_cfg6")],
+        output_dir=str(tmp_path / "run"), encoder=KeplerConfig.tiny(), epochs=30, batch_size=32, seed=0))
+    records = probe(tiny_converted_root, [f"trained=kepler:{trained}", f"untrained=kepler:{untrained_encoder}"],
+                    tmp_path / "probe", experiments=["main"], n_boot=50, figures=False)
+    r2 = {r["feature"]: r["value"] for r in records if r["robot"] == "all" and r["target"] == "motor" and r["metric"] == "r2"}
+    assert r2["trained.z_v"] > r2["untrained.z_v"] + 0.05
