@@ -145,10 +145,11 @@ def _draw_segment(img, k, a_cam, b_cam, radius_m, color):
     x1, y1 = min(hi[0], w), min(hi[1], h)
     if x0 >= x1 or y0 >= y1:
         return
-    u, v = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
+    du = (np.arange(x0, x1) + 0.5 - pa[0])[None, :]  # pixel offsets from the stroke start, broadcast to the box
+    dv = (np.arange(y0, y1) + 0.5 - pa[1])[:, None]
     d = pb - pa
-    t = np.clip(((u - pa[0]) * d[0] + (v - pa[1]) * d[1]) / max(d @ d, 1e-9), 0.0, 1.0)
-    dist = np.hypot(u - pa[0] - t * d[0], v - pa[1] - t * d[1])
+    t = np.clip((du * d[0] + dv * d[1]) / max(d @ d, 1e-9), 0.0, 1.0)
+    dist = np.sqrt((du - t * d[0]) ** 2 + (dv - t * d[1]) ** 2)
     alpha = np.clip(r_px + 0.5 - dist, 0.0, 1.0)[..., None]
     patch = img[y0:y1, x0:x1]
     img[y0:y1, x0:x1] = (1 - alpha) * patch + alpha * color

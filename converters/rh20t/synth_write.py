@@ -23,6 +23,7 @@ from converters.rh20t.synth_scene import GAP_THRESHOLD_MS, SceneData, StateSampl
 
 # length_mismatch: the trap camera keeps all timestamps but loses this many entries at the end of each stream.
 MISMATCH_DROP = {"video": 2, "tcp": 1, "force": 3}
+CAMERA_TRAPS = frozenset({"missing_camera_file", "truncated_mp4", "nan", "length_mismatch"})
 GRIPPER_SPEED_MM_S, GRIPPER_FORCE_N = 50.0, 20.0  # command elements 1-2 (undocumented in RH20T)
 
 
@@ -106,71 +107,82 @@ def _joint_vector(data: SceneData, states: StateSamples) -> np.ndarray:
 
 
 def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
-    """Write the scene under root/RH20T_cfgN/ (plus that config's calib folder); return its folder and manifest entry."""
-    spec, config, traps = data.spec, data.spec.config, data.spec.traps
+    """Write the scene under root/RH20T_cfgN/ (plus that config's calib folder); return its folder and manifest entry.
+
+    The entry holds the scene's traps and per camera the ground truth a reader must reach:
+    timestamps (ticks in timestamps.npy), video_frames (decodable), usable_frames (shortest stream),
+    frames_within_finish, segment_lengths (split at gaps > gap_threshold_ms) and
+    expected = {"frames", "segments"}: what is left after all of these cuts.
+    """
+    spec, traps = data.spec, data.spec.traps
     cfg_root = Path(root) / f"RH20T_cfg{spec.cfg}"
     write_calib(cfg_root, spec.cfg)
     folder = cfg_root / scene_name(spec.task, spec.user, spec.scene, spec.cfg, human=spec.human)
     folder.mkdir(parents=True, exist_ok=True)
     serials = list(data.cameras)
-    fixed = [s for s in serials if not data.cameras[s].in_hand]
-    trap_camera = spec.trap_camera or fixed[0]
-    rng = np.random.default_rng(data.noise_seed)
-    n = {s: len(data.camera_states[s].wall_ms) for s in serials}
-    mismatch = "length_mismatch" in traps and not spec.human
+    trap_camera = None
+    if traps & CAMERA_TRAPS:
+        trap_camera = spec.trap_camera or next(s for s in serials if not data.cameras[s].in_hand)
 
     metadata = {"finish_time": data.finish_time, "rating": data.rating, "calib_quality": data.calib_quality,
                 "calib": data.calib_ts, "action": data.start_ms}
     if "rating_missing" in traps:
         del metadata["rating"]
     (folder / "metadata.json").write_text(json.dumps(metadata))
+    written_ticks, video_frames = _write_cameras(folder, data, trap_camera)
+    _write_audio(folder / "audio_mixed")
 
-    video_frames, written_ticks = {}, {}
+    states = data.camera_states
+    entry = {
+        "path": str(folder.relative_to(root)), "name": folder.name, "cfg": spec.cfg,
+        "robot_type": spec.config.robot_type, "human": spec.human, "seed": spec.seed, "traps": sorted(traps),
+        "cameras": serials, "in_hand": [s for s in serials if data.cameras[s].in_hand], "trap_camera": trap_camera,
+        "missing_camera_part": spec.missing_camera_part if "missing_camera_file" in traps else None,
+        "calib": data.calib_ts, "finish_time": data.finish_time, "rating": metadata.get("rating"),
+        "fps": data.fps, "image_size": list(spec.image_size), "timestamps": written_ticks, "video_frames": video_frames,
+        "frames_within_finish": {s: int((states[s].wall_ms <= data.finish_time).sum()) for s in serials},
+        "gap": list(data.gap) if data.gap else None, "gap_threshold_ms": GAP_THRESHOLD_MS,
+        "segments": 2 if data.gap else 1,
+        "segment_lengths": {s: _segment_lengths(states[s].wall_ms) for s in serials},
+        "table_z": data.table.z,
+        "contact_fraction": {s: float((states[s].wrench[:, 2] > 0.5).mean()) for s in serials},
+    }
+    lengths = {s: [] for s in serials}
+    if not spec.human:
+        entry.update(_write_transformed(folder / "transformed", data, serials, trap_camera))
+        lengths = entry.pop("_lengths")
+    entry["usable_frames"] = {s: min([written_ticks[s], video_frames[s]] + lengths[s]) for s in serials}
+    entry["expected"] = {}
     for s in serials:
+        keep = min(entry["usable_frames"][s], entry["frames_within_finish"][s])
+        entry["expected"][s] = {"frames": keep, "segments": _segment_lengths(states[s].wall_ms[:keep])}
+    return folder, entry
+
+
+def _write_cameras(folder: Path, data: SceneData, trap_camera: str | None) -> tuple[dict[str, int], dict[str, int]]:
+    """cam_<serial>/timestamps.npy and color.mp4 with the camera traps; returns ticks written and frames decodable."""
+    traps = data.spec.traps
+    written_ticks, video_frames = {}, {}
+    for s in data.cameras:
         cam_dir = folder / f"cam_{s}"
         cam_dir.mkdir(exist_ok=True)
-        missing = spec.missing_camera_part if "missing_camera_file" in traps and s == trap_camera else None
+        trapped = s == trap_camera
+        missing = data.spec.missing_camera_part if trapped and "missing_camera_file" in traps else None
         ticks = [int(t) for t in data.camera_states[s].wall_ms]
         written_ticks[s] = 0 if missing == "timestamps.npy" else len(ticks)
         if missing != "timestamps.npy":
             _save(cam_dir / "timestamps.npy", {"color": ticks, "depth": list(ticks)})
-        frames = render_camera_frames(data, s)
-        if mismatch and s == trap_camera:
-            frames = frames[: -MISMATCH_DROP["video"]]
         video = cam_dir / "color.mp4"
         if missing != "color.mp4":
+            frames = render_camera_frames(data, s)
+            if trapped and "length_mismatch" in traps:
+                frames = frames[: -MISMATCH_DROP["video"]]
             write_mp4(video, frames, data.fps)
-            if "truncated_mp4" in traps and s == trap_camera:
+            if trapped and "truncated_mp4" in traps:
                 blob = video.read_bytes()
                 video.write_bytes(blob[: len(blob) * 3 // 5])  # decodes about half its frames, then fails
         video_frames[s] = count_decodable_frames(video)
-    _write_audio(folder / "audio_mixed", data)
-
-    entry = {
-        "path": str(folder.relative_to(root)), "name": folder.name, "cfg": spec.cfg, "robot_type": config.robot_type,
-        "human": spec.human, "seed": spec.seed, "traps": sorted(traps), "cameras": serials,
-        "in_hand": [s for s in serials if data.cameras[s].in_hand], "trap_camera": trap_camera,
-        "calib": data.calib_ts, "finish_time": data.finish_time, "rating": metadata.get("rating"),
-        "timestamps": written_ticks, "video_frames": video_frames,
-        "missing_camera_part": spec.missing_camera_part if "missing_camera_file" in traps else None, "fps": data.fps, "image_size": list(spec.image_size),
-        "frames_within_finish": {s: int((data.camera_states[s].wall_ms <= data.finish_time).sum()) for s in serials},
-        "gap": list(data.gap) if data.gap else None, "gap_threshold_ms": GAP_THRESHOLD_MS,
-        "segments": 2 if data.gap else 1,
-        "segment_lengths": {s: _segment_lengths(data.camera_states[s].wall_ms) for s in serials},
-        "table_z": data.table.z,
-        "contact_fraction": {s: float((data.camera_states[s].wrench[:, 2] > 0.5).mean()) for s in serials},
-    }
-    lengths = {s: [] for s in serials}
-    if not spec.human:
-        entry.update(_write_transformed(folder / "transformed", data, serials, trap_camera, rng, mismatch))
-        lengths = entry.pop("_lengths")
-    entry["usable_frames"] = {s: min([written_ticks[s], video_frames[s]] + lengths[s]) for s in serials}
-    # What a careful reader keeps per camera: the frames every stream has, up to finish_time, split at gaps.
-    entry["expected"] = {}
-    for s in serials:
-        keep = min(entry["usable_frames"][s], entry["frames_within_finish"][s])
-        entry["expected"][s] = {"frames": keep, "segments": _segment_lengths(data.camera_states[s].wall_ms[:keep])}
-    return folder, entry
+    return written_ticks, video_frames
 
 
 def _segment_lengths(wall_ms: np.ndarray) -> list[int]:
@@ -181,7 +193,7 @@ def _segment_lengths(wall_ms: np.ndarray) -> list[int]:
     return [len(part) for part in np.split(wall_ms, cuts)]
 
 
-def _write_audio(folder: Path, data: SceneData) -> None:
+def _write_audio(folder: Path) -> None:
     """audio_mixed/ holds one file in the real data; a short silent wav stands in for it."""
     folder.mkdir(exist_ok=True)
     with wave.open(str(folder / "audio.wav"), "wb") as out:
@@ -191,8 +203,11 @@ def _write_audio(folder: Path, data: SceneData) -> None:
         out.writeframes(b"\0\0" * 400)
 
 
-def _write_transformed(folder: Path, data: SceneData, serials, trap_camera, rng, mismatch) -> dict:
+def _write_transformed(folder: Path, data: SceneData, serials: list[str], trap_camera: str | None) -> dict:
+    """transformed/*.npy with the state traps; returns the manifest fields about them."""
     spec, config, traps = data.spec, data.spec.config, data.spec.traps
+    rng = np.random.default_rng(data.noise_seed)
+    mismatch = "length_mismatch" in traps
     folder.mkdir(exist_ok=True)
     has_sensor = config.has_force_sensor
     write_force = has_sensor or spec.ft_files_without_sensor == "estimate"
