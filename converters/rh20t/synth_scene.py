@@ -52,6 +52,7 @@ class SceneSpec:
     ft_files_without_sensor: str = "estimate"  # cfg5: force_torque*.npy hold robot_ft ("estimate") or are "absent"
     hf_empty_form: str = "lists"  # hf_empty writes {key: []} ("lists") or {} ("dict")
     missing_camera_part: str = "color.mp4"  # what missing_camera_file removes: "color.mp4" | "timestamps.npy"
+    hf_max_samples: int | None = None  # keep only the first N hf samples (some real files hold a handful; unverified)
 
     @property
     def config(self) -> RH20TConfig:
@@ -163,6 +164,8 @@ def simulate(spec: SceneSpec) -> SceneData:
     ]:
         if value not in allowed:
             raise ValueError(f"SceneSpec.{name}={value!r}: must be one of {allowed}")
+    if spec.hf_max_samples is not None and spec.hf_max_samples < 1:
+        raise ValueError(f"SceneSpec.hf_max_samples={spec.hf_max_samples}: must be None or >= 1")
     if spec.n_frames < 8:
         raise ValueError(f"n_frames={spec.n_frames}: a synthetic scene needs at least 8 frames per camera")
     w, h = spec.image_size

@@ -251,31 +251,34 @@ def _write_transformed(folder: Path, data: SceneData, serials: list[str], trap_c
     if "missing_joint" not in traps:
         _save(folder / "joint.npy", joint)
     _save(folder / "gripper.npy", gripper)
-    hf_mode, hf_nan = _write_high_freq(folder / "high_freq_data.npy", data, serials, rng)
+    hf_mode, hf_samples, hf_nan = _write_high_freq(folder / "high_freq_data.npy", data, serials, rng)
     return {
         "has_joint": "missing_joint" not in traps, "joint_vector_length": int(_joint_vector(data, data.hf).shape[1]),
         "kuka_extra": spec.kuka_extra if config.joint_vector_length > 2 * config.dof else None,
         "force_files": write_force, "force_source": "sensor" if has_sensor else ("estimate" if write_force else None),
         "nan_frames": nan_frames, "nan_hf_samples": hf_nan, "hf": hf_mode,
-        "hf_samples": len(data.hf.wall_ms) if hf_mode == "present" else 0, "hf_rate_hz": data.hf_rate,
+        "hf_samples": hf_samples, "hf_rate_hz": data.hf_rate,
         "_lengths": lengths,
     }
 
 
-def _write_high_freq(path: Path, data: SceneData, serials, rng) -> tuple[str, list[int]]:
-    """high_freq_data.npy: 'base' plus one key per camera, all sharing one timestamp list."""
+def _write_high_freq(path: Path, data: SceneData, serials, rng) -> tuple[str, int, list[int]]:
+    """high_freq_data.npy: 'base' plus one key per camera, all sharing one timestamp list.
+
+    Returns the hf mode ("present" | "empty" | "absent"), the samples written and the NaN samples.
+    """
     traps, config = data.spec.traps, data.spec.config
     if "hf_absent" in traps or (not config.hf_stream and "hf_empty" not in traps):
-        return "absent", []
+        return "absent", 0, []
     if "hf_empty" in traps:
         _save(path, {} if data.spec.hf_empty_form == "dict" else {k: [] for k in ["base", *serials]})
-        return "empty", []
+        return "empty", 0, []
     hf = data.hf
     read = _readings(data, hf, rng)
-    nan_samples = sorted(int(i) for i in rng.choice(len(hf.wall_ms), 1)) if "nan" in traps else []
+    ts = [int(t) for t in hf.wall_ms][: data.spec.hf_max_samples]
+    nan_samples = sorted(int(i) for i in rng.choice(len(ts), 1)) if "nan" in traps else []
     for key in ("raw", "zeroed"):
         read[key][nan_samples, 2] = np.nan
-    ts = [int(t) for t in hf.wall_ms]
     frames = {"base": (np.eye(4), hf.tcp)}
     frames.update({s: (data.cameras[s].extrinsics, _camera_frame_tcp(data.cameras[s].extrinsics, hf.tcp)) for s in serials})
     out = {}
@@ -283,4 +286,4 @@ def _write_high_freq(path: Path, data: SceneData, serials, rng) -> tuple[str, li
         raw, zeroed = _rotate_wrench(view, read["raw"]), _rotate_wrench(view, read["zeroed"])
         out[key] = [{"timestamp": ts[i], "tcp": tcp[i], "zeroed": zeroed[i], "raw": raw[i]} for i in range(len(ts))]
     _save(path, out)
-    return "present", nan_samples
+    return "present", len(ts), nan_samples
