@@ -9,12 +9,10 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.datasets import LeRobotDataset
-from lerobot.processor import (
-    AddBatchDimensionProcessorStep,
-    DeviceProcessorStep,
-    PolicyProcessorPipeline,
-    ProcessorStepRegistry,
-)
+from lerobot.policies.act.configuration_act import ACTConfig
+from lerobot.policies.factory import make_pre_post_processors
+from lerobot.processor import PolicyProcessorPipeline, ProcessorStepRegistry
+from lerobot.utils.feature_utils import dataset_to_policy_features
 
 from lerobot_kepler import features as F
 from lerobot_kepler.processor_kepler import KEPLER_LATENT, KeplerLatentProcessorStep
@@ -101,8 +99,9 @@ def test_bad_inputs_are_reported(encoder_dir):
         step.observation({F.IMAGE: torch.rand(2, 48, 64, 3)})
 
 
-def test_on_lerobot_dataset_batches_before_the_device_step(encoder_dir, tiny_encoder, tmp_path):
-    """Real LeRobotDataset (mp4 frames decoded with PyAV) -> DataLoader -> preprocessor with the step."""
+def test_in_a_built_in_policy_preprocessor_on_dataset_batches(encoder_dir, tiny_encoder, tmp_path):
+    """Real LeRobotDataset (mp4 decoded with PyAV) -> DataLoader -> ACT's own preprocessor with the step
+    inserted before its normaliser (the encoder wants raw frames; ACT's normaliser standardises them)."""
     features = F.converted_features(48, 64)
     dataset = LeRobotDataset.create("local/kepler_latent", fps=10, features=features, root=tmp_path / "ds",
                                     robot_type="flexiv", use_videos=True, video_backend="pyav")
@@ -114,12 +113,16 @@ def test_on_lerobot_dataset_batches_before_the_device_step(encoder_dir, tiny_enc
         dataset.add_frame({**frame, "task": "t"})
     dataset.save_episode()
     dataset.finalize()
+    dataset = LeRobotDataset("local/kepler_latent", root=tmp_path / "ds", video_backend="pyav")
 
-    batch = next(iter(torch.utils.data.DataLoader(LeRobotDataset("local/kepler_latent", root=tmp_path / "ds", video_backend="pyav"), batch_size=4)))
-    pipeline = PolicyProcessorPipeline(
-        steps=[AddBatchDimensionProcessorStep(), KeplerLatentProcessorStep(encoder_path=str(encoder_dir)), DeviceProcessorStep(device="cpu")],
-        name="pre",
-    )
-    out = pipeline(batch)
+    policy_features = dataset_to_policy_features(dataset.meta.features)
+    act = ACTConfig(device="cpu", output_features={"action": policy_features.pop("action")}, input_features=policy_features)
+    preprocessor, _ = make_pre_post_processors(act, dataset_stats=dataset.meta.stats)
+    names = [type(step).__name__ for step in preprocessor.steps]
+    preprocessor.steps.insert(names.index("NormalizerProcessorStep"), KeplerLatentProcessorStep(encoder_path=str(encoder_dir)))
+
+    batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=4)))
+    out = preprocessor(batch)
     assert out[KEPLER_LATENT].shape == (4, tiny_encoder.config.dim)
     torch.testing.assert_close(out[KEPLER_LATENT], _z_v(tiny_encoder, batch[F.IMAGE]))
+    assert not torch.allclose(out[F.IMAGE], batch[F.IMAGE])  # ACT's normaliser still ran after the step
