@@ -215,3 +215,14 @@ def write_mp4(path: Path, frames: list[np.ndarray], fps: float, crf: int = 18) -
         for frame in frames:
             container.mux(stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")))
         container.mux(stream.encode())
+
+
+def truncate_mp4(path: Path) -> None:
+    """Cut a video file in the middle of its middle packet, as an interrupted copy would.
+
+    The frames before the cut still decode; decoding then fails with an FFmpeg error.
+    """
+    with av.open(str(path)) as container:
+        packets = [(p.pos, p.size) for p in container.demux(video=0) if p.size]
+    pos, size = packets[len(packets) // 2]
+    path.write_bytes(path.read_bytes()[: pos + size // 2])

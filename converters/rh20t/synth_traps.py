@@ -8,7 +8,8 @@ Semantics (every one is recorded in synth_manifest.json with the ground truth a 
 - past_finish: the last frames of every camera lie after metadata finish_time.
 - missing_camera_file: the trap camera's color.mp4 is missing (its timestamps.npy stays), or with
   SceneSpec.missing_camera_part="timestamps.npy" its timestamps.npy (its color.mp4 stays).
-- truncated_mp4: the trap camera's color.mp4 is cut to 3/5 of its bytes: its first frames decode, then decoding fails.
+- truncated_mp4: the trap camera's color.mp4 is cut inside its middle packet: the frames before the
+  cut decode (manifest video_frames), then decoding fails with an FFmpeg error.
 - nan: NaN in some tcp / force / joint entries of the trap camera and in one hf sample.
 - length_mismatch: the trap camera's video, tcp lists and force lists have different lengths.
 - kuka21: KUKA's 21-long joint vector (always on for cfg6 and cfg7, never elsewhere).

@@ -18,7 +18,7 @@ import numpy as np
 
 from converters.rh20t.configs import scene_name
 from converters.rh20t.synth_physics import matrix_to_quat, pose_matrix
-from converters.rh20t.synth_render import Backdrop, in_hand_view, render_frame, write_mp4
+from converters.rh20t.synth_render import Backdrop, in_hand_view, render_frame, truncate_mp4, write_mp4
 from converters.rh20t.synth_scene import GAP_THRESHOLD_MS, SceneData, StateSamples, calibration, calibration_tcp
 
 # length_mismatch: the trap camera keeps all timestamps but loses this many entries at the end of each stream.
@@ -179,8 +179,7 @@ def _write_cameras(folder: Path, data: SceneData, trap_camera: str | None) -> tu
                 frames = frames[: -MISMATCH_DROP["video"]]
             write_mp4(video, frames, data.fps)
             if trapped and "truncated_mp4" in traps:
-                blob = video.read_bytes()
-                video.write_bytes(blob[: len(blob) * 3 // 5])  # decodes about half its frames, then fails
+                truncate_mp4(video)
         video_frames[s] = count_decodable_frames(video)
     return written_ticks, video_frames
 

@@ -40,7 +40,7 @@ def decode(path: Path) -> list[np.ndarray]:
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("synth")
-    generate_corpus(out, seed=3, frames_per_scene=24, progress=False)
+    generate_corpus(out, seed=3, frames_per_scene=20, image_size=(64, 48), progress=False)
     return out, load_manifest(out)
 
 
