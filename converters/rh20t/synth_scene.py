@@ -53,6 +53,8 @@ class SceneSpec:
     hf_empty_form: str = "lists"  # hf_empty writes {key: []} ("lists") or {} ("dict")
     missing_camera_part: str = "color.mp4"  # what missing_camera_file removes: "color.mp4" | "timestamps.npy"
     hf_max_samples: int | None = None  # keep only the first N hf samples (some real files hold a handful; unverified)
+    rating: int | None = None  # metadata rating; None draws 2..9 (0 = emergency stop and 1 = failed occur in real data)
+    calibrated: bool = True  # False writes metadata "calib": -1 (no calibration)
 
     @property
     def config(self) -> RH20TConfig:
@@ -115,7 +117,7 @@ class SceneData:
     table: Table
     motion: Motion
     finish_time: int
-    gap: tuple[int, int] | None  # wall ms of the last tick before and the first after the gap
+    gap: tuple[int, int] | None  # wall ms where the gap starts and ends: every tick is <= gap[0] or >= gap[1]
     start_ms: int
     rating: int
     calib_quality: int
@@ -166,6 +168,8 @@ def simulate(spec: SceneSpec) -> SceneData:
             raise ValueError(f"SceneSpec.{name}={value!r}: must be one of {allowed}")
     if spec.hf_max_samples is not None and spec.hf_max_samples < 1:
         raise ValueError(f"SceneSpec.hf_max_samples={spec.hf_max_samples}: must be None or >= 1")
+    if spec.rating is not None and spec.rating not in range(10):
+        raise ValueError(f"SceneSpec.rating={spec.rating}: RH20T ratings are 0..9")
     if spec.n_frames < 8:
         raise ValueError(f"n_frames={spec.n_frames}: a synthetic scene needs at least 8 frames per camera")
     w, h = spec.image_size
@@ -223,7 +227,7 @@ def simulate(spec: SceneSpec) -> SceneData:
         finish_time=finish_time,
         gap=gap,
         start_ms=start_ms,
-        rating=int(rng.integers(2, 10)),
+        rating=int(rng.integers(2, 10)) if spec.rating is None else spec.rating,
         calib_quality=int(rng.integers(1, 4)),
         ft_bias=bias,
         noise_seed=int(rng.integers(0, 2**31)),

@@ -125,7 +125,7 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         trap_camera = spec.trap_camera or next(s for s in serials if not data.cameras[s].in_hand)
 
     metadata = {"finish_time": data.finish_time, "rating": data.rating, "calib_quality": data.calib_quality,
-                "calib": data.calib_ts, "action": data.start_ms}
+                "calib": data.calib_ts if spec.calibrated else -1, "action": data.start_ms}
     if "rating_missing" in traps:
         del metadata["rating"]
     (folder / "metadata.json").write_text(json.dumps(metadata))
@@ -138,7 +138,7 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         "robot_type": spec.config.robot_type, "human": spec.human, "seed": spec.seed, "traps": sorted(traps),
         "cameras": serials, "in_hand": [s for s in serials if data.cameras[s].in_hand], "trap_camera": trap_camera,
         "missing_camera_part": spec.missing_camera_part if "missing_camera_file" in traps else None,
-        "calib": data.calib_ts, "finish_time": data.finish_time, "rating": metadata.get("rating"),
+        "calib": metadata["calib"], "finish_time": data.finish_time, "rating": metadata.get("rating"),
         "fps": data.fps, "image_size": list(spec.image_size), "timestamps": written_ticks, "video_frames": video_frames,
         "frames_within_finish": {s: int((states[s].wall_ms <= data.finish_time).sum()) for s in serials},
         "gap": list(data.gap) if data.gap else None, "gap_threshold_ms": GAP_THRESHOLD_MS,

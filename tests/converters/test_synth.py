@@ -300,13 +300,16 @@ def test_cli_writes_a_small_corpus(tmp_path, capsys):
     assert decode(tmp_path / robot[0]["path"] / f"cam_{robot[0]['cameras'][1]}" / "color.mp4")[0].shape == (48, 64, 3)
 
 
-def test_hf_variants_and_bad_specs(tmp_path):
+def test_spec_options_and_bad_specs(tmp_path):
     few = generate_scene(tmp_path, SceneSpec(cfg=1, scene=1, n_frames=8, hf_max_samples=5, image_size=(32, 24)))
     hf = load(few / "transformed" / "high_freq_data.npy")
     assert all(len(v) == 5 for v in hf.values())
     empty = generate_scene(tmp_path, SceneSpec(cfg=1, scene=2, n_frames=8, traps=frozenset({"hf_empty"}),
                                                hf_empty_form="dict", image_size=(32, 24)))
     assert load(empty / "transformed" / "high_freq_data.npy") == {}
+    stopped = generate_scene(tmp_path, SceneSpec(cfg=1, scene=3, n_frames=8, rating=0, calibrated=False, image_size=(32, 24)))
+    meta = json.loads((stopped / "metadata.json").read_text())
+    assert meta["rating"] == 0 and meta["calib"] == -1
     with pytest.raises(ValueError, match="kuka_extra"):
         generate_scene(tmp_path, SceneSpec(cfg=6, kuka_extra="jerk"))
     with pytest.raises(ValueError, match="exclude each other"):
