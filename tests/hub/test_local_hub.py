@@ -14,8 +14,8 @@ REPO_ID = "kepler-tests/tiny-encoder"
 
 
 def _saved_encoder(folder: Path, seed: int) -> Path:
-    torch.manual_seed(seed)  # the fuser's init; the backbone follows backbone_seed
-    KeplerEncoder(KeplerConfig.tiny(backbone_seed=seed)).save_pretrained(folder)
+    torch.manual_seed(seed)  # the fuser's init; the backbone follows backbone_seed (64 px: 16 tokens, cheap)
+    KeplerEncoder(KeplerConfig.tiny(backbone_seed=seed, image_size=64)).save_pretrained(folder)
     return folder
 
 
@@ -64,3 +64,31 @@ def test_unknown_repo_is_an_error(local_hub):
 
     with pytest.raises(RepositoryNotFoundError):
         KeplerEncoder.from_pretrained("kepler-tests/no-such-encoder")
+
+
+def test_policy_encoder_path_may_be_a_repo_id_and_its_checkpoint_needs_no_hub(local_hub, two_versions, images, tmp_path, monkeypatch):
+    """--policy.encoder_path=<repo id> (+ encoder_revision): the encoder comes through the hub once; the
+    saved policy then reloads with the hub unreachable."""
+    from lerobot.configs import FeatureType, PolicyFeature
+    from lerobot_policy_kepler import KeplerConfig, KeplerPolicy
+
+    from lerobot_kepler import features as F
+
+    v1, v2 = two_versions
+    repo_id = "kepler-tests/policy-encoder"
+    local_hub.publish(v1, repo_id, tag="v1")
+    local_hub.publish(v2, repo_id)
+    config = KeplerConfig(
+        encoder_path=repo_id, encoder_revision="v1", device="cpu", use_state=False,
+        input_features={F.IMAGE: PolicyFeature(type=FeatureType.VISUAL, shape=(3, 96, 128))},
+        output_features={F.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(F.STATE_DIM,))},
+    )
+    policy = KeplerPolicy(config)
+    assert torch.equal(_z_v(policy.encoder, images), _z_v(KeplerEncoder.from_pretrained(v1), images))
+
+    policy.save_pretrained(tmp_path / "policy")
+    monkeypatch.setattr("huggingface_hub.constants.HF_HUB_OFFLINE", True)
+    reloaded = KeplerPolicy.from_pretrained(tmp_path / "policy")
+    batch = {F.IMAGE: images.float() / 255}
+    policy.eval()
+    assert torch.equal(reloaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
