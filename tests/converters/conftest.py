@@ -6,17 +6,29 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 from lerobot_kepler.features import IMAGE
 
 
+def _to_numpy(column: pa.ChunkedArray) -> np.ndarray:
+    """An arrow column (scalars or nested lists) as a numpy array of its leaf dtype."""
+    leaf = column.type
+    while isinstance(leaf, pa.ExtensionType | pa.ListType | pa.FixedSizeListType | pa.LargeListType):
+        leaf = leaf.storage_type if isinstance(leaf, pa.ExtensionType) else leaf.value_type
+    return np.array(column.to_pylist(), dtype=leaf.to_pandas_dtype())
+
+
 def dataset_columns(root: Path) -> dict[str, np.ndarray]:
-    """Every non-video column of a converted dataset, concatenated in episode order."""
-    files = sorted((Path(root) / "data").rglob("*.parquet"))
-    frame = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True).sort_values("index", kind="stable")
-    return {name: np.stack([np.asarray(v) for v in frame[name]]) for name in frame.columns}
+    """Every non-video column of a converted dataset, in `index` order. (pyarrow, not pandas: pandas
+    reads the 2-D ee_window column as a `datasets` extension dtype that cannot be concatenated.)"""
+    tables = [pq.read_table(f) for f in sorted((Path(root) / "data").rglob("*.parquet"))]
+    table = pa.concat_tables(tables)
+    cols = {name: _to_numpy(table.column(name)) for name in table.column_names}
+    order = np.argsort(cols["index"], kind="stable")
+    return {name: values[order] for name, values in cols.items()}
 
 
 def decoded_frames(root: Path, step: int = 1) -> np.ndarray:
