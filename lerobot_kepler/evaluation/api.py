@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from . import report
 from .data import find_datasets, load_dataset
@@ -36,6 +37,16 @@ def pca_feature(arrays: list[np.ndarray], train_masks: list[np.ndarray], dim: in
     _, _, vt = np.linalg.svd(train - mean, full_matrices=False)
     basis = vt[:k].T
     return [((a - mean) @ basis).astype(np.float32) for a in arrays], note
+
+
+def _train_head(loaded, backbone, path: Path, name: str):
+    """The "ViT + finetuned linear head" baseline, trained on the train rows of every dataset."""
+    from lerobot_kepler import features as F
+
+    from .linear_head import LinearHeadFeature, crop_tokens, train_linear_head
+
+    views = torch.cat([crop_tokens(d, backbone, F.IMAGE if F.IMAGE in d.video_keys else d.video_keys[0]) for d in loaded])
+    return LinearHeadFeature(backbone, train_linear_head(views, path), name)
 
 
 def _possible_experiments(names: set[str]) -> list[str]:
@@ -75,11 +86,16 @@ def probe(datasets, features, out, split=None, backbone=None, experiments=None, 
             ex, der = parse_features(item, backbone)
             extractors += ex
             derived += der
+    for item in [d for d in derived if isinstance(d, tuple)]:  # linear heads to train first
+        extractors.append(_train_head(loaded, item[2], out / f"{item[1]}.safetensors", item[1]))
+    derived = [d for d in derived if not isinstance(d, tuple)]
     if not extractors:
         raise ValueError("no features to probe (pass e.g. 'kepler:DIR,ptvit,pca256')")
     cache = Path(cache_dir) if cache_dir else out / "cache"
     per_dataset = [by_seed(extract(d, extractors, cache, batch_size)) for d in loaded]
     notes = [f"{d.name}: split from {d.split_source}; {int(d.held_out.sum())}/{len(d)} rows held out" for d in loaded]
+    notes.append(f"cluster bootstrap: {n_boot} replicates over held-out (cfg, task, user) groups "
+                 f"(episodes when a robot has fewer than 5 held-out groups; see each record's 'cluster')")
     for name in derived:
         projected, note = pca_feature([f["ptvit"][0] for f in per_dataset], [~d.held_out for d in loaded])
         for f, p in zip(per_dataset, projected):

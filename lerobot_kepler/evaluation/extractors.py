@@ -9,6 +9,7 @@ Named options (`parse_features` reads the CLI form, comma-separated):
 | `ptvit` | `ptvit` | PT-ViT: mean-pooled frozen patch tokens of the backbone |
 | `pca256` | `pca256` | PCA-256 of PT-ViT, fit on train rows only (derived in `experiments`, not extracted) |
 | `linhead:FILE` | `linhead` | "ViT + finetuned linear head": PT-ViT through a trained 768->256 projection (`linear_head.py`) |
+| `linhead` | `linhead` | the same, trained first on the train rows of the probed datasets (saved to OUT/linhead.safetensors) |
 | `NAME=...` | `NAME.*` | any of the above under another name (e.g. `spec_ur5=kepler:DIR`) |
 
 `DIR` is an encoder folder (config.json + model.safetensors) or a folder of them (training
@@ -128,7 +129,8 @@ class CallableFeature(Extractor):
 
 
 def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extractor], list[str]]:
-    """CLI --features -> (extractors, derived feature names such as "pca256"); see module docstring.
+    """CLI --features -> (extractors, derived names: "pca256", or ("linhead-train", name, backbone)
+    for a head still to train); see module docstring.
 
     PT-ViT (and so PCA-256) uses the first Kepler encoder's frozen backbone when one is given,
     else `backbone` (a timm name or weights)."""
@@ -156,8 +158,10 @@ def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extract
                 extractors.append(PTViT(shared))
         if kind == "pca256":
             derived.append(name)
-        if kind == "linhead":
+        if kind == "linhead" and arg:
             extractors.append(LinearHeadFeature(shared, arg, name))
+        elif kind == "linhead":
+            derived.append(("linhead-train", name, shared))
     return extractors, derived
 
 

@@ -109,7 +109,7 @@ def render(records: list[dict], notes=(), figures=()) -> str:
     present = {r["experiment"] for r in records}
     parts = ["# Kepler probe report\n", "Ridge probes (standardised features, alpha 10) fit on train rows, R² on held-out rows; "
              "± is the std over training seeds where a feature has several, else the cluster-bootstrap SE over held-out groups "
-             "(2000 replicates). Every number here is a record of results.json.\n"]
+             "(replicate count in the notes). Every number here is a record of results.json.\n"]
     if "main" in present:
         parts += ["## Main table\n", main_table_markdown(records), "\n## Per-embodiment break-out\n",
                   _per_robot(records, "main"), "\n## RankMe per robot\n", _per_robot(records, "main", "rankme"),
