@@ -6,7 +6,20 @@
 The pictures depend on the state (a projected stick-figure arm that moves with the joints, fingers
 that open with the gripper, a red contact disc) and the force depends on table contact, so a probe
 trained later has a real signal to find. `synth_manifest.json` at the corpus root lists every scene,
-its traps and the ground truth a reader must reach (see `generate_corpus`).
+its traps and the ground truth a reader must reach.
+
+Manifest: {"generator", "seed", "configs", "scenes_per_config", "frames_per_scene", "image_size",
+"traps", "scenes": [entry]}; each entry (per-camera values are {serial: value}):
+  path (relative to the corpus root), name, cfg, robot_type, human, seed, traps (sorted names),
+  cameras, in_hand, trap_camera (the fixed camera the camera traps hit, else null),
+  missing_camera_part, calib (-1 = none), finish_time, rating (null = missing), fps, image_size,
+  timestamps (ticks in timestamps.npy), video_frames (decodable), usable_frames (shortest stream),
+  frames_within_finish, gap ([start, end] wall ms, null), gap_threshold_ms, segments,
+  segment_lengths (all ticks split at gaps), table_z, contact_fraction,
+  expected ({"frames", "segments"}: usable, within finish_time, split at gaps);
+  robot scenes also: has_joint, joint_vector_length, kuka_extra, force_files, force_source
+  ("sensor" | "estimate" | null), nan_frames ({serial: [tcp, force, joint frame]}), nan_hf_samples,
+  hf ("present" | "empty" | "absent"), hf_samples, hf_rate_hz.
 """
 
 from __future__ import annotations
@@ -62,10 +75,11 @@ def generate_corpus(
     """Write a corpus of robot scenes (+ `_human` twins of the first scenes) and its manifest.
 
     traps: "default" spreads every trap over the corpus deterministically (synth_traps), "none", or a
-    list applied to every robot scene. Returns the scene folders, robot and human, in manifest order.
-    Manifest (out/synth_manifest.json): {"generator", "seed", "configs", "scenes_per_config",
-    "frames_per_scene", "image_size", "traps", "scenes": [entry, ...]}, each entry as
-    synth_write.write_scene documents it (path relative to out, traps, per-camera ground truth).
+    list applied to every robot scene. Returns the scene folders, robot and human, in manifest order,
+    and writes out/synth_manifest.json (format in the module docstring). Within a config, scenes
+    alternate the unverified readings: cfg5 force files present/absent, hf_empty as {key: []} / {},
+    missing_camera_file taking color.mp4 / timestamps.npy; KUKA extras are torques on cfg6 and
+    accelerations on cfg7.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -157,11 +171,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     traps = args.traps if args.traps in ("default", "none") else [t for t in args.traps.split(",") if t]
     start = time.perf_counter()
-    folders = generate_corpus(
-        args.out, args.seed, configs=[int(c) for c in args.configs.split(",") if c],
-        scenes_per_config=args.scenes_per_config, frames_per_scene=args.frames, traps=traps,
-        image_size=args.image_size, human_per_config=args.humans_per_config,
-    )
+    try:
+        folders = generate_corpus(
+            args.out, args.seed, configs=[int(c) for c in args.configs.split(",") if c],
+            scenes_per_config=args.scenes_per_config, frames_per_scene=args.frames, traps=traps,
+            image_size=args.image_size, human_per_config=args.humans_per_config,
+        )
+    except ValueError as err:
+        parser.error(str(err))
     print(f"wrote {len(folders)} scenes and {MANIFEST_NAME} to {args.out} in {time.perf_counter() - start:.1f}s")
     return 0
 

@@ -29,7 +29,8 @@ _LINK_COLORS = np.array(
 _HUMAN_COLOR = np.array([225, 170, 140], dtype=np.float64)
 _FINGER_COLOR = np.array([250, 250, 250], dtype=np.float64)
 _CONTACT_COLOR = np.array([255, 30, 30], dtype=np.float64)
-# One tool-to-camera transform for every in-hand camera: behind the TCP, looking along the tool axis.
+# One tool-to-camera transform for every in-hand camera: beside and behind the TCP, tilted 35 degrees
+# towards the tool axis so both fingers stay in view.
 _TILT = np.deg2rad(35.0)
 TOOL_TO_IN_HAND = np.array(
     [[1, 0, 0, 0.0], [0, np.cos(_TILT), np.sin(_TILT), -0.07], [0, -np.sin(_TILT), np.cos(_TILT), -0.03], [0, 0, 0, 1]],

@@ -316,3 +316,12 @@ def test_spec_options_and_bad_specs(tmp_path):
         generate_scene(tmp_path, SceneSpec(cfg=1, traps=frozenset({"hf_empty", "hf_absent"})))
     with pytest.raises(ValueError, match="not part of RH20T cfg2"):
         generate_scene(tmp_path, SceneSpec(cfg=2, cameras=("750612070851",)))
+
+
+def test_cli_rejects_unknown_traps_and_configs(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path), "--traps", "gap,wobble"])
+    assert "unknown synthetic RH20T trap" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path), "--configs", "9"])
+    assert "unknown RH20T configurations [9]" in capsys.readouterr().err
