@@ -21,7 +21,7 @@ _AXES = {7: "zyzyzyz", 6: "zyyzyz"}
 _LINKS = {7: (0.30, 0.22, 0.20, 0.20, 0.18, 0.08, 0.07), 6: (0.30, 0.40, 0.36, 0.08, 0.09, 0.07)}
 # Home pose: shoulder and elbow bent forward so the tool points down towards the table.
 _HOME = {7: (0.0, 0.75, 0.0, 1.15, 0.0, 0.85, 0.0), 6: (0.0, 0.75, 1.15, 0.85, 0.0, 0.0)}
-FINGER_LENGTH_M = 0.05
+FINGER_LENGTH_M = 0.07
 SENSOR_TO_TCP_M = 0.10  # wrist F/T sensor sits this far behind the TCP along the tool axis
 FRICTION = 0.3
 CONTACT_FRACTION = 0.3  # the table height is this quantile of the scene's TCP height

@@ -20,7 +20,7 @@ from converters.rh20t.synth_physics import FINGER_LENGTH_M
 
 CALIB_SIZE = (1280, 720)  # RH20T intrinsics are calibrated at this (W, H)
 LINK_RADIUS_M = 0.025
-FINGER_RADIUS_M = 0.008
+FINGER_RADIUS_M = 0.012
 NEAR_M = 0.03
 CHECKER_M = 0.15
 _LINK_COLORS = np.array(
@@ -74,8 +74,8 @@ def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def external_camera_pose(index: int, rng: np.random.Generator) -> np.ndarray:
-    """Extrinsics of the index-th fixed camera: front, left, right, overhead, then around again."""
-    stations = [(1.5, 0.0, 0.6), (0.5, 1.1, 0.7), (0.5, -1.1, 0.7), (0.6, 0.05, 1.6), (1.2, 0.8, 1.0), (1.2, -0.8, 1.0)]
+    """Extrinsics of the index-th fixed camera: oblique front-left, left, right, front, overhead, oblique front-right."""
+    stations = [(1.2, 0.8, 1.0), (0.5, 1.1, 0.7), (0.5, -1.1, 0.7), (1.5, 0.0, 0.6), (0.6, 0.05, 1.6), (1.2, -0.8, 1.0)]
     position = np.asarray(stations[index % len(stations)]) + rng.uniform(-0.1, 0.1, 3)
     target = np.array([0.5, 0.0, 0.4]) + rng.uniform(-0.05, 0.05, 3)
     return look_at(position, target)

@@ -71,7 +71,8 @@ def calibration(cfg: int) -> tuple[int, dict[str, Camera]]:
     """The calib folder of a config: its timestamp and every camera, the same for every scene and seed."""
     rng = np.random.default_rng([cfg, 2026])
     cameras = {}
-    for i, serial in enumerate(EXTERNAL_SERIALS[cfg]):
+    # Stations go by serial order, so the lowest serial (the converter's default camera) gets the oblique view.
+    for i, serial in enumerate(sorted(EXTERNAL_SERIALS[cfg])):
         cameras[serial] = Camera(serial, intrinsics_matrix(rng), external_camera_pose(i, rng), in_hand=False)
     dof = CONFIGS[cfg].dof
     home_points, home_rot = forward_kinematics(Motion.random(dof, np.random.default_rng([cfg, 7])).home[None])
