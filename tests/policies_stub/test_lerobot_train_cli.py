@@ -1,5 +1,6 @@
-"""End to end: the real `lerobot-train` CLI discovers the plugin, trains a few steps, and the checkpoint
-reloads through LeRobot's own factory (`make_policy` with `pretrained_path`) and runs `select_action`."""
+"""End to end: the real `lerobot-train` CLI discovers the plugin, trains a few steps on a converted RH20T
+shard (tests/conftest.py `converted_root`), and the checkpoint reloads through LeRobot's own factory
+(`make_policy` with `pretrained_path`) and runs `select_action`."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from lerobot.datasets import LeRobotDataset
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from safetensors.torch import load_file
 
@@ -17,17 +19,18 @@ from lerobot_kepler import features as F
 from lerobot_policy_kepler import KeplerConfig, KeplerPolicy
 
 STEPS = 4
+SHARD = "rh20t_cfg1"
 TRAIN_TIMEOUT_S = 300
 
 
-def _lerobot_train(encoder_dir: Path, dataset_root: Path, output_dir: Path) -> subprocess.CompletedProcess:
+def _lerobot_train(encoder_dir: Path, dataset_root: Path, repo_id: str, output_dir: Path) -> subprocess.CompletedProcess:
     command = [
         str(Path(sys.executable).with_name("lerobot-train")),
         "--policy.type=kepler",
         f"--policy.encoder_path={encoder_dir}",
         "--policy.chunk_size=4",
         "--policy.n_action_steps=4",
-        "--dataset.repo_id=local/x",
+        f"--dataset.repo_id={repo_id}",
         f"--dataset.root={dataset_root}",
         "--dataset.video_backend=pyav",
         f"--steps={STEPS}",
@@ -45,8 +48,9 @@ def _lerobot_train(encoder_dir: Path, dataset_root: Path, output_dir: Path) -> s
 
 
 @pytest.mark.slow
-def test_lerobot_train_then_reload_and_act(encoder_dir, dataset_root, open_dataset, tmp_path):
-    done = _lerobot_train(encoder_dir, dataset_root, tmp_path / "run")
+def test_lerobot_train_then_reload_and_act(encoder_dir, converted_root, tmp_path):
+    repo_id, root = f"local/{SHARD}", converted_root / SHARD
+    done = _lerobot_train(encoder_dir, root, repo_id, tmp_path / "run")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     checkpoint = tmp_path / "run" / "checkpoints" / f"{STEPS:06d}" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file() and (checkpoint / "policy_preprocessor.json").is_file()
@@ -59,7 +63,7 @@ def test_lerobot_train_then_reload_and_act(encoder_dir, dataset_root, open_datas
     # Reload as lerobot-eval / resume do: config from the checkpoint, then make_policy(pretrained_path=...).
     config = KeplerConfig.from_pretrained(checkpoint)
     config.pretrained_path = checkpoint
-    dataset = open_dataset()
+    dataset = LeRobotDataset(repo_id, root=root, video_backend="pyav")
     policy = make_policy(config, ds_meta=dataset.meta)
     assert isinstance(policy, KeplerPolicy) and not policy.training
     direct = KeplerPolicy.from_pretrained(checkpoint)
