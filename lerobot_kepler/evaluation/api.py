@@ -105,7 +105,13 @@ def probe(datasets, features, out, split=None, backbone=None, experiments=None, 
     specs = [TargetSpec.parse(t) for t in targets] if targets else None
     robots: dict[str, RobotRows] = {}
     for robot in sorted({d.robot_type for d in loaded}):
-        robots[robot] = assemble(robot, [(d, f) for d, f in zip(loaded, per_dataset) if d.robot_type == robot], specs)
+        rows = assemble(robot, [(d, f) for d, f in zip(loaded, per_dataset) if d.robot_type == robot], specs)
+        if rows.held_out.all() or not rows.held_out.any():  # a split side is empty: nothing to fit or score
+            notes.append(f"{robot}: skipped, the split leaves {'no train' if rows.held_out.all() else 'no held-out'} rows")
+            continue
+        robots[robot] = rows
+    if not robots:
+        raise ValueError(f"no robot has both train and held-out rows under the split ({'; '.join(notes)})")
     names = set().union(*(set(r.features) for r in robots.values()))
     chosen = list(experiments) if experiments else _possible_experiments(names)
     records = Runner(robots, n_boot=n_boot, mlp_epochs=mlp_epochs).run(chosen)

@@ -85,5 +85,7 @@ def paired_test(diff_point: float, diff_replicates: np.ndarray, level: float = C
     {"diff", "se", "ci_low", "ci_high", "p"} with two-sided p = 2 min(P(d <= 0), P(d >= 0))."""
     reps = np.asarray(diff_replicates, dtype=np.float64)
     reps = reps[np.isfinite(reps)]
-    p = min(1.0, 2.0 * min((reps <= 0).mean(), (reps >= 0).mean())) if len(reps) else float("nan")
+    if len(reps) == 0:
+        return {"diff": float(diff_point), **summarise(diff_point, reps, level), "p": float("nan")}
+    p = min(1.0, 2.0 * min((reps <= 0).mean(), (reps >= 0).mean()))
     return {"diff": float(diff_point), **summarise(diff_point, reps, level), "p": float(p)}

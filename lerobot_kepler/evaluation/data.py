@@ -162,6 +162,4 @@ def load_dataset(root, split: str | Path | None = None, group_key: str = "episod
             raise ValueError(f"{root}: group key {group_key!r} is not a per-row column ({sorted(columns)})")
         group, held_out = hash_split(root.name, group_key, columns[group_key].reshape(len(columns[group_key]), -1)[:, 0])
         source = f"hash({group_key})"
-    if held_out.all() or not held_out.any():
-        raise ValueError(f"{root}: split {source} leaves {'no train' if held_out.all() else 'no held-out'} rows")
     return ProbeDataset(root, robot_type, robot, int(ds.fps), columns, group, held_out, source, list(ds.meta.video_keys))

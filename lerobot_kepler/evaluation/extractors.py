@@ -199,8 +199,8 @@ def extract(data: ProbeDataset, extractors: list[Extractor], cache_dir: str | Pa
     for ex in extractors:
         cached = folder / f"{ex.cache_key}.npz" if folder and ex.cache_key else None
         if cached and cached.is_file():
-            with np.load(cached) as npz:
-                result.update({k: npz[k] for k in ex.outputs})
+            with np.load(cached) as npz:  # stored by output position: names may differ between runs
+                result.update({name: npz[f"out{i}"] for i, name in enumerate(ex.outputs)})
         else:
             todo.append((ex, cached))
     if not todo:
@@ -234,5 +234,5 @@ def extract(data: ProbeDataset, extractors: list[Extractor], cache_dir: str | Pa
         result.update(arrays)
         if cached:
             cached.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(cached, **arrays)
+            np.savez(cached, **{f"out{i}": arrays[name] for i, name in enumerate(ex.outputs)})
     return result

@@ -41,11 +41,20 @@ class RobotRows:
 
     @property
     def clusters(self) -> tuple[np.ndarray, str]:
-        """Held-out rows' bootstrap clusters: split groups, or episodes when groups are too few."""
+        """Held-out rows' bootstrap clusters: split groups, or episodes when groups are too few
+        ("none" when even episodes are fewer than two: no interval is computed)."""
         groups = self.group[self.held_out]
         if len(np.unique(groups)) >= MIN_CLUSTERS:
             return groups, "group"
-        return self.scene[self.held_out], "episode"
+        episodes = self.scene[self.held_out]
+        return episodes, "episode" if len(np.unique(episodes)) >= 2 else "none"
+
+
+def _r2_reps(y_held, pred, clusters, kind, n_boot) -> np.ndarray:
+    """Bootstrap replicates of R^2, all NaN when there are too few clusters to resample."""
+    if kind == "none":
+        return np.full(n_boot, np.nan)
+    return bootstrap.r2_replicates(y_held, pred, clusters, n_boot)
 
 
 def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarray]]]], target_specs=None) -> RobotRows:
@@ -98,7 +107,7 @@ def r2_records(rows: RobotRows, feature: str, target: str, probe: str = "ridge",
     y_held = y[rows.held_out]
     scores = [metrics.r2_score(y_held, p) for p in preds]
     clusters, cluster_kind = rows.clusters
-    reps = bootstrap.r2_replicates(y_held, preds[0], clusters, n_boot)
+    reps = _r2_reps(y_held, preds[0], clusters, cluster_kind, n_boot)
     extra = {"probe": probe, "n": int(rows.held_out.sum()), "cluster": cluster_kind, **bootstrap.summarise(scores[0], reps)}
     if fit_on:
         extra["fit_on"] = fit_on
@@ -117,7 +126,7 @@ def paired_r2_records(rows: RobotRows, feature_a: str, feature_b: str, target: s
     for s, xa in enumerate(rows.features[feature_a]):
         pa, pb = fit_predict(rows, xa, y, xa, "ridge"), pred_b[min(s, len(pred_b) - 1)]
         diff = metrics.r2_score(y_held, pa) - metrics.r2_score(y_held, pb)
-        reps = bootstrap.r2_replicates(y_held, pa, clusters, n_boot) - bootstrap.r2_replicates(y_held, pb, clusters, n_boot)
+        reps = _r2_reps(y_held, pa, clusters, cluster_kind, n_boot) - _r2_reps(y_held, pb, clusters, cluster_kind, n_boot)
         tests.append(bootstrap.paired_test(diff, reps))
     rec = _record(f"{feature_a} - {feature_b}", target, rows.robot, "r2_diff", [t["diff"] for t in tests],
                   cluster=cluster_kind, n=int(rows.held_out.sum()), p=max(t["p"] for t in tests),
@@ -189,7 +198,7 @@ def mean_over_robots(records: list[dict], robots: list[str], replicates: dict | 
         per_seed = np.mean(np.array(seeds), axis=0)
         rec = _record(feature, target, "all", metric, per_seed, robots=list(robots), **extra)
         reps = [(replicates or {}).get((feature, target, probe, fit_on, r)) for r in robots]
-        if metric == "r2" and all(x is not None for x in reps):
+        if metric == "r2" and all(x is not None and np.isfinite(x).any() for x in reps):
             rec.update(bootstrap.summarise(float(per_seed[0]), np.mean(reps, axis=0)))
         if probe:
             rec["probe"] = probe
