@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from converters.rh20t.configs import CONFIGS
 from converters.rh20t.synth_physics import forward_kinematics, matrix_to_quat, pose_matrix
-from converters.rh20t.synth_render import in_hand_view, render_frame
+from converters.rh20t.synth_render import FIXED_CAMERA_GRIPPER_SCALE, in_hand_view, render_frame
 from converters.rh20t.synth_scene import SceneData, SceneSpec, calibration, simulate
 from converters.rh20t.synth_traps import TRAPS, check_traps, traps_for
 from converters.rh20t.synth_write import write_scene
@@ -144,10 +144,11 @@ def render_state(
     _, cameras = calibration(cfg)
     camera = cameras[serial] if serial else next(c for c in cameras.values() if not c.in_hand)
     points, rot = forward_kinematics(np.asarray(joints, dtype=np.float64)[None])
-    view = camera.extrinsics
+    view, scale = camera.extrinsics, FIXED_CAMERA_GRIPPER_SCALE
     if camera.in_hand:
-        view = in_hand_view(pose_matrix(points[0, -1], matrix_to_quat(rot[0])))
-    return render_frame(camera.scaled_intrinsics(image_size), view, points[0], rot[0], gripper_mm, table_z, force_n, image_size)
+        view, scale = in_hand_view(pose_matrix(points[0, -1], matrix_to_quat(rot[0]))), 1.0
+    return render_frame(camera.scaled_intrinsics(image_size), view, points[0], rot[0], gripper_mm, table_z, force_n,
+                        image_size, gripper_scale=scale)
 
 
 def _parse_size(text: str) -> tuple[int, int]:

@@ -21,7 +21,6 @@ _AXES = {7: "zyzyzyz", 6: "zyyzyz"}
 _LINKS = {7: (0.30, 0.22, 0.20, 0.20, 0.18, 0.08, 0.07), 6: (0.30, 0.40, 0.36, 0.08, 0.09, 0.07)}
 # Home pose: shoulder and elbow bent forward so the tool points down towards the table.
 _HOME = {7: (0.0, 0.75, 0.0, 1.15, 0.0, 0.85, 0.0), 6: (0.0, 0.75, 1.15, 0.85, 0.0, 0.0)}
-FINGER_LENGTH_M = 0.07
 SENSOR_TO_TCP_M = 0.10  # wrist F/T sensor sits this far behind the TCP along the tool axis
 FRICTION = 0.3
 CONTACT_FRACTION = 0.3  # the table height is this quantile of the scene's TCP height
@@ -108,11 +107,11 @@ class Motion:
     @classmethod
     def random(cls, dof: int, rng: np.random.Generator, n_terms: int = 2) -> "Motion":
         return cls(
-            home=np.asarray(_HOME[dof]) + rng.uniform(-0.15, 0.15, dof),
-            amp=rng.uniform(0.08, 0.3, (dof, n_terms)),
-            freq_hz=rng.uniform(0.15, 0.6, (dof, n_terms)),
+            home=np.asarray(_HOME[dof]) + rng.uniform(-0.05, 0.05, dof),
+            amp=rng.uniform(0.1, 0.3, (dof, n_terms)),
+            freq_hz=rng.uniform(0.3, 0.9, (dof, n_terms)),
             phase=rng.uniform(0, 2 * np.pi, (dof, n_terms)),
-            grip_freq_hz=float(rng.uniform(0.2, 0.5)),
+            grip_freq_hz=float(rng.uniform(0.3, 0.8)),
             grip_phase=float(rng.uniform(0, 2 * np.pi)),
         )
 

@@ -16,11 +16,12 @@ from pathlib import Path
 import av
 import numpy as np
 
-from converters.rh20t.synth_physics import FINGER_LENGTH_M
-
 CALIB_SIZE = (1280, 720)  # RH20T intrinsics are calibrated at this (W, H)
 LINK_RADIUS_M = 0.025
 FINGER_RADIUS_M = 0.012
+FINGER_LENGTH_M = 0.07
+# Fixed cameras see the gripper this much larger than life, so its opening reads at 128x96 pixels.
+FIXED_CAMERA_GRIPPER_SCALE = 2.0
 NEAR_M = 0.03
 CHECKER_M = 0.15
 _LINK_COLORS = np.array(
@@ -167,24 +168,27 @@ def render_frame(
     size: tuple[int, int],
     human: bool = False,
     backdrop: Backdrop | None = None,
+    gripper_scale: float = 1.0,
 ) -> np.ndarray:
     """One RGB frame [H, W, 3] uint8 of the arm state.
 
     camera_k [3, 3] pinhole for `size` (W, H); view [4, 4] base -> camera; points [dof + 1, 3] joint
     positions from forward kinematics (base frame); tcp_rot [3, 3]; gripper_mm the opening (0..110);
     force_n the contact normal force (N), shown as a red disc on the table (not for human scenes);
-    backdrop: a precomputed `Backdrop.compute(camera_k, view, size, table_z)` for a fixed camera.
+    backdrop: a precomputed `Backdrop.compute(camera_k, view, size, table_z)` for a fixed camera;
+    gripper_scale: drawn size of the fingers and their opening relative to life.
     """
     tcp = points[-1]
     backdrop = backdrop or Backdrop.compute(camera_k, view, size, table_z)
     img = backdrop.with_contact(tcp, 0.0 if human else force_n)
-    half = 0.5e-3 * gripper_mm * tcp_rot[:, 0]
-    along = FINGER_LENGTH_M * tcp_rot[:, 2]
+    half = 0.5e-3 * gripper_scale * gripper_mm * tcp_rot[:, 0]
+    along = gripper_scale * FINGER_LENGTH_M * tcp_rot[:, 2]
     segments = [(points[i], points[i + 1], LINK_RADIUS_M, _HUMAN_COLOR if human else _LINK_COLORS[i % 7]) for i in range(len(points) - 1)]
+    finger = gripper_scale * FINGER_RADIUS_M
     segments += [
-        (tcp - half, tcp + half, FINGER_RADIUS_M, _FINGER_COLOR),
-        (tcp - half, tcp - half + along, FINGER_RADIUS_M, _FINGER_COLOR),
-        (tcp + half, tcp + half + along, FINGER_RADIUS_M, _FINGER_COLOR),
+        (tcp - half, tcp + half, finger, _FINGER_COLOR),
+        (tcp - half, tcp - half + along, finger, _FINGER_COLOR),
+        (tcp + half, tcp + half + along, finger, _FINGER_COLOR),
     ]
     cams = [(np.stack([a, b]) @ view[:3, :3].T + view[:3, 3], r, c) for a, b, r, c in segments]
     # Painter's algorithm: far strokes first so nearer links cover them.

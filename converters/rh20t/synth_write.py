@@ -18,7 +18,7 @@ import numpy as np
 
 from converters.rh20t.configs import scene_name
 from converters.rh20t.synth_physics import matrix_to_quat, pose_matrix
-from converters.rh20t.synth_render import Backdrop, in_hand_view, render_frame, truncate_mp4, write_mp4
+from converters.rh20t.synth_render import FIXED_CAMERA_GRIPPER_SCALE, Backdrop, in_hand_view, render_frame, truncate_mp4, write_mp4
 from converters.rh20t.synth_scene import GAP_THRESHOLD_MS, SceneData, StateSamples, calibration, calibration_tcp
 
 # length_mismatch: the trap camera keeps all timestamps but loses this many entries at the end of each stream.
@@ -65,7 +65,8 @@ def render_camera_frames(data: SceneData, serial: str) -> list[np.ndarray]:
             view = in_hand_view(pose_matrix(states.tcp[i, :3], states.tcp[i, 3:]))
         frames.append(
             render_frame(k, view, states.points[i], states.tcp_rot[i], states.gripper_mm[i], data.table.z,
-                         states.wrench[i, 2], size, human=human, backdrop=backdrop)
+                         states.wrench[i, 2], size, human=human, backdrop=backdrop,
+                         gripper_scale=1.0 if camera.in_hand else FIXED_CAMERA_GRIPPER_SCALE)
         )
     return frames
 

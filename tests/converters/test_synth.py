@@ -275,6 +275,8 @@ def test_pictures_depend_on_state():
     wrist = "043322070878"
     opened, closed = render_state(1, q_a, 105.0, serial=wrist), render_state(1, q_a, 5.0, serial=wrist)
     assert (np.abs(opened.astype(int) - closed.astype(int)).sum(-1) > 60).mean() > 0.02
+    opened, closed = render_state(1, q_a, 105.0), render_state(1, q_a, 5.0)  # the default, fixed camera
+    assert (np.abs(opened.astype(int) - closed.astype(int)).sum(-1) > 60).sum() >= 10
     pressed = render_state(1, q_a, 60.0, force_n=30.0, table_z=0.3)
     resting = render_state(1, q_a, 60.0, force_n=0.0, table_z=0.3)
     assert (np.abs(pressed.astype(int) - resting.astype(int)).sum(-1) > 60).sum() > 5
