@@ -50,7 +50,7 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
     camera_key: str = IMAGE
     output_key: str = KEPLER_LATENT
     device: str = "cpu"
-    _encoder: Any = field(default=None, init=False, repr=False)
+    _encoder: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if not self.encoder_path:
