@@ -31,9 +31,12 @@ import torch
 from tqdm.auto import tqdm
 
 from lerobot_kepler import features as F
-from lerobot_kepler.evaluation.data import find_datasets, load_dataset
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_kepler.evaluation.data import EPISODES_META, SPLITS_FILE, ProbeDataset, _rh20t_split, find_datasets, hash_split
 from lerobot_kepler.evaluation.frames import iter_frames
 from lerobot_kepler.packet import build_packet
+from lerobot_kepler.robots import get_robot, known_robots
 
 logger = logging.getLogger(__name__)
 
@@ -89,6 +92,26 @@ def _open_manifest(cache_dir: Path, identity: dict, num_tokens: int, vision_dim:
     return manifest
 
 
+def load_rows(root: Path) -> ProbeDataset:
+    """One dataset's numeric columns and group split, by the evaluation's split rules
+    (`evaluation.data`), except that a dataset may lie wholly on one side: a configuration whose
+    groups are all train still trains."""
+    ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
+    robot_type = ds.meta.robot_type or "unknown"
+    robot = get_robot(robot_type) if robot_type in known_robots() else None
+    numeric = [k for k, spec in ds.features.items() if spec["dtype"] not in ("video", "image", "string")]
+    table = ds.hf_dataset.with_format("numpy").select_columns(numeric)[:]
+    columns = {k: np.asarray(table[k]) for k in numeric}
+    split_file = root.parent / SPLITS_FILE
+    if (root / EPISODES_META).is_file() and split_file.is_file():
+        group, held_out = _rh20t_split(root, columns["episode_index"], split_file)
+        source = str(split_file)
+    else:
+        group, held_out = hash_split(root.name, "episode_index", columns["episode_index"].reshape(-1))
+        source = "hash(episode_index)"
+    return ProbeDataset(root, robot_type, robot, int(ds.fps), columns, group, held_out, source, list(ds.meta.video_keys))
+
+
 def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
     """Packet fields and row metadata of every row of one converted dataset."""
     columns = probe_dataset.columns
@@ -97,11 +120,13 @@ def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
     missing = [k for k in (F.STATE, F.JOINT_VELOCITY, F.EE_WINDOW, F.EE_WINDOW_MASK, F.SOURCE_TIMESTAMP_MS) if k not in columns]
     if missing:
         raise ValueError(f"{probe_dataset.root}: not a converted dataset, lacks features {missing}")
-    packet = build_packet({k: columns[k] for k in columns if k.startswith("observation.")}, probe_dataset.robot)
+    frame = {k: columns[k] for k in columns if k.startswith("observation.")}
+    frame[F.SOURCE_TIMESTAMP_MS] = frame[F.SOURCE_TIMESTAMP_MS].reshape(-1, 1)  # the packet reads [..., 1]
+    packet = build_packet(frame, probe_dataset.robot)
     fields = {k: np.ascontiguousarray(packet[k]) for k in PACKET_KEYS}
     fields.update(
-        episode_index=columns["episode_index"].astype(np.int64),
-        frame_index=columns["frame_index"].astype(np.int64),
+        episode_index=columns["episode_index"].reshape(-1).astype(np.int64),
+        frame_index=columns["frame_index"].reshape(-1).astype(np.int64),
         held_out=probe_dataset.held_out,
         group=probe_dataset.group.astype(str),
     )
@@ -146,7 +171,7 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
     if entry is not None and entry["complete"]:
         logger.info("feature cache: %s already complete", name)
         return
-    probe_dataset = load_dataset(root)
+    probe_dataset = load_rows(root)
     folder = cache_dir / name
     folder.mkdir(exist_ok=True)
     if not (folder / ROWS_FILE).is_file():

@@ -1,0 +1,94 @@
+"""`kepler-train`: train a Kepler encoder on converted datasets (see `trainer.py` for what it writes).
+
+    kepler-train --dataset out/rh20t --out runs/kev01                       # the paper's settings
+    kepler-train --dataset out/rh20t/rh20t_cfg3 --out runs/ur5 --robots ur5  # a specialist
+    kepler-train --dataset DATA --out runs/vo --variant vision_only         # the vision-only control
+    kepler-train --dataset DATA --out runs/small --tiny --epochs 3 --batch-size 64
+
+--backbone takes a timm name (no weights: a randomly initialised backbone seeded by
+--backbone-seed, logged as such), or weights: a local .safetensors file, a folder holding
+model.safetensors, or a hub repo id ("org/name"), whose timm architecture is --backbone-arch
+(default vit_base_patch16_224). --backbone-weights gives weights for a timm-name --backbone.
+Multi-process: `accelerate launch --num_processes N -m lerobot_kepler.training.cli ...`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from lerobot_kepler.training.objective import ObjectiveConfig
+from lerobot_kepler.training.trainer import VARIANTS, TrainConfig, train
+
+logger = logging.getLogger("kepler-train")
+
+
+def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dict:
+    """--backbone / --backbone-arch / --backbone-weights -> KeplerConfig fields."""
+    if backbone is None:
+        return {"backbone_weights": weights} if weights else {}
+    is_weights = backbone.endswith(".safetensors") or "/" in backbone or Path(backbone).exists()
+    if is_weights:
+        if weights:
+            raise SystemExit("kepler-train: give weights either as --backbone or as --backbone-weights, not both")
+        return {"backbone": arch, "backbone_weights": backbone}
+    return {"backbone": backbone, "backbone_weights": weights}
+
+
+def parse_args(argv=None) -> TrainConfig:
+    p = argparse.ArgumentParser(prog="kepler-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
+    p.add_argument("--out", required=True, help="output folder; the encoder lands in OUT/pretrained_model/")
+    p.add_argument("--cache", help="feature cache folder (default OUT/feature_cache)")
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--batch-size", type=int, default=256, help="global batch size")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--weight-decay", type=float, default=1e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variant", choices=VARIANTS, default="fused")
+    p.add_argument("--robots", nargs="+", help="specialist: train on these robot types only (e.g. ur5)")
+    p.add_argument("--budget-frames", type=int, help="data-budget control: random subset of N train rows")
+    p.add_argument("--budget-like", nargs="+", metavar="ROBOT", help="data-budget control sized like these robots' train rows")
+    p.add_argument("--backbone", help="timm name, or backbone weights (.safetensors file, folder, hub repo id)")
+    p.add_argument("--backbone-arch", default="vit_base_patch16_224", help="timm architecture of weights given as --backbone")
+    p.add_argument("--backbone-weights", help="weights for a timm-name --backbone")
+    p.add_argument("--backbone-kwargs", type=json.loads, help='timm create_model overrides as JSON, e.g. \'{"depth": 2}\'')
+    p.add_argument("--backbone-seed", type=int, help="seed of a randomly initialised backbone")
+    p.add_argument("--tiny", action="store_true", help="start from KeplerConfig.tiny() (small random ViT, d=64)")
+    p.add_argument("--dim", type=int, help="latent width d (paper: 256)")
+    p.add_argument("--queries", type=int, help="learned queries M (paper: 8)")
+    p.add_argument("--depth", type=int, help="cross-attention blocks L (paper: 2)")
+    p.add_argument("--heads", type=int, help="attention heads (paper: 8)")
+    p.add_argument("--target", choices=("encoder", "projection"), default="encoder",
+                   help="EMA target: eq. (2)'s EMA encoder with only k visible, or the figure caption's EMA projection")
+    p.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (always at each epoch end)")
+    p.add_argument("--no-resume", action="store_true", help="ignore an existing OUT/checkpoint")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    encoder = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
+    for name, value in (("backbone_kwargs", a.backbone_kwargs), ("backbone_seed", a.backbone_seed), ("dim", a.dim),
+                        ("num_queries", a.queries), ("depth", a.depth), ("heads", a.heads)):
+        if value is not None:
+            encoder[name] = value
+    return TrainConfig(
+        datasets=a.dataset, out=a.out, cache=a.cache, epochs=a.epochs, batch_size=a.batch_size, lr=a.lr,
+        weight_decay=a.weight_decay, seed=a.seed, variant=a.variant, robots=a.robots, budget_frames=a.budget_frames,
+        budget_like_robots=a.budget_like, encoder=encoder, tiny=a.tiny, objective=ObjectiveConfig(target=a.target),
+        checkpoint_every=a.checkpoint_every, resume=not a.no_resume, progress=not a.no_progress,
+    )
+
+
+def main(argv=None) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
+    cfg = parse_args(argv)
+    try:
+        pretrained = train(cfg)
+    except (ValueError, FileNotFoundError, KeyError) as err:
+        raise SystemExit(f"kepler-train: {err}") from err
+    logger.info("encoder written to %s", pretrained)
+
+
+if __name__ == "__main__":
+    main()

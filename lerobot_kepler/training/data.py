@@ -1,0 +1,84 @@
+"""Rows of a feature cache as training batches (chunk packets with cached `vision_tokens`).
+
+Row selection implements the trainer's data variants: the group split (train rows only; held-out
+rows for monitoring), specialists (a subset of robot types), and a data-budget-matched random subset.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_kepler.robots import get_robot
+from lerobot_kepler.training.cache import PACKET_KEYS, open_dataset, read_manifest
+
+
+class CachedRows:
+    """All rows of the named cached datasets, concatenated; `batch(rows)` gathers a packet."""
+
+    def __init__(self, cache_dir: str | Path, names: list[str]):
+        manifest = read_manifest(cache_dir)
+        self.names = list(names)
+        self.shard_rows = [manifest["datasets"][n]["shard_rows"] for n in self.names]
+        fields, self.tokens = [], []
+        for name in self.names:
+            f, tokens = open_dataset(cache_dir, name)
+            fields.append(f)
+            self.tokens.append(tokens)
+        self.fields = {k: np.concatenate([f[k] for f in fields]) for k in fields[0]}
+        self.dataset_id = np.concatenate([np.full(len(f["held_out"]), i) for i, f in enumerate(fields)])
+        self.local_row = np.concatenate([np.arange(len(f["held_out"])) for f in fields])
+        self.robot_type = np.concatenate([np.full(len(f["held_out"]), manifest["datasets"][n]["robot_type"])
+                                          for n, f in zip(self.names, fields)])
+
+    def __len__(self) -> int:
+        return len(self.dataset_id)
+
+    def select(self, held_out: bool, robots: list[str] | None = None) -> np.ndarray:
+        """Row indices on one side of the group split, optionally of some robot types only."""
+        keep = self.fields["held_out"] == held_out
+        if robots:
+            for r in robots:
+                get_robot(r)  # unknown names fail here with the list of known robots
+            keep &= np.isin(self.robot_type, robots)
+        return np.flatnonzero(keep)
+
+    def vision_tokens(self, rows: np.ndarray) -> np.ndarray:
+        """[len(rows), N_v, D_v] float32, read shard by shard in ascending order (memory-map friendly)."""
+        first = self.tokens[0][0]
+        out = np.empty((len(rows), *first.shape[1:]), dtype=np.float32)
+        ds, local = self.dataset_id[rows], self.local_row[rows]
+        for i in np.unique(ds):
+            shard_rows = self.shard_rows[i]
+            for s in np.unique(local[ds == i] // shard_rows):
+                pick = np.flatnonzero((ds == i) & (local // shard_rows == s))
+                offsets = local[pick] % shard_rows
+                order = np.argsort(offsets)
+                out[pick[order]] = self.tokens[i][s][offsets[order]]
+        return out
+
+    def batch(self, rows: np.ndarray, device: torch.device | str = "cpu", state_masked: bool = False) -> dict:
+        """Packet of `rows`: vision_tokens [B, N_v, D_v] f32 and the packet fields as tensors.
+
+        `state_masked`: the vision-only control, whose motor and ee streams are permanently invalid."""
+        packet = {k: torch.from_numpy(self.fields[k][rows]).to(device) for k in PACKET_KEYS}
+        packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows)).to(device)
+        if state_masked:
+            packet["motor_mask"] = torch.zeros_like(packet["motor_mask"])
+            packet["ee_mask"] = torch.zeros_like(packet["ee_mask"])
+        return packet
+
+
+def budget_subset(rows: np.ndarray, budget: int, seed: int) -> np.ndarray:
+    """A seeded uniform random subset of `budget` rows (the data-budget-matched control)."""
+    if budget > len(rows):
+        raise ValueError(f"data budget {budget} exceeds the {len(rows)} available train rows")
+    rng = np.random.default_rng([seed, 0xB0D6E7])
+    return np.sort(rng.choice(rows, size=budget, replace=False))
+
+
+def epoch_order(rows: np.ndarray, seed: int, epoch: int) -> np.ndarray:
+    """The epoch's shuffled rows, a function of (seed, epoch) only: resuming replays the same order."""
+    return np.random.default_rng([seed, epoch]).permutation(rows)

@@ -1,0 +1,199 @@
+"""`train(TrainConfig) -> Path`: the Kepler encoder's training loop on cached backbone tokens.
+
+Defaults are the paper's (Experiments, "Training results"): AdamW, lr 1e-3, weight decay 1e-4,
+batch 256, 40 epochs, d=256, M=8, L=2, 8 heads, frozen ViT-B/16. One or many converted datasets
+train one embodiment-agnostic encoder; only train groups of the split are used (held-out rows are
+read for the RankMe monitor only). Multi-process (DDP) runs through Hugging Face accelerate:
+`accelerate launch --num_processes N -m lerobot_kepler.training.cli ...` (or torchrun); the
+batch size is the global batch and every loss term is its global-batch value (objective.py).
+
+Output folder: pretrained_model/ (KeplerEncoder.from_pretrained), train_log.jsonl (one line per
+epoch: every loss term, RankMe of z_v on held-out rows, EMA momentum, throughput), checkpoint/
+(exact resume), train_config.json, feature_cache/ (unless `cache` points elsewhere).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from accelerate import Accelerator
+from tqdm.auto import tqdm
+
+from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.evaluation.data import find_datasets
+from lerobot_kepler.evaluation.metrics import rankme
+from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.training.cache import cache_features
+from lerobot_kepler.training.checkpoint import load_checkpoint, save_checkpoint
+from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order
+from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
+
+logger = logging.getLogger(__name__)
+
+VARIANTS = ("fused", "vision_only")
+PRETRAINED_DIR = "pretrained_model"
+LOG_FILE = "train_log.jsonl"
+# Fields that do not change the trained weights: a resumed run may differ in these.
+NON_RESULT_FIELDS = ("out", "cache", "progress", "resume", "checkpoint_every")
+
+
+@dataclass
+class TrainConfig:
+    datasets: list[str]  # converted dataset folders, or folders of them (the converter's output)
+    out: str
+    cache: str | None = None  # feature cache folder; default <out>/feature_cache
+    epochs: int = 40
+    batch_size: int = 256  # global batch (all processes together)
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    variant: str = "fused"  # "vision_only": the control with motor and ee permanently masked
+    robots: list[str] | None = None  # specialists: train on these robot types only
+    budget_frames: int | None = None  # data-budget-matched control: a random subset of this many train rows
+    budget_like_robots: list[str] | None = None  # ... sized like the train rows of these robots
+    encoder: dict = field(default_factory=dict)  # KeplerConfig fields (backbone, backbone_weights, dim, ...)
+    tiny: bool = False  # start from KeplerConfig.tiny() (tests, demo) instead of the paper's sizes
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    rankme_rows: int = 4096  # held-out rows for the per-epoch RankMe of z_v
+    checkpoint_every: int | None = None  # steps between checkpoints (always at the end of an epoch)
+    resume: bool = True
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if isinstance(self.objective, dict):
+            self.objective = ObjectiveConfig(**self.objective)
+
+    def encoder_config(self) -> KeplerConfig:
+        return KeplerConfig.tiny(**self.encoder) if self.tiny else KeplerConfig(**self.encoder)
+
+    def to_dict(self) -> dict:
+        return {**dataclasses.asdict(self), "objective": self.objective.to_dict()}
+
+
+def _train_rows(cfg: TrainConfig, rows: CachedRows) -> np.ndarray:
+    train_rows = rows.select(held_out=False, robots=cfg.robots)
+    budget = cfg.budget_frames
+    if cfg.budget_like_robots:
+        budget = len(rows.select(held_out=False, robots=cfg.budget_like_robots))
+    if budget is not None:
+        train_rows = budget_subset(train_rows, budget, cfg.seed)
+    if len(train_rows) == 0:
+        raise ValueError(f"no train rows in {cfg.datasets} for robots={cfg.robots}")
+    return train_rows
+
+
+@torch.no_grad()
+def heldout_rankme(objective: KeplerObjective, rows: CachedRows, heldout: np.ndarray, device, state_masked: bool) -> float | None:
+    """RankMe of the vision-only latent z_v (eq. (8)) over held-out rows (None without held-out rows)."""
+    if len(heldout) < 2:
+        return None
+    fuser = objective.fuser
+    was_training = fuser.training
+    fuser.eval()
+    z_v = []
+    for chunk in np.array_split(heldout, max(1, len(heldout) // 256)):
+        batch = rows.batch(chunk, device, state_masked)
+        ctx = fuser.embed(batch["vision_tokens"], batch["motor"], batch["motor_mask"], batch["ee"], batch["ee_mask"])
+        z_v.append(fuser(ctx, hide=("m", "e")).cpu())
+    fuser.train(was_training)
+    return rankme(torch.cat(z_v).numpy())
+
+
+def _fingerprint(cfg: TrainConfig) -> dict:
+    return {k: v for k, v in cfg.to_dict().items() if k not in NON_RESULT_FIELDS}
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Train an encoder; returns <out>/pretrained_model (loadable with KeplerEncoder.from_pretrained)."""
+    accelerator = Accelerator(cpu=not torch.cuda.is_available())
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    world, rank = accelerator.num_processes, accelerator.process_index
+    if cfg.batch_size % world:
+        raise ValueError(f"batch_size {cfg.batch_size} must be divisible by the {world} processes")
+
+    torch.manual_seed(cfg.seed)  # fuser and predictor-head initialisation
+    encoder = KeplerEncoder(cfg.encoder_config())
+    objective = KeplerObjective(encoder.fuser, cfg.objective)
+    cache_dir = Path(cfg.cache) if cfg.cache else out / "feature_cache"
+    with accelerator.main_process_first():
+        cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress and accelerator.is_main_process)
+    rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
+    train_rows = _train_rows(cfg, rows)
+    heldout = rows.select(held_out=True, robots=cfg.robots)
+    if len(heldout) > cfg.rankme_rows:
+        heldout = np.sort(np.random.default_rng([cfg.seed, 1]).choice(heldout, cfg.rankme_rows, replace=False))
+
+    optimizer = torch.optim.AdamW([p for p in objective.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
+    state = load_checkpoint(out, objective, optimizer) if cfg.resume else None
+    if state is not None and state["fingerprint"] != _fingerprint(cfg):
+        raise ValueError(f"{out / 'checkpoint'}: made by another training config; use another --out or --no-resume")
+    state = state or {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "sums": {}, "history": [], "fingerprint": _fingerprint(cfg)}
+    if accelerator.is_main_process:
+        (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
+    model, optimizer = accelerator.prepare(objective, optimizer)
+
+    batch_size = min(cfg.batch_size, len(train_rows) - len(train_rows) % world)  # tiny data: one step of all rows
+    steps_per_epoch = len(train_rows) // batch_size
+    total_steps = cfg.epochs * steps_per_epoch
+    state_masked = cfg.variant == "vision_only"
+    logger.info("training on %d rows (%d held out), %d steps/epoch of %d, %d processes, %d trainable parameters",
+                len(train_rows), len(heldout), steps_per_epoch, batch_size, world, encoder.num_trainable_parameters())
+    bar = tqdm(total=total_steps, initial=state["global_step"], desc="kepler-train", unit="step",
+               disable=not (cfg.progress and accelerator.is_main_process))
+    model.train()
+    while state["epoch"] < cfg.epochs:
+        order = epoch_order(train_rows, cfg.seed, state["epoch"])
+        tic = time.perf_counter()
+        while state["step_in_epoch"] < steps_per_epoch:
+            i = state["step_in_epoch"]
+            global_rows = order[i * batch_size : (i + 1) * batch_size]
+            batch = rows.batch(np.array_split(global_rows, world)[rank], accelerator.device, state_masked)
+            terms = model(batch, state["global_step"])
+            accelerator.backward(terms["loss"])
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+            state["global_step"] += 1
+            state["step_in_epoch"] += 1
+            momentum = objective.update_target(state["global_step"], total_steps)
+            names = sorted(terms)
+            values = accelerator.reduce(torch.stack([terms[k].detach() for k in names]), reduction="mean")
+            for k, v in zip(names, values.tolist()):
+                state["sums"][k] = state["sums"].get(k, 0.0) + v
+            state["sums"]["momentum"] = momentum
+            bar.update(1)
+            bar.set_postfix(loss=f"{terms['loss'].item():.3f}")
+            if cfg.checkpoint_every and state["global_step"] % cfg.checkpoint_every == 0 and state["step_in_epoch"] < steps_per_epoch:
+                _save(accelerator, out, objective, optimizer, state)
+        sums = state["sums"]
+        entry = {"epoch": state["epoch"] + 1, "step": state["global_step"], "momentum": sums.pop("momentum", None),
+                 **{k: v / steps_per_epoch for k, v in sums.items()},
+                 "rankme_z_v_heldout": heldout_rankme(objective, rows, heldout, accelerator.device, state_masked),
+                 "samples_per_s": steps_per_epoch * batch_size / (time.perf_counter() - tic)}
+        state["history"].append(entry)
+        state.update(epoch=state["epoch"] + 1, step_in_epoch=0, sums={})
+        _save(accelerator, out, objective, optimizer, state)
+        if accelerator.is_main_process:
+            (out / LOG_FILE).write_text("".join(json.dumps(e) + "\n" for e in state["history"]))
+            logger.info("epoch %d: %s", entry["epoch"], {k: round(v, 4) for k, v in entry.items() if isinstance(v, float)})
+    bar.close()
+    pretrained = out / PRETRAINED_DIR
+    if accelerator.is_main_process:
+        encoder.save_pretrained(pretrained)
+    accelerator.wait_for_everyone()
+    return pretrained
+
+
+def _save(accelerator: Accelerator, out: Path, objective, optimizer, state: dict) -> None:
+    if accelerator.is_main_process:
+        save_checkpoint(out, objective, optimizer, state)
+    accelerator.wait_for_everyone()
