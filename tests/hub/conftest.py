@@ -17,7 +17,6 @@ HF_ENDPOINT) at the server, with a fresh download cache per test.
 
 from __future__ import annotations
 
-import os
 import shutil
 import socket
 import subprocess
