@@ -15,7 +15,7 @@ Manifest: {"generator", "seed", "configs", "scenes_per_config", "frames_per_scen
   missing_camera_part, calib (-1 = none), finish_time, rating (null = missing), fps, image_size,
   timestamps (ticks in timestamps.npy), video_frames (decodable), usable_frames (shortest stream),
   frames_within_finish, gap ([start, end] wall ms, null), gap_threshold_ms, segments,
-  segment_lengths (all ticks split at gaps), table_z, contact_fraction,
+  segment_lengths (all ticks split at gaps), table_z, table_stiffness_n_per_m, contact_fraction,
   expected ({"frames", "segments"}: usable, within finish_time, split at gaps);
   robot scenes also: has_joint, joint_vector_length, kuka_extra, force_files, force_source
   ("sensor" | "estimate" | null), nan_frames ({serial: [tcp, force, joint frame]}), nan_hf_samples,

@@ -145,7 +145,7 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
         "gap": list(data.gap) if data.gap else None, "gap_threshold_ms": GAP_THRESHOLD_MS,
         "segments": 2 if data.gap else 1,
         "segment_lengths": {s: _segment_lengths(states[s].wall_ms) for s in serials},
-        "table_z": data.table.z,
+        "table_z": data.table.z, "table_stiffness_n_per_m": data.table.stiffness_n_per_m,
         "contact_fraction": {s: float((states[s].wrench[:, 2] > 0.5).mean()) for s in serials},
     }
     lengths = {s: [] for s in serials}

@@ -260,10 +260,11 @@ def test_force_depends_on_contact(tmp_path):
     tcp = np.stack([i["tcp"] for i in load(scene / "transformed" / "tcp_base.npy")[s]])
     fz = np.array([i["zeroed"][2] for i in load(scene / "transformed" / "force_torque_base.npy")[s]])
     depth = entry["table_z"] - tcp[:, 2]
-    touching, free = depth > 0.005, depth < 0
+    touching, free = depth > 0, depth < 0
     assert touching.sum() >= 3 and free.sum() >= 3
-    assert np.abs(fz[free]).max() < 1.5 and fz[touching].min() > 2.0
-    assert np.corrcoef(depth[touching], fz[touching])[0, 1] > 0.9
+    assert np.abs(fz[free]).max() < 1.5 and fz[touching].max() > 10.0
+    # the normal force is the table's spring force on the penetration depth, up to sensor noise
+    assert np.abs(fz[touching] - entry["table_stiffness_n_per_m"] * depth[touching]).max() < 1.0
 
 
 def test_pictures_depend_on_state():
