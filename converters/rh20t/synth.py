@@ -41,7 +41,10 @@ from converters.rh20t.synth_scene import SceneData, SceneSpec, calibration, simu
 from converters.rh20t.synth_traps import TRAPS, check_traps, traps_for
 from converters.rh20t.synth_write import write_scene
 
-__all__ = ["SceneSpec", "TRAPS", "generate_scene", "generate_corpus", "render_state", "simulate", "main"]
+__all__ = [
+    "SceneSpec", "TRAPS", "generate_scene", "generate_scene_with_truth", "generate_corpus", "load_manifest",
+    "render_state", "simulate", "main",
+]
 MANIFEST_NAME = "synth_manifest.json"
 
 

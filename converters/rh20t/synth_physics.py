@@ -70,7 +70,8 @@ def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
         r = m[sel]
         if k == 0:
             s = np.sqrt(1.0 + trace[sel]) * 2
-            quat[sel] = np.stack([0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s], 1)
+            vec = [(r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s]
+            quat[sel] = np.stack([0.25 * s, *vec], axis=1)
         else:
             i, j, l = (k - 1), k % 3, (k + 1) % 3
             s = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, l, l]) * 2

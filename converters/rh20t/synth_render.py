@@ -25,7 +25,8 @@ FIXED_CAMERA_GRIPPER_SCALE = 2.0
 NEAR_M = 0.03
 CHECKER_M = 0.15
 _LINK_COLORS = np.array(
-    [[60, 90, 200], [40, 160, 220], [60, 200, 120], [200, 200, 60], [230, 140, 40], [200, 70, 160], [140, 80, 220]], dtype=np.float64
+    [[60, 90, 200], [40, 160, 220], [60, 200, 120], [200, 200, 60], [230, 140, 40], [200, 70, 160], [140, 80, 220]],
+    dtype=np.float64,
 )
 _HUMAN_COLOR = np.array([225, 170, 140], dtype=np.float64)
 _FINGER_COLOR = np.array([250, 250, 250], dtype=np.float64)
@@ -183,7 +184,10 @@ def render_frame(
     img = backdrop.with_contact(tcp, 0.0 if human else force_n)
     half = 0.5e-3 * gripper_scale * gripper_mm * tcp_rot[:, 0]
     along = gripper_scale * FINGER_LENGTH_M * tcp_rot[:, 2]
-    segments = [(points[i], points[i + 1], LINK_RADIUS_M, _HUMAN_COLOR if human else _LINK_COLORS[i % 7]) for i in range(len(points) - 1)]
+    segments = [
+        (points[i], points[i + 1], LINK_RADIUS_M, _HUMAN_COLOR if human else _LINK_COLORS[i % 7])
+        for i in range(len(points) - 1)
+    ]
     finger = gripper_scale * FINGER_RADIUS_M
     segments += [
         (tcp - half, tcp + half, finger, _FINGER_COLOR),

@@ -328,3 +328,15 @@ def test_cli_rejects_unknown_traps_and_configs(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--configs", "9"])
     assert "unknown RH20T configurations [9]" in capsys.readouterr().err
+
+
+def test_matrix_to_quat_round_trips_every_rotation():
+    from converters.rh20t.synth_physics import matrix_to_quat
+    from lerobot_kepler.encodings import quat_to_matrix
+
+    rng = np.random.default_rng(0)
+    quat = rng.normal(size=(500, 4))
+    quat[:4] = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [1, 0, 0, 0]]  # 180-degree turns and identity
+    rot = quat_to_matrix(quat)
+    back = matrix_to_quat(rot)
+    assert np.allclose(quat_to_matrix(back), rot, atol=1e-12) and (back[:, 0] >= 0).all()
