@@ -48,3 +48,35 @@ def run_two_ranks(tmp_path):
         return out
 
     return run
+
+
+TRAIN_EPOCHS = 4
+TRAIN_BATCH = 64
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(converted_root, tmp_path_factory) -> Path:
+    """Feature cache of all seven converted configurations, made by the tiny random ViT."""
+    from lerobot_kepler.backbone import FrozenViTBackbone
+    from lerobot_kepler.configuration_kepler import KeplerConfig
+    from lerobot_kepler.training.cache import cache_features
+
+    return cache_features([converted_root], tmp_path_factory.mktemp("cache"), FrozenViTBackbone(KeplerConfig.tiny()), progress=False)
+
+
+def tiny_train_config(converted_root, cache, out, **overrides):
+    from lerobot_kepler.training.trainer import TrainConfig
+
+    base = dict(datasets=[str(converted_root)], out=str(out), cache=str(cache), tiny=True, epochs=TRAIN_EPOCHS,
+                batch_size=TRAIN_BATCH, progress=False)
+    return TrainConfig(**{**base, **overrides})
+
+
+@pytest.fixture(scope="session")
+def reference_run(converted_root, tiny_cache, tmp_path_factory) -> Path:
+    """One uninterrupted single-process training run (the baseline the resume / DDP runs must equal)."""
+    from lerobot_kepler.training.trainer import train
+
+    out = tmp_path_factory.mktemp("run_reference")
+    train(tiny_train_config(converted_root, tiny_cache, out))
+    return out
