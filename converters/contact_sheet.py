@@ -1,0 +1,71 @@
+"""A contact sheet of converted datasets: a few frames of each with the state stored beside them.
+
+    python -m converters.contact_sheet --dataset <converted root or dataset folder> --out sheet.png
+
+For eyeballing a conversion: the picture and its joints, gripper width and force should agree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+
+from lerobot_kepler import features as F  # noqa: E402
+
+
+def dataset_folders(path: Path) -> list[Path]:
+    """A LeRobot dataset folder itself, or the dataset folders directly inside `path`."""
+    path = Path(path)
+    if (path / "meta" / "info.json").is_file():
+        return [path]
+    return sorted(p for p in path.iterdir() if (p / "meta" / "info.json").is_file())
+
+
+def _caption(item: dict, robot_type: str) -> str:
+    state = item[F.STATE].numpy()
+    force = np.linalg.norm(item[F.FORCE_TORQUE].numpy()[:3])
+    joints = " ".join(f"{q:+.2f}" for q in state[:7])
+    return f"{robot_type} ep{int(item['episode_index'])} t={int(item[F.SOURCE_TIMESTAMP_MS].reshape(-1)[0])}\nq: {joints}\ngrip {state[7] * 1000:.0f} mm  |F| {force:.1f} N"
+
+
+def contact_sheet(path: Path, out: Path, frames_per_dataset: int = 4) -> Path:
+    folders = dataset_folders(path)
+    if not folders:
+        raise FileNotFoundError(f"{path}: no LeRobot dataset (meta/info.json) here or directly inside")
+    fig, axes = plt.subplots(len(folders), frames_per_dataset, figsize=(3.2 * frames_per_dataset, 3.0 * len(folders)), squeeze=False)
+    for row, folder in zip(axes, folders):
+        dataset = LeRobotDataset(folder.name, root=folder, video_backend="pyav")
+        robot_type = json.loads((folder / "meta" / "info.json").read_text()).get("robot_type", "?")
+        picks = np.linspace(0, len(dataset) - 1, frames_per_dataset).round().astype(int)
+        for ax, index in zip(row, picks):
+            item = dataset[int(index)]
+            ax.imshow(item[F.IMAGE].permute(1, 2, 0).numpy())
+            ax.set_title(_caption(item, robot_type), fontsize=6.5, loc="left")
+            ax.axis("off")
+        row[0].text(-0.08, 0.5, folder.name, transform=row[0].transAxes, rotation=90, va="center", ha="right", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--frames", type=int, default=4)
+    args = parser.parse_args(argv)
+    print(contact_sheet(args.dataset, args.out, args.frames))
+
+
+if __name__ == "__main__":
+    main()
