@@ -71,9 +71,10 @@ class ConfigJob:
                    [[by_name[n] for n in s] for s in d["shards"]], d["fingerprint"])
 
 
-def _fingerprint(plans: list[ScenePlan], fps: int, encoder: str, n_shards: int) -> str:
-    """Hash of what determines a dataset: converter version, options, scene files and their sizes."""
-    h = hashlib.sha256(json.dumps([CONVERTER_VERSION, fps, encoder, n_shards]).encode())
+def _fingerprint(plans: list[ScenePlan], fps: int, encoder: str) -> str:
+    """Hash of what determines a dataset: converter version, options, scene files and their sizes.
+    (Not the worker count: every worker count gives the same dataset.)"""
+    h = hashlib.sha256(json.dumps([CONVERTER_VERSION, fps, encoder]).encode())
     for plan in plans:
         root = Path(plan.path)
         files = sorted((str(p.relative_to(root)), p.stat().st_size) for p in root.rglob("*") if p.is_file())
@@ -91,12 +92,13 @@ def prepare_config(plans: list[ScenePlan], out: Path, cfg: int, fps: int, worker
     convertible = [p for p in plans if p.skip_reason is None]
     n_shards = max(1, min(workers, len(convertible)))
     job = ConfigJob(cfg, Path(out), fps, encoder, plans, dataset_size(plans), _contiguous(convertible, n_shards),
-                    _fingerprint(plans, fps, encoder, n_shards))
+                    _fingerprint(plans, fps, encoder))
     done = job.final / CONVERSION_META
     if done.is_file() and json.loads(done.read_text()).get("fingerprint") == job.fingerprint:
         return None
     plan_file = job.partial / "plan.json"
-    if not (plan_file.is_file() and json.loads(plan_file.read_text()).get("fingerprint") == job.fingerprint):
+    previous = json.loads(plan_file.read_text()) if plan_file.is_file() else {}
+    if (previous.get("fingerprint"), previous.get("shards")) != (job.fingerprint, job.to_dict()["shards"]):
         shutil.rmtree(job.partial, ignore_errors=True)  # partial output of another plan: discard
     job.shards_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(plan_file, job.to_dict())
@@ -153,16 +155,16 @@ def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: st
     for stray in out.glob(".rh20t_cfg*.empty.json"):
         stray.unlink()
     plans_by_cfg = plan_all(src, None if configs is None else [int(c) for c in configs])
-    for cfg, plans in plans_by_cfg.items():
-        job = prepare_config(plans, out, cfg, fps, workers, encoder)
-        if job is None:
-            continue
-        if len(job.shards) > 1:
-            ctx = multiprocessing.get_context("spawn")  # no inherited threads or open encoders
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                list(pool.map(run_shard, [job] * len(job.shards), range(len(job.shards))))
-        else:
-            run_shard(job, 0)
+    jobs = [job for cfg, plans in plans_by_cfg.items() if (job := prepare_config(plans, out, cfg, fps, workers, encoder))]
+    tasks = [(job, rank) for job in jobs for rank in range(len(job.shards))]
+    if workers > 1 and len(tasks) > 1:
+        # One pool for every configuration's shards; spawn: no inherited threads or open encoders.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            list(pool.map(run_shard, *zip(*tasks, strict=True)))
+    else:
+        for job, rank in tasks:
+            run_shard(job, rank)
+    for job in jobs:
         finish_config(job)
     return write_report(src, out, fps, encoder, list(plans_by_cfg))
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -69,3 +70,29 @@ def columns_of():
 @pytest.fixture(scope="session")
 def frames_of():
     return decoded_frames
+
+
+def assert_same_dataset(a: Path, b: Path, frame_step: int = 5) -> None:
+    """Two conversions are equal: every non-video column exactly, the sidecar and the conversion
+    record exactly, and decoded frames within codec tolerance (PSNR > 40 dB)."""
+    import json
+
+    from converters.rh20t.video import psnr_db
+
+    cols_a, cols_b = dataset_columns(a), dataset_columns(b)
+    assert sorted(cols_a) == sorted(cols_b)
+    for name in cols_a:
+        np.testing.assert_array_equal(cols_a[name], cols_b[name], err_msg=name)
+    sidecar = "meta/rh20t_episodes.parquet"
+    pd.testing.assert_frame_equal(pd.read_parquet(a / sidecar), pd.read_parquet(b / sidecar))
+    record_a, record_b = (json.loads((r / "meta/rh20t_conversion.json").read_text()) for r in (a, b))
+    assert record_a["scenes"] == record_b["scenes"]
+    info_a, info_b = (json.loads((r / "meta/info.json").read_text()) for r in (a, b))
+    for key in ("total_episodes", "total_frames", "total_tasks", "fps", "robot_type", "features"):
+        assert info_a[key] == info_b[key], key
+    assert psnr_db(decoded_frames(a, frame_step), decoded_frames(b, frame_step)) > 40.0
+
+
+@pytest.fixture(scope="session")
+def same_dataset():
+    return assert_same_dataset

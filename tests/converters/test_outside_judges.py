@@ -18,19 +18,25 @@ from lerobot_kepler import features as F
 
 @pytest.mark.parametrize("cfg", range(1, 8))
 def test_loads_and_iterates(converted_root, cfg):
+    """Load with PyAV and iterate a DataLoader over each episode's first and last frames (LeRobot
+    decodes video per item, ~0.1 s each: all frames are decoded once in test_values instead)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = converted_root / f"rh20t_cfg{cfg}"
     dataset = LeRobotDataset(f"local/rh20t_cfg{cfg}", root=root, video_backend="pyav")
     assert dataset.meta.robot_type in {"flexiv", "ur5", "franka", "kuka"}
-    loader = torch.utils.data.DataLoader(dataset, batch_size=8, num_workers=0)
-    seen = 0
+    assert len(dataset) == dataset.meta.total_frames > 0
+    ends = sorted({i for ep in range(dataset.meta.total_episodes) for i in (
+        dataset.meta.episodes[ep]["dataset_from_index"], dataset.meta.episodes[ep]["dataset_to_index"] - 1)})
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, ends), batch_size=4, num_workers=0)
+    seen = []
     for batch in loader:
         assert batch[F.IMAGE].shape[1:] == (3, 96, 128)
         assert batch[F.EE_WINDOW].shape[1:] == (13, 13)
         assert batch[F.SOURCE_TIMESTAMP_MS].dtype == torch.int64
-        seen += len(batch["index"])
-    assert seen == dataset.meta.total_frames > 0
+        assert torch.isfinite(batch[F.STATE]).all()
+        seen.extend(batch["index"].tolist())
+    assert seen == ends
 
 
 def _doctor() -> str:

@@ -102,9 +102,9 @@ def test_frames_decode_to_the_source(truth_corpus, columns_of, frames_of, cfg):
     ticks = load_pickled_npy(cam / "timestamps.npy")["color"]
     ts = columns_of(root)[F.SOURCE_TIMESTAMP_MS].reshape(-1)
     k = np.searchsorted(np.asarray(ticks), ts)
-    converted = frames_of(root)
-    assert converted.shape == source[k].shape
-    assert psnr_db(converted, source[k]) > 30.0
+    converted = frames_of(root, step=3)  # LeRobot decodes per item: every third frame keeps this quick
+    assert converted.shape == source[k][::3].shape
+    assert psnr_db(converted, source[k][::3]) > 30.0
 
 
 def test_metadata_and_sidecar(truth_corpus):

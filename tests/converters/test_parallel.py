@@ -1,0 +1,34 @@
+"""Scale: `--workers N` (per-worker shards merged by aggregate_datasets) and the datatrove pipeline
+(shard tasks + one merge task) give the single-worker datasets: same episode order, same values."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from converters.rh20t.convert import convert
+from converters.rh20t.pipeline import run_pipeline
+
+CONFIGS = [3, 4]  # several convertible scenes and episodes each
+
+
+@pytest.mark.slow
+def test_workers_equal_single_worker(rh20t_root, converted_root, same_dataset, tmp_path):
+    report = convert(rh20t_root, tmp_path / "out", configs=CONFIGS, workers=2)
+    for cfg in CONFIGS:
+        assert not (tmp_path / "out" / f".rh20t_cfg{cfg}.partial").exists()
+        same_dataset(tmp_path / "out" / f"rh20t_cfg{cfg}", converted_root / f"rh20t_cfg{cfg}")
+    clean = json.loads((converted_root / "conversion_report.json").read_text())
+    assert report["scenes"] == [s for s in clean["scenes"] if s["cfg"] in CONFIGS]
+
+
+@pytest.mark.slow
+def test_datatrove_shards_and_merge_equal_single_worker(rh20t_root, converted_root, same_dataset, tmp_path):
+    out = tmp_path / "out"
+    run_pipeline(rh20t_root, out, tasks=3, configs=CONFIGS, executor="local", workers=1)
+    for cfg in CONFIGS:
+        same_dataset(out / f"rh20t_cfg{cfg}", converted_root / f"rh20t_cfg{cfg}")
+    assert (out / "splits.csv").read_text() == "".join(
+        line for line in (converted_root / "splits.csv").read_text().splitlines(keepends=True)
+        if line.startswith(("cfg,", "3,", "4,")))
