@@ -123,7 +123,12 @@ def write_scene(root: Path, data: SceneData) -> tuple[Path, dict]:
     serials = list(data.cameras)
     trap_camera = None
     if traps & CAMERA_TRAPS:
-        trap_camera = spec.trap_camera or next(s for s in serials if not data.cameras[s].in_hand)
+        fixed = [s for s in serials if not data.cameras[s].in_hand]
+        if spec.trap_camera is None and not fixed:
+            raise ValueError(f"traps {sorted(traps & CAMERA_TRAPS)} need a fixed camera or SceneSpec.trap_camera")
+        trap_camera = spec.trap_camera or fixed[0]
+        if trap_camera not in serials:
+            raise ValueError(f"SceneSpec.trap_camera={trap_camera!r} is not among the scene's cameras {serials}")
 
     metadata = {"finish_time": data.finish_time, "rating": data.rating, "calib_quality": data.calib_quality,
                 "calib": data.calib_ts if spec.calibrated else -1, "action": data.start_ms}
