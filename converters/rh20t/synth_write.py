@@ -258,7 +258,7 @@ def _write_transformed(folder: Path, data: SceneData, serials: list[str], trap_c
     _save(folder / "gripper.npy", gripper)
     hf_mode, hf_samples, hf_nan = _write_high_freq(folder / "high_freq_data.npy", data, serials, rng)
     return {
-        "has_joint": "missing_joint" not in traps, "joint_vector_length": int(_joint_vector(data, data.hf).shape[1]),
+        "has_joint": "missing_joint" not in traps, "joint_vector_length": config.joint_vector_length,
         "kuka_extra": spec.kuka_extra if config.joint_vector_length > 2 * config.dof else None,
         "force_files": write_force, "force_source": "sensor" if has_sensor else ("estimate" if write_force else None),
         "nan_frames": nan_frames, "nan_hf_samples": hf_nan, "hf": hf_mode,
