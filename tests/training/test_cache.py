@@ -1,0 +1,76 @@
+"""Feature cache on converted data: tokens = backbone(decoded frame), packet fields, identity, resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_kepler import features as F
+from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.packet import build_packet
+from lerobot_kepler.robots import get_robot
+from lerobot_kepler.training.cache import bytes_per_frame, cache_features, open_dataset, read_manifest
+
+
+def test_cache_records_backbone_and_every_dataset(tiny_cache, converted_root):
+    manifest = read_manifest(tiny_cache)
+    backbone = FrozenViTBackbone(KeplerConfig.tiny())
+    assert manifest["backbone"]["weights_hash"] == backbone.weights_hash()
+    assert manifest["token_shape"] == [196, 192] and manifest["token_dtype"] == "float16"
+    assert sorted(manifest["datasets"]) == [f"rh20t_cfg{i}" for i in range(1, 8)]
+    assert all(d["complete"] for d in manifest["datasets"].values())
+    assert 196 * 192 * 2 < bytes_per_frame(tiny_cache) < 196 * 192 * 2 + 4096
+
+
+def test_tokens_and_packet_fields_match_the_dataset_frames(tiny_cache, converted_root):
+    name = "rh20t_cfg3"
+    fields, tokens = open_dataset(tiny_cache, name)
+    ds = LeRobotDataset(f"local/{name}", root=converted_root / name, video_backend="pyav")
+    backbone = FrozenViTBackbone(KeplerConfig.tiny())
+    rows = [0, len(ds) // 2, len(ds) - 1]
+    frames = [ds[i] for i in rows]
+    images = torch.stack([f[F.IMAGE] for f in frames])  # float [0, 1] from LeRobot's own decoder
+    expected = backbone((images * 255).round().to(torch.uint8)).numpy()
+    assert np.allclose(tokens[0][rows].astype(np.float32), expected, atol=2e-2, rtol=1e-2)
+    robot = get_robot(read_manifest(tiny_cache)["datasets"][name]["robot_type"])
+    for i, frame in zip(rows, frames):
+        state = {k: v.numpy() for k, v in frame.items() if k.startswith("observation.") and k != F.IMAGE}
+        state[F.SOURCE_TIMESTAMP_MS] = state[F.SOURCE_TIMESTAMP_MS].reshape(1)  # the reader squeezes shape-(1,) features
+        packet = build_packet(state, robot)
+        for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
+            assert np.allclose(fields[key][i], packet[key]), key
+        assert fields["episode_index"][i] == int(frame["episode_index"])
+
+
+def test_another_backbone_is_refused(tiny_cache, converted_root):
+    other = FrozenViTBackbone(KeplerConfig.tiny(backbone_seed=1))
+    with pytest.raises(ValueError, match="refusing"):
+        cache_features([converted_root / "rh20t_cfg1"], tiny_cache, other, progress=False)
+
+
+def test_resume_recomputes_only_rows_not_flagged_done(tiny_cache, converted_root, tmp_path):
+    backbone = FrozenViTBackbone(KeplerConfig.tiny())
+    cache = cache_features([converted_root / "rh20t_cfg6"], tmp_path / "cache", backbone, progress=False)
+    _, tokens = open_dataset(cache, "rh20t_cfg6")
+    complete = np.array(tokens[0])
+    # The state a kill leaves: manifest incomplete, some rows' tokens unwritten and not flagged done.
+    manifest = read_manifest(cache)
+    manifest["datasets"]["rh20t_cfg6"]["complete"] = False
+    (cache / "manifest.json").write_text(json.dumps(manifest))
+    done = np.load(cache / "rh20t_cfg6" / "done-00000.npy", mmap_mode="r+")
+    shard = np.load(cache / "rh20t_cfg6" / "tokens-00000.npy", mmap_mode="r+")
+    done[10:30] = False
+    shard[10:30] = 0
+    shard[0] = 7.0  # flagged done: must survive untouched
+    done.flush()
+    shard.flush()
+    del done, shard, tokens
+    cache_features([converted_root / "rh20t_cfg6"], cache, backbone, progress=False)
+    _, tokens = open_dataset(cache, "rh20t_cfg6")
+    assert np.array_equal(tokens[0][10:30], complete[10:30])
+    assert (tokens[0][0] == 7.0).all()
