@@ -58,7 +58,8 @@ CONFIGS: dict[int, RH20TConfig] = {
 }
 
 _CFG_IN_NAME = re.compile(r"cfg_(\d{4})")
-SCENE_NAME = re.compile(r"^task_(\d{4})_user_(\d{4})_scene_(\d{4})_cfg_(\d{4})(_human)?$")
+# Human demonstrations end in `_human` (format doc) or `_human_<n>` (the paper counts 543 `_human_2` scenes).
+SCENE_NAME = re.compile(r"^task_(\d{4})_user_(\d{4})_scene_(\d{4})_cfg_(\d{4})(_human(?:_\d+)?)?$")
 
 
 def config_of_scene(folder_name: str) -> int:

@@ -63,6 +63,7 @@ def test_configs_take_robot_facts_from_schemas():
     assert parse_scene_name("task_0012_user_0007_scene_0003_cfg_0006_human") == {
         "task": 12, "user": 7, "scene": 3, "cfg": 6, "human": True
     }
+    assert parse_scene_name("task_0012_user_0007_scene_0003_cfg_0006_human_2")["human"] is True
     with pytest.raises(ValueError, match="not an RH20T scene folder"):
         parse_scene_name("task_12_user_7_scene_3_cfg_6")
     with pytest.raises(ValueError, match="cfg_0009"):
