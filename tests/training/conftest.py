@@ -64,19 +64,24 @@ def tiny_cache(converted_root, tmp_path_factory) -> Path:
     return cache_features([converted_root], tmp_path_factory.mktemp("cache"), FrozenViTBackbone(KeplerConfig.tiny()), progress=False)
 
 
-def tiny_train_config(converted_root, cache, out, **overrides):
+@pytest.fixture(scope="session")
+def train_config(converted_root, tiny_cache):
+    """train_config(out, **overrides) -> TrainConfig of a small run on the cached synthetic corpus."""
     from lerobot_kepler.training.trainer import TrainConfig
 
-    base = dict(datasets=[str(converted_root)], out=str(out), cache=str(cache), tiny=True, epochs=TRAIN_EPOCHS,
-                batch_size=TRAIN_BATCH, progress=False)
-    return TrainConfig(**{**base, **overrides})
+    def make(out, **overrides):
+        base = dict(datasets=[str(converted_root)], out=str(out), cache=str(tiny_cache), tiny=True, epochs=TRAIN_EPOCHS,
+                    batch_size=TRAIN_BATCH, progress=False)
+        return TrainConfig(**{**base, **overrides})
+
+    return make
 
 
 @pytest.fixture(scope="session")
-def reference_run(converted_root, tiny_cache, tmp_path_factory) -> Path:
+def reference_run(train_config, tmp_path_factory) -> Path:
     """One uninterrupted single-process training run (the baseline the resume / DDP runs must equal)."""
     from lerobot_kepler.training.trainer import train
 
     out = tmp_path_factory.mktemp("run_reference")
-    train(tiny_train_config(converted_root, tiny_cache, out))
+    train(train_config(out))
     return out
