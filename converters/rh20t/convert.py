@@ -22,6 +22,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from converters.rh20t.configs import parse_scene_name
 from converters.rh20t.scenes import ScenePlan, dataset_size, find_scenes, plan_scene
 from converters.rh20t.shards import skipped_report, merge_shards, write_json_atomic, write_shard
 from converters.rh20t.splits import write_splits
@@ -142,7 +143,12 @@ def _record(job_or_final: Path, cfg: int) -> dict:
 def plan_all(src: Path, configs: list[int] | None) -> dict[int, list[ScenePlan]]:
     by_cfg: dict[int, list[ScenePlan]] = {}
     for path in find_scenes(src):
-        plan = plan_scene(path)
+        try:
+            plan = plan_scene(path)
+        except Exception as err:  # e.g. a permission error: skip the scene, never stop the run
+            ids = parse_scene_name(path.name)
+            plan = ScenePlan(path.name, str(path), ids["cfg"], ids["task"], ids["user"], ids["scene"],
+                             skip_reason="unexpected_error", detail=f"{path}: {type(err).__name__}: {err}")
         if configs is None or plan.cfg in configs:
             by_cfg.setdefault(plan.cfg, []).append(plan)
     return dict(sorted(by_cfg.items()))

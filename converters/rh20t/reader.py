@@ -110,6 +110,13 @@ def _as_vector(value, length: int | None = None) -> np.ndarray | None:
     return vec
 
 
+def _timestamp(value, path: Path) -> int:
+    try:
+        return int(value)
+    except (TypeError, ValueError) as err:
+        raise SceneFileError(path, f"timestamp {value!r} is not an integer") from err
+
+
 def _per_serial(data: object, serial: str, path: Path, log: StreamLog) -> tuple[list, bool]:
     """The entries for `serial` (a list or a {ts: value} dict), else all serials' entries pooled."""
     if not isinstance(data, dict):
@@ -163,7 +170,7 @@ def read_joint_stream(path: Path, serial: str, cfg: RH20TConfig, log: StreamLog)
                 row[: cfg.dof] = vec[: cfg.dof]
                 if velocity is not None:
                     row[MAX_JOINTS : MAX_JOINTS + cfg.dof] = vec[velocity]
-            rows.append((int(ts), row))
+            rows.append((_timestamp(ts, path), row))
     return _make_stream(rows, 2 * MAX_JOINTS, path, log, pooled)
 
 
@@ -180,7 +187,7 @@ def read_gripper_stream(path: Path, serial: str, log: StreamLog) -> Stream:
                 row = np.array([info[0], command[0]]) / 1000.0  # element 0 is the width in mm
             except (KeyError, TypeError, IndexError):
                 row = None
-            rows.append((int(ts), row))
+            rows.append((_timestamp(ts, path), row))
     return _make_stream(rows, 2, path, log, pooled)
 
 

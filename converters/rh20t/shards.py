@@ -112,6 +112,10 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
         except SceneFileError as err:
             reports.append(skipped_report(plan, err.reason, str(err)))
             continue
+        except Exception as err:  # malformed input the reader did not foresee: skip, never stop the run
+            logger.exception("unexpected error reading %s", plan.path)
+            reports.append(skipped_report(plan, "unexpected_error", f"{plan.path}: {type(err).__name__}: {err}"))
+            continue
         if dataset is None:
             dataset = LeRobotDataset.create(
                 repo_id_of(cfg), fps, F.converted_features(size[1], size[0]), root=root,

@@ -32,3 +32,17 @@ def test_datatrove_shards_and_merge_equal_single_worker(rh20t_root, converted_ro
     assert (out / "splits.csv").read_text() == "".join(
         line for line in (converted_root / "splits.csv").read_text().splitlines(keepends=True)
         if line.startswith(("cfg,", "3,", "4,")))
+
+
+def test_executors_are_selectable(tmp_path):
+    from datatrove.executor import LocalPipelineExecutor
+    from datatrove.executor.slurm import SlurmPipelineExecutor
+
+    from converters.rh20t.pipeline import ConvertShard, make_executor
+
+    step = [ConvertShard(str(tmp_path))]
+    assert isinstance(make_executor("local", step, 2, 1, tmp_path / "logs"), LocalPipelineExecutor)
+    slurm = make_executor("slurm", step, 4, 2, tmp_path / "slurm", partition="cpu")
+    assert isinstance(slurm, SlurmPipelineExecutor) and slurm.tasks == 4
+    with pytest.raises(ValueError, match="unknown executor"):
+        make_executor("dask", step, 1, 1, tmp_path / "x")

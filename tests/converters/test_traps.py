@@ -137,14 +137,17 @@ def test_bad_files_skip_with_the_file_named(tmp_path):
 
     src = tmp_path / "src"
     scenes = [generate_scene(src, SceneSpec(cfg=3, task=1, user=1, scene=k, n_frames=14, image_size=(64, 48), seed=1))
-              for k in range(1, 5)]
+              for k in range(1, 6)]
     (scenes[0] / "transformed/joint.npy").write_bytes(b"not a numpy file")
+    serials = [p.name[4:] for p in scenes[4].glob("cam_*")]
+    np.save(scenes[4] / "transformed/gripper.npy", {s: {"not a timestamp": {}} for s in serials}, allow_pickle=True)
     blob = (scenes[1] / "transformed/tcp_base.npy").read_bytes()
     (scenes[1] / "transformed/tcp_base.npy").write_bytes(blob[: len(blob) // 2])
     for cam in scenes[2].glob("cam_*"):
         (cam / "timestamps.npy").write_bytes(b"\x93NUMPY garbage")
     report = {s["scene"]: s for s in convert(src, tmp_path / "out")["scenes"]}
-    bad_joint, bad_tcp, bad_ts, good = (report[p.name] for p in scenes)
+    bad_joint, bad_tcp, bad_ts, good, odd = (report[p.name] for p in scenes)
+    assert odd["status"] == "skipped" and "gripper.npy" in odd["detail"] and "not an integer" in odd["detail"]
     assert bad_joint["status"] == "skipped" and "joint.npy" in bad_joint["detail"] and "unreadable" in bad_joint["detail"]
     assert bad_tcp["status"] == "skipped" and "tcp_base.npy" in bad_tcp["detail"]
     assert bad_ts["reason"] == "no_readable_camera" and "timestamps.npy" in bad_ts["detail"]
