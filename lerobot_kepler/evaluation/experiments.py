@@ -33,7 +33,7 @@ import numpy as np
 from scipy import stats
 
 from . import bootstrap
-from .scoring import (RobotRows, geometry_records, gripper_records, mean_over_robots, paired_r2_records,
+from .scoring import (DCORR_BOOT, RobotRows, geometry_records, gripper_records, mean_over_robots, paired_r2_records,
                       r2_records, rankme_record)
 
 EXPERIMENTS = ("main", "geometry", "storage", "probe_transfer", "force", "matrix", "loro", "matched", "mlp")
@@ -104,7 +104,8 @@ class Runner:
         out = []
         for rows in self.robots.values():
             for feature in main_features(rows.features):
-                out += [{**r, "experiment": "geometry"} for r in geometry_records(rows, feature, main_targets(rows))]
+                found = geometry_records(rows, feature, main_targets(rows), n_boot=min(self.n_boot, DCORR_BOOT))
+                out += [{**r, "experiment": "geometry"} for r in found]
         return self._with_mean(out, "geometry")
 
     def storage(self) -> list[dict]:

@@ -156,18 +156,30 @@ def gripper_records(rows: RobotRows, feature: str) -> list[dict]:
             _record(feature, "gripper", rows.robot, "auroc", auc, n=n)]
 
 
+DCORR_BOOT = 200  # d_corr replicates re-rank n_pairs distances each, so fewer than the R^2 bootstrap
+
+
 def geometry_records(rows: RobotRows, feature: str, targets=("motor", "ee"), n_pairs: int = 20_000,
-                     lda_window: int = 4) -> list[dict]:
-    """d_corr per target, R_LDA (views = `lda_window` consecutive frames of one scene), alignment
-    (consecutive frames) and uniformity, all on held-out rows."""
+                     lda_window: int = 4, n_boot: int = DCORR_BOOT) -> list[dict]:
+    """d_corr per target (with a cluster-bootstrap interval of seed 0: sampled pairs are not
+    independent, so the Spearman p-value is not used), R_LDA (views = `lda_window` consecutive
+    frames of one scene), alignment (consecutive frames) and uniformity, all on held-out rows."""
     held = rows.held_out
     classes = metrics.temporal_classes(rows.scene[held], rows.frame_index[held], lda_window)
     pairs = metrics.temporal_neighbour_pairs(rows.scene[held], rows.frame_index[held])
+    clusters, cluster_kind = rows.clusters
     out, n = [], int(held.sum())
     for target in targets:
         if target in rows.targets:
-            values = [metrics.distance_correlation(x[held], rows.targets[target][held], n_pairs) for x in rows.features[feature]]
-            out.append(_record(feature, target, rows.robot, "dcorr", values, n=n, n_pairs=n_pairs))
+            y = rows.targets[target][held]
+            values = [metrics.distance_correlation(x[held], y, n_pairs) for x in rows.features[feature]]
+            extra = {"n": n, "n_pairs": n_pairs, "cluster": cluster_kind}
+            if cluster_kind != "none" and n_boot:
+                z0 = rows.features[feature][0][held]
+                reps = bootstrap.statistic_replicates(
+                    clusters, lambda idx: metrics.distance_correlation(z0[idx], y[idx], n_pairs), n_boot)
+                extra.update(bootstrap.summarise(values[0], reps))
+            out.append(_record(feature, target, rows.robot, "dcorr", values, **extra))
     arrays = [x[held] for x in rows.features[feature]]
     out.append(_record(feature, "none", rows.robot, "r_lda", [metrics.lda_effective_rank(x, classes) for x in arrays],
                        n=n, window=lda_window, dim=int(arrays[0].shape[1])))

@@ -79,13 +79,14 @@ def make_converted_dataset(root: Path, robot_type: str, cfg: int, groups: list[t
     return root
 
 
-def make_converted_root(root: Path, robots=(("ur5", 3), ("kuka", 6)), n_groups: int = 5, seed: int = 0) -> Path:
+def make_converted_root(root: Path, robots=(("ur5", 3), ("kuka", 6)), n_groups: int = 5, seed: int = 0,
+                        episodes_per_group: int = 2, frames: int = 12) -> Path:
     """Several converted datasets + splits.csv: per cfg, the last two (task, user) groups are held out."""
     root.mkdir(parents=True, exist_ok=True)
     split_rows = []
     for k, (robot_type, cfg) in enumerate(robots):
         groups = [(task, 1 + task % 2) for task in range(1, n_groups + 1)]
-        make_converted_dataset(root / f"rh20t_cfg{cfg}", robot_type, cfg, groups, seed=seed + k)
+        make_converted_dataset(root / f"rh20t_cfg{cfg}", robot_type, cfg, groups, episodes_per_group, frames, seed + k)
         for i, (task, user) in enumerate(groups):
             split_rows.append({"cfg": cfg, "task": task, "user": user, "split": "test" if i >= n_groups - 2 else "train"})
     pd.DataFrame(split_rows).to_csv(root / "splits.csv", index=False)
