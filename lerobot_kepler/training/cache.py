@@ -31,6 +31,8 @@ import torch
 from tqdm.auto import tqdm
 
 from lerobot_kepler import features as F
+from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.configuration_kepler import KeplerConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_kepler.evaluation.data import EPISODES_META, SPLITS_FILE, ProbeDataset, _rh20t_split, find_datasets, hash_split
@@ -218,13 +220,16 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
     _write_json_atomic(cache_dir / MANIFEST, manifest)
 
 
-def cache_features(dataset_paths, cache_dir: str | Path, backbone, batch_size: int = 32,
+def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_size: int = 32,
                    shard_rows: int = DEFAULT_SHARD_ROWS, progress: bool = True) -> Path:
     """Compute `backbone`'s patch tokens for every frame of the converted datasets at `dataset_paths`
     (dataset folders or folders of them) into `cache_dir`; resumable. Returns `cache_dir`.
 
-    `backbone`: an object with `forward(images [B,3,H,W] uint8) -> [B, N_v, D_v]`, `.name`,
-    `.image_size`, `.weights_hash()` (e.g. `lerobot_kepler.backbone.FrozenViTBackbone`)."""
+    `backbone`: a `KeplerConfig` (its backbone fields are used; None = the paper's ViT-B/16), or an
+    object with `forward(images [B,3,H,W] uint8) -> [B, N_v, D_v]`, `.name`, `.image_size`,
+    `.weights_hash()` such as `lerobot_kepler.backbone.FrozenViTBackbone`."""
+    if backbone is None or isinstance(backbone, KeplerConfig):
+        backbone = FrozenViTBackbone(backbone or KeplerConfig())
     cache_dir = Path(cache_dir)
     roots = find_datasets([Path(p) for p in dataset_paths])
     names = [r.name for r in roots]

@@ -26,7 +26,7 @@ def _flatten_optimizer(state: dict) -> tuple[dict[str, torch.Tensor], dict]:
     for index, entry in state["state"].items():
         for name, value in entry.items():
             if isinstance(value, torch.Tensor):
-                tensors[f"{index}.{name}"] = value.contiguous()
+                tensors[f"{index}.{name}"] = value.detach().cpu().contiguous()
             else:
                 scalars[f"{index}.{name}"] = value
     return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
@@ -45,7 +45,7 @@ def save_checkpoint(out_dir: Path, objective: torch.nn.Module, optimizer: torch.
     tmp, old = final.with_name(CHECKPOINT_DIR + ".tmp"), final.with_name(CHECKPOINT_DIR + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    save_file({k: v.contiguous() for k, v in objective.state_dict().items()}, str(tmp / MODEL_FILE))
+    save_file({k: v.detach().cpu().contiguous() for k, v in objective.state_dict().items()}, str(tmp / MODEL_FILE))
     tensors, meta = _flatten_optimizer(optimizer.state_dict())
     save_file(tensors, str(tmp / OPTIMIZER_FILE))
     (tmp / STATE_FILE).write_text(json.dumps({**trainer_state, "optimizer": meta}, indent=2, sort_keys=True))

@@ -125,6 +125,7 @@ def train(cfg: TrainConfig) -> Path:
     encoder = KeplerEncoder(cfg.encoder_config())
     objective = KeplerObjective(encoder.fuser, cfg.objective)
     cache_dir = Path(cfg.cache) if cfg.cache else out / "feature_cache"
+    encoder.backbone.to(accelerator.device)  # caching runs the backbone on the accelerator when there is one
     with accelerator.main_process_first():
         cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress and accelerator.is_main_process)
     rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
