@@ -138,30 +138,28 @@ def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extract
 
     kepler, others, derived = [], [], []
     for raw in filter(None, (t.strip() for t in text.split(","))):
-        name, _, body = raw.rpartition("=") if "=" in raw.split(":")[0] else ("", "", raw)
+        name, _, body = raw.partition("=") if "=" in raw.split(":")[0] else ("", "", raw)
         kind, _, arg = body.partition(":")
         if kind in ("kepler", "vo"):
             if not arg:
                 raise ValueError(f"feature {raw!r}: needs a directory ({kind}:DIR)")
-            for seed, directory in enumerate(encoder_dirs(arg)):
-                kepler.append((seed, KeplerLatents(directory, name or kind, vision_only=kind == "vo", seed=seed)))
+            kepler += [KeplerLatents(d, name or kind, vision_only=kind == "vo", seed=s) for s, d in enumerate(encoder_dirs(arg))]
         elif kind in ("ptvit", "pca256", "linhead"):
             others.append((name or kind, kind, arg))
         else:
             raise ValueError(f"feature {raw!r}: unknown kind {kind!r} (kepler, vo, ptvit, pca256, linhead)")
-    shared = kepler[0][1].backbone if kepler else None
-    extractors = [e for _, e in kepler]
-    for name, kind, arg in others:
-        shared = shared or make_backbone(backbone)
-        if kind == "ptvit" or (kind == "pca256" and not any(isinstance(e, PTViT) for e in extractors)):
-            if not any(isinstance(e, PTViT) for e in extractors):
-                extractors.append(PTViT(shared))
-        if kind == "pca256":
-            derived.append(name)
-        if kind == "linhead" and arg:
-            extractors.append(LinearHeadFeature(shared, arg, name))
-        elif kind == "linhead":
-            derived.append(("linhead-train", name, shared))
+    extractors = list(kepler)
+    if others:
+        shared = kepler[0].backbone if kepler else make_backbone(backbone)
+        if any(kind in ("ptvit", "pca256") for _, kind, _ in others):
+            extractors.append(PTViT(shared))  # PCA-256 is derived from the PT-ViT features
+        for name, kind, arg in others:
+            if kind == "pca256":
+                derived.append(name)
+            elif kind == "linhead" and arg:
+                extractors.append(LinearHeadFeature(shared, arg, name))
+            elif kind == "linhead":
+                derived.append(("linhead-train", name, shared))
     return extractors, derived
 
 

@@ -1,0 +1,51 @@
+"""Feature-spec parsing and the extraction cache."""
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.evaluation.data import load_dataset
+from lerobot_kepler.evaluation.extractors import (CallableFeature, KeplerLatents, PTViT, by_seed, extract,
+                                                  parse_features)
+from lerobot_kepler.modeling_kepler import KeplerEncoder
+
+
+@pytest.fixture(scope="module")
+def seed_dirs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("seeds")
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        KeplerEncoder(KeplerConfig.tiny()).save_pretrained(root / f"seed{seed}")
+    return root
+
+
+def test_parse_features_names_roles_seeds_and_shares_the_backbone(seed_dirs):
+    extractors, derived = parse_features(f"spec_ur5=kepler:{seed_dirs},ptvit,pca256")
+    kepler = [e for e in extractors if isinstance(e, KeplerLatents)]
+    assert [e.outputs[0] for e in kepler] == ["spec_ur5.z_v#0", "spec_ur5.z_v#1"]
+    ptvit = [e for e in extractors if isinstance(e, PTViT)]
+    assert len(ptvit) == 1 and ptvit[0].backbone is kepler[0].backbone  # the encoder's own frozen backbone
+    assert derived == ["pca256"]
+    with pytest.raises(ValueError, match="unknown kind 'clip'"):
+        parse_features("clip")
+
+
+def test_extract_streams_every_row_and_reuses_the_cache(tiny_converted_root, seed_dirs, tmp_path):
+    data = load_dataset(tiny_converted_root / "rh20t_cfg3")
+    calls = []
+
+    def brightness(images):
+        calls.append(len(images))
+        return images.float().mean((1, 2))
+
+    extractors = [KeplerLatents(seed_dirs / "seed0"), CallableFeature("bright", brightness, version="1")]
+    first = extract(data, extractors, cache_dir=tmp_path, batch_size=16)
+    assert sum(calls) == len(data)
+    assert first["kepler.z_v#0"].shape == (len(data), 64) and first["bright"].shape == (len(data), 3)
+    assert not np.allclose(first["kepler.z_v#0"], first["kepler.z#0"])  # state visible changes the latent
+    renamed = [KeplerLatents(seed_dirs / "seed0", name="other"), extractors[1]]
+    second = extract(data, renamed, cache_dir=tmp_path)
+    assert sum(calls) == len(data)  # served from the cache
+    np.testing.assert_array_equal(second["other.z_v#0"], first["kepler.z_v#0"])
+    assert list(by_seed(second)) == ["bright", "other.z", "other.z_state", "other.z_v"]
