@@ -1,0 +1,32 @@
+"""kepler-train's command line: the external interface and the --backbone rule."""
+
+from __future__ import annotations
+
+import pytest
+
+from lerobot_kepler.training.cli import parse_args
+
+
+def test_interface_flags_reach_the_train_config(tmp_path):
+    cfg = parse_args(["--dataset", "a", "b", "--out", str(tmp_path), "--epochs", "3", "--batch-size", "64", "--seed", "5",
+                      "--variant", "vision_only", "--backbone", "vit_tiny_patch16_224", "--dim", "64", "--queries", "4",
+                      "--depth", "1", "--cache", "c"])
+    assert (cfg.datasets, cfg.epochs, cfg.batch_size, cfg.seed, cfg.variant, cfg.cache) == (["a", "b"], 3, 64, 5, "vision_only", "c")
+    encoder = cfg.encoder_config()
+    assert (encoder.backbone, encoder.backbone_weights, encoder.dim, encoder.num_queries, encoder.depth) == (
+        "vit_tiny_patch16_224", None, 64, 4, 1)
+    defaults = parse_args(["--dataset", "a", "--out", str(tmp_path)])
+    assert (defaults.epochs, defaults.batch_size, defaults.lr, defaults.weight_decay) == (40, 256, 1e-3, 1e-4)
+    assert (defaults.encoder_config().dim, defaults.encoder_config().num_queries, defaults.encoder_config().depth) == (256, 8, 2)
+
+
+@pytest.mark.parametrize("given", ["weights/vit.safetensors", "org/vit-weights"])
+def test_backbone_weights_take_the_architecture_from_backbone_arch(given, tmp_path):
+    cfg = parse_args(["--dataset", "a", "--out", str(tmp_path), "--backbone", given, "--backbone-arch", "vit_small_patch16_224"])
+    assert cfg.encoder_config().backbone == "vit_small_patch16_224"
+    assert cfg.encoder_config().backbone_weights == given
+
+
+def test_unknown_variant_is_rejected(tmp_path):
+    with pytest.raises(SystemExit):
+        parse_args(["--dataset", "a", "--out", str(tmp_path), "--variant", "other"])
