@@ -60,7 +60,7 @@ def main_targets(rows: RobotRows) -> list[str]:
     paper = [t for t in PAPER_TARGETS if t in rows.targets]
     if "motor" in rows.targets:
         return paper
-    return sorted(t for t in rows.targets if t not in FORCE_TARGETS)  # generic datasets: state, force, user targets
+    return sorted(rows.targets)  # generic datasets: state, force, user targets
 
 
 def _aggregate_robots(all_rows: dict[str, RobotRows]) -> list[str]:

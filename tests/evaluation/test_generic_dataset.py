@@ -1,0 +1,40 @@
+"""A LeRobot dataset outside the Kepler data contract: unknown robot, no splits.csv, a wrench feature."""
+
+import json
+
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_kepler.evaluation import probe
+from lerobot_kepler.evaluation.data import load_dataset
+
+
+def _generic_dataset(root):
+    features = {
+        "observation.images.cam": {"dtype": "video", "shape": (64, 64, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["a", "b", "c"]},
+        "observation.wrench": {"dtype": "float32", "shape": (6,), "names": None},
+    }
+    ds = LeRobotDataset.create("local/generic", fps=10, features=features, root=root, robot_type="koch", video_backend="pyav")
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        for t in range(6):
+            level = rng.uniform(0, 1)
+            image = np.full((64, 64, 3), int(40 + 200 * level), np.uint8)
+            ds.add_frame({"observation.images.cam": image, "observation.state": np.array([level, t, 0], np.float32),
+                          "observation.wrench": np.full(6, level, np.float32), "task": "t"})
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def test_generic_dataset_gets_a_hash_split_and_state_force_targets(tmp_path):
+    root = _generic_dataset(tmp_path / "generic")
+    data = load_dataset(root)
+    assert data.split_source == "hash(episode_index)" and data.robot is None
+    records = probe(root, "ptvit", tmp_path / "out", backbone="vit_tiny_patch16_224", experiments=["main"],
+                    n_boot=20, figures=False)
+    r2 = {r["target"]: r["value"] for r in records if r["metric"] == "r2" and r["robot"] == "koch"}
+    assert set(r2) == {"state", "force"}
+    assert r2["force"] > 0.5  # the wrench is drawn as image brightness
+    assert json.loads((tmp_path / "out" / "results.json").read_text()) == records
