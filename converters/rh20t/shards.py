@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -94,6 +95,30 @@ def skipped_report(plan: ScenePlan, reason: str, detail: str) -> dict:
     return {"scene": plan.name, "cfg": plan.cfg, "status": "skipped", "reason": reason, "detail": detail}
 
 
+def _load_or_skip(plan: ScenePlan, size: tuple[int, int]) -> LoadedScene | dict:
+    """The loaded scene, or the report of why it is skipped."""
+    if plan.skip_reason is not None:
+        return skipped_report(plan, plan.skip_reason, plan.detail)
+    try:
+        return load_scene(plan, size)
+    except SceneFileError as err:
+        return skipped_report(plan, err.reason, str(err))
+    except Exception as err:  # malformed input the reader did not foresee: skip, never stop the run
+        logger.exception("unexpected error reading %s", plan.path)
+        return skipped_report(plan, "unexpected_error", f"{plan.path}: {type(err).__name__}: {err}")
+
+
+def _prefetched(plans: list[ScenePlan], size: tuple[int, int]):
+    """(plan, loaded scene or skip report) in order; scene i+1 is read in a background thread while
+    the caller writes scene i (decoding releases the GIL while the writer waits on its encoder)."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(_load_or_skip, plans[0], size) if plans else None
+        for i, plan in enumerate(plans):
+            current = pending
+            pending = pool.submit(_load_or_skip, plans[i + 1], size) if i + 1 < len(plans) else None
+            yield plan, current.result()
+
+
 def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, fps: int, size: tuple[int, int], encoder: str) -> dict:
     """Convert `plans` (in order) into shard `rank`; returns (and stores) its result json."""
     root, marker = shard_paths(shards_dir, rank)
@@ -103,18 +128,9 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
     shards_dir.mkdir(parents=True, exist_ok=True)
     dataset = None
     reports, rows = [], []
-    for plan in tqdm(plans, desc=f"rh20t cfg{cfg} shard {rank}", leave=False):
-        if plan.skip_reason is not None:
-            reports.append(skipped_report(plan, plan.skip_reason, plan.detail))
-            continue
-        try:
-            loaded = load_scene(plan, size)
-        except SceneFileError as err:
-            reports.append(skipped_report(plan, err.reason, str(err)))
-            continue
-        except Exception as err:  # malformed input the reader did not foresee: skip, never stop the run
-            logger.exception("unexpected error reading %s", plan.path)
-            reports.append(skipped_report(plan, "unexpected_error", f"{plan.path}: {type(err).__name__}: {err}"))
+    for plan, loaded in tqdm(_prefetched(plans, size), total=len(plans), desc=f"rh20t cfg{cfg} shard {rank}", leave=False):
+        if isinstance(loaded, dict):  # a skipped scene's report
+            reports.append(loaded)
             continue
         if dataset is None:
             dataset = LeRobotDataset.create(
