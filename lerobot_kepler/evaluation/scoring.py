@@ -15,7 +15,7 @@ import numpy as np
 from . import bootstrap, metrics
 from .data import ProbeDataset
 from .probes import LogisticProbe, MLPProbe, RidgeProbe
-from .targets import gripper_labels, is_converted, regression_targets
+from .targets import add_force_perp_pose, gripper_labels, is_converted, regression_targets
 
 MIN_CLUSTERS = 5  # fewer held-out groups than this: bootstrap over episodes instead (noted in the record)
 
@@ -65,12 +65,14 @@ def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarr
     data0 = parts[0][0]
     converted = all(is_converted(d) for d, _ in parts)
     cat = np.concatenate
+    held_out = cat([d.held_out for d, _ in parts])
+    targets = add_force_perp_pose({t: cat([ts[t] for ts in target_sets]) for t in target_names}, ~held_out)
     return RobotRows(
         robot=robot,
         dof=data0.robot.dof if data0.robot is not None else None,
         features={n: [cat([f[n][s] for _, f in parts]) for s in range(len(parts[0][1][n]))] for n in names},
-        targets={t: cat([ts[t] for ts in target_sets]) for t in target_names},
-        held_out=cat([d.held_out for d, _ in parts]),
+        targets=targets,
+        held_out=held_out,
         group=cat([np.char.add(f"{d.name}:", d.group.astype(str)) for d, _ in parts]),
         scene=cat([d.scene for d, _ in parts]),
         frame_index=cat([d.frame_index for d, _ in parts]),

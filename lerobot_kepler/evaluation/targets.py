@@ -9,7 +9,7 @@ packet's own encodings (`lerobot_kepler.packet`), so a probe target is exactly w
 | `ee`    | 15 | symlog F/T (6), symlog TCP xyz (3), TCP 6-D rotation (6); robots with a F/T sensor only |
 | `force` | 6  | ee[0:6] |
 | `pose`  | 9  | ee[6:15] |
-| `force_perp_pose` | 6 | force minus its least-squares fit on pose (fit on train rows; `partial_out`) |
+| `force_perp_pose` | 6 | force minus its least-squares fit on pose (fit on the robot's train rows; `add_force_perp_pose`) |
 | `gripper` | label | closed (1) / open (0): width below the midpoint of the robot's train width range |
 
 Any other LeRobot dataset gets `state` (all of `observation.state`) and `force` (every per-row
@@ -86,10 +86,11 @@ def partial_out(force: np.ndarray, pose: np.ndarray, train: np.ndarray, ridge: f
 
 def gripper_labels(data: ProbeDataset) -> np.ndarray:
     """[N] bool, True = closed: width below the midpoint of this dataset's train width range
-    (gripper models report widths on their own scales, so the threshold is per dataset)."""
+    (gripper models report widths on their own scales, so the threshold is per dataset; a dataset
+    wholly held out uses its own range, which fixes only the threshold, not the probe)."""
     width = data.columns[F.STATE][:, GRIPPER_ROW]
-    train = width[~data.held_out]
-    return width < (train.min() + train.max()) / 2.0
+    reference = width[~data.held_out] if (~data.held_out).any() else width
+    return width < (reference.min() + reference.max()) / 2.0
 
 
 def _generic(data: ProbeDataset, specs) -> dict[str, np.ndarray]:
@@ -119,5 +120,13 @@ def regression_targets(data: ProbeDataset, specs: list[TargetSpec] | None = None
     if data.robot.force_sensor:
         ee = ee_target(data)
         out.update(ee=ee, force=ee[:, : F.FT_DIM], pose=ee[:, F.FT_DIM :])
-        out["force_perp_pose"] = partial_out(out["force"], out["pose"], ~data.held_out)
     return out
+
+
+def add_force_perp_pose(targets: dict[str, np.ndarray], train: np.ndarray) -> dict[str, np.ndarray]:
+    """Add `force_perp_pose` (force with pose partialled out, fit on `train` rows) when force and
+    pose exist. Called on a robot's concatenated rows, so a configuration that lies wholly on one
+    side of the split still gets the robot's train-row fit."""
+    if "force" in targets and "pose" in targets and train.any():
+        targets["force_perp_pose"] = partial_out(targets["force"], targets["pose"], train)
+    return targets

@@ -9,7 +9,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot_kepler import features as F
 from lerobot_kepler.evaluation import data as D
 from lerobot_kepler.evaluation.frames import iter_frames
-from lerobot_kepler.evaluation.targets import TargetSpec, joint_angles, partial_out, regression_targets
+from lerobot_kepler.evaluation.targets import (TargetSpec, add_force_perp_pose, joint_angles, partial_out,
+                                               regression_targets)
 
 
 def test_splits_csv_holds_out_whole_groups(tiny_converted_root):
@@ -61,6 +62,7 @@ def test_targets_follow_the_packet_encodings(tiny_converted_root):
     assert targets["motor"].shape[1] == 2 * 6 + 1 and targets["ee"].shape[1] == 15
     q = ds.columns[F.STATE][:, :6]
     np.testing.assert_allclose(joint_angles(targets["motor"], 6), np.arctan2(np.sin(q), np.cos(q)), atol=1e-5)
+    add_force_perp_pose(targets, ~ds.held_out)
     residual = targets["force_perp_pose"][~ds.held_out]
     design = np.concatenate([targets["pose"][~ds.held_out], np.ones((len(residual), 1))], 1)
     np.testing.assert_allclose(design.T @ residual, 0, atol=1e-3)  # orthogonal to pose on train rows
