@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import logging
+from pathlib import Path
+
+import av
 
 from converters.rh20t.convert import convert, summary
 from converters.rh20t.video import ENCODERS
@@ -22,6 +26,14 @@ def parse_configs(text: str | None) -> list[int] | None:
     return cfgs
 
 
+def quiet_ffmpeg() -> None:
+    """Keep FFmpeg to errors: LeRobot re-installs FFmpeg's default log callback after each episode,
+    which otherwise prints libx264's statistics for every episode. PyAV has no setter for FFmpeg's
+    own level, so it is set in PyAV's bundled libavutil (no-op where that library is not found)."""
+    for lib in sorted((Path(av.__file__).parent.parent / "av.libs").glob("libavutil*.so*")):
+        ctypes.CDLL(str(lib)).av_log_set_level(16)  # AV_LOG_ERROR
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m converters.rh20t", description=__doc__)
     parser.add_argument("--src", required=True, help="RH20T root (holding RH20T_cfgN/) or one RH20T_cfgN folder")
@@ -32,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--encoder", choices=ENCODERS, default="fast", help="video encoder setting (default fast)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    quiet_ffmpeg()
     report = convert(args.src, args.out, configs=args.configs, fps=args.fps, workers=args.workers, encoder=args.encoder)
     print(json.dumps({str(k): v for k, v in summary(report).items()}, indent=1))
     return 0

@@ -20,7 +20,7 @@ from pathlib import Path
 from datatrove.executor import LocalPipelineExecutor
 from datatrove.pipeline.base import PipelineStep
 
-from converters.rh20t.__main__ import parse_configs
+from converters.rh20t.__main__ import parse_configs, quiet_ffmpeg
 from converters.rh20t.convert import finish_config, load_job, plan_all, prepare_config, run_shard, write_report
 from converters.rh20t.video import ENCODERS
 
@@ -117,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.executor == "slurm" and not args.partition:
         parser.error("--executor slurm needs --partition")
+    quiet_ffmpeg()
     cluster = {"cpus_per_task": args.cpus_per_task}
     if args.partition:
         cluster["partition"] = args.partition
