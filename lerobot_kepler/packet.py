@@ -68,7 +68,8 @@ def build_packet(frame: dict, robot: RobotSchema) -> dict:
     `rgb` passes the image through unchanged; the encoder's frozen backbone turns it into patch tokens."""
     motor, motor_mask = motor_grid(frame[F.STATE], frame[F.JOINT_VELOCITY], robot)
     ee, ee_mask = ee_block(frame[F.EE_WINDOW], frame[F.EE_WINDOW_MASK], robot)
-    ts = frame[F.SOURCE_TIMESTAMP_MS][..., 0]
+    # LeRobot's reader squeezes (1,)-shaped features, so the timestamp arrives as [..., 1] or [...].
+    ts = frame[F.SOURCE_TIMESTAMP_MS].reshape(frame[F.STATE].shape[:-1])
     lib = _lib(motor)
     robot_id = lib.full(ts.shape, robot.robot_id) if lib is np else torch.full(ts.shape, robot.robot_id, device=ts.device)
     packet = {

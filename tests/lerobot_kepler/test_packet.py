@@ -63,3 +63,11 @@ def test_torch_batch_equals_numpy():
     numpy_packet = build_packet(frame, get_robot("ur5"))
     for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
         np.testing.assert_allclose(torch_packet[key].numpy(), numpy_packet[key], atol=1e-6)
+
+
+def test_single_reader_frame_with_squeezed_timestamp():
+    frame = {k: v[0] for k, v in _frame(batch=1).items()}
+    frame[F.SOURCE_TIMESTAMP_MS] = frame[F.SOURCE_TIMESTAMP_MS][0]  # LeRobotDataset[i] gives a 0-d value
+    packet = build_packet({k: torch.as_tensor(v) for k, v in frame.items()}, get_robot("kuka"))
+    assert packet["ts"].shape == () and int(packet["ts"]) == 1631270670081
+    assert packet["motor"].shape == (1, 8, 3) and packet["robot_id"].shape == ()
