@@ -3,15 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import logging
-from pathlib import Path
-
-import av
 
 from converters.rh20t.convert import convert, summary
-from converters.rh20t.video import ENCODERS
+from converters.rh20t.video import ENCODERS, quiet_ffmpeg
 
 
 def parse_configs(text: str | None) -> list[int] | None:
@@ -24,14 +20,6 @@ def parse_configs(text: str | None) -> list[int] | None:
     if any(not 1 <= c <= 7 for c in cfgs):
         raise argparse.ArgumentTypeError(f"--configs wants numbers 1..7, got {text!r}")
     return cfgs
-
-
-def quiet_ffmpeg() -> None:
-    """Keep FFmpeg to errors: LeRobot re-installs FFmpeg's default log callback after each episode,
-    which otherwise prints libx264's statistics for every episode. PyAV has no setter for FFmpeg's
-    own level, so it is set in PyAV's bundled libavutil (no-op where that library is not found)."""
-    for lib in sorted((Path(av.__file__).parent.parent / "av.libs").glob("libavutil*.so*")):
-        ctypes.CDLL(str(lib)).av_log_set_level(16)  # AV_LOG_ERROR
 
 
 def main(argv: list[str] | None = None) -> int:

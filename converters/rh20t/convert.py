@@ -26,6 +26,7 @@ from converters.rh20t.configs import parse_scene_name
 from converters.rh20t.scenes import ScenePlan, dataset_size, find_scenes, plan_scene
 from converters.rh20t.shards import skipped_report, merge_shards, write_json_atomic, write_shard
 from converters.rh20t.splits import write_splits
+from converters.rh20t.video import quiet_ffmpeg
 
 CONVERTER_VERSION = 1
 CONVERSION_META = "meta/rh20t_conversion.json"
@@ -165,7 +166,8 @@ def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: st
     tasks = [(job, rank) for job in jobs for rank in range(len(job.shards))]
     if workers > 1 and len(tasks) > 1:
         # One pool for every configuration's shards; spawn: no inherited threads or open encoders.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=quiet_ffmpeg) as pool:
             list(pool.map(run_shard, *zip(*tasks, strict=True)))
     else:
         for job, rank in tasks:

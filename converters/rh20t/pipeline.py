@@ -20,9 +20,9 @@ from pathlib import Path
 from datatrove.executor import LocalPipelineExecutor
 from datatrove.pipeline.base import PipelineStep
 
-from converters.rh20t.__main__ import parse_configs, quiet_ffmpeg
+from converters.rh20t.__main__ import parse_configs
 from converters.rh20t.convert import finish_config, load_job, plan_all, prepare_config, run_shard, write_report
-from converters.rh20t.video import ENCODERS
+from converters.rh20t.video import ENCODERS, quiet_ffmpeg
 
 
 class ConvertShard(PipelineStep):

@@ -13,6 +13,10 @@ LeRobotDataset writer:
 
 from __future__ import annotations
 
+import ctypes
+from pathlib import Path
+
+import av
 import numpy as np
 
 from lerobot.configs import RGBEncoderConfig
@@ -40,3 +44,11 @@ def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
     """Peak signal-to-noise ratio of two uint8 image stacks of the same shape (inf when equal)."""
     mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
     return float("inf") if mse == 0 else float(10.0 * np.log10(255.0**2 / mse))
+
+
+def quiet_ffmpeg() -> None:
+    """Keep FFmpeg to errors: LeRobot re-installs FFmpeg's default log callback after each episode,
+    which otherwise prints libx264's statistics for every episode. PyAV has no setter for FFmpeg's
+    own level, so it is set in PyAV's bundled libavutil (no-op where that library is not found)."""
+    for lib in sorted((Path(av.__file__).parent.parent / "av.libs").glob("libavutil*.so*")):
+        ctypes.CDLL(str(lib)).av_log_set_level(16)  # AV_LOG_ERROR
