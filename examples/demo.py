@@ -14,6 +14,7 @@ here); the README shows how to point every step at real weights.
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import time
 from pathlib import Path
@@ -59,11 +60,24 @@ def encoder_round_trip(lerobot_root: Path, folder: Path) -> None:
         raise RuntimeError("reloaded encoder disagrees with the saved one")
 
 
+def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int) -> Path:
+    from lerobot_kepler.training import TrainConfig, train
+    from lerobot_kepler.training.trainer import LOG_FILE
+
+    shutil.rmtree(run_dir, ignore_errors=True)
+    pretrained = train(TrainConfig(datasets=[lerobot_root], out=run_dir, tiny=True, epochs=epochs, batch_size=64, seed=SEED))
+    log = [json.loads(line) for line in (run_dir / LOG_FILE).read_text().splitlines() if line.strip()]
+    for entry in log:
+        print("  " + "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in entry.items()))
+    return Path(pretrained)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demo_out"))
     parser.add_argument("--scenes-per-config", type=int, default=3)
     parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--epochs", type=int, default=3)
     args = parser.parse_args(argv)
     out = args.out
     started = time.time()
@@ -84,6 +98,17 @@ def main(argv: list[str] | None = None) -> None:
     t = _step("4. untrained encoder: save_pretrained -> from_pretrained -> encode_images")
     encoder_round_trip(out / "lerobot", out / "encoder")
     print(f"({time.time() - t:.0f} s)")
+
+    t = _step("5. feature cache + training (fused objective, tiny random ViT)")
+    pretrained = train_demo_encoder(out / "lerobot", out / "train", args.epochs)
+    print(f"trained encoder: {pretrained} ({time.time() - t:.0f} s)")
+
+    t = _step("6. probe report: trained z_v vs PT-ViT and PCA-256 on held-out groups")
+    from lerobot_kepler.evaluation import demo_main_table
+
+    shutil.rmtree(out / "report", ignore_errors=True)
+    print(demo_main_table([out / "lerobot"], pretrained, out / "report"))
+    print(f"report: {out / 'report' / 'report.md'} (+ results.json, figures) ({time.time() - t:.0f} s)")
 
     print(f"\ndemo finished in {time.time() - started:.0f} s; everything is under {out}/")
 
