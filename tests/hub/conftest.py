@@ -41,7 +41,7 @@ def _free_loopback_port() -> int:
 def _git(repo: Path, *args: str) -> str:
     done = subprocess.run(["git", *GIT_IDENTITY, *args], cwd=repo, capture_output=True, text=True, timeout=60)
     if done.returncode:
-        raise RuntimeError(f"git {' '.join(args)} in {repo} failed: {done.stderr.strip()}")
+        raise RuntimeError(f"git {' '.join(args)} in {repo} failed: {(done.stderr or done.stdout).strip()}")
     return done.stdout.strip()
 
 
@@ -62,6 +62,9 @@ class LocalHub:
             if old.name != ".git":
                 shutil.rmtree(old) if old.is_dir() else old.unlink()
         shutil.copytree(folder, repo, dirs_exist_ok=True)
+        # Empty the index first: copytree keeps mtimes, and a same-size file on a reused inode would
+        # otherwise look unchanged to git's stat cache (two encoders saved within one second).
+        _git(repo, "rm", "-rq", "--cached", "--ignore-unmatch", ".")
         _git(repo, "add", "-A")
         _git(repo, "commit", "-q", "-m", message)
         if tag:
