@@ -71,6 +71,10 @@ class TrainConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if isinstance(self.objective, dict):
             self.objective = ObjectiveConfig(**self.objective)
+        # Paths are kept as strings so the config is JSON (train_config.json, checkpoint fingerprint).
+        self.datasets = [str(d) for d in ([self.datasets] if isinstance(self.datasets, (str, Path)) else self.datasets)]
+        self.out = str(self.out)
+        self.cache = None if self.cache is None else str(self.cache)
 
     def encoder_config(self) -> KeplerConfig:
         return KeplerConfig.tiny(**self.encoder) if self.tiny else KeplerConfig(**self.encoder)
