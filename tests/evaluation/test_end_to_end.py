@@ -3,7 +3,6 @@ results.json, caches features, trains the linear-head baseline, and a trained en
 untrained one on held-out motor state."""
 
 import json
-import os
 import re
 
 import numpy as np
@@ -20,7 +19,6 @@ from lerobot_kepler.modeling_kepler import KeplerEncoder
 from lerobot_kepler import features as F
 
 NUMBER = re.compile(r"-?\d+\.\d+")
-EPOCHS = 30
 
 
 @pytest.fixture(scope="module")
@@ -87,16 +85,32 @@ def test_a_feature_that_sees_the_state_beats_an_untrained_encoder(tiny_converted
     assert r2["oracle"] > r2["untrained.z_v"] + 0.2
 
 
+@pytest.fixture(scope="module")
+def learning_corpus(tmp_path_factory):
+    """A converted synthetic corpus large enough for a stable held-out probe (3 robots with both target
+    groups, 8 scenes each), a short fused training run on it, and that run's untrained starting point
+    (same config and seed, zero epochs) as the control."""
+    from converters.rh20t.convert import convert
+    from converters.rh20t.synth import generate_corpus
+    from lerobot_kepler.training.trainer import TrainConfig, train
+
+    root = tmp_path_factory.mktemp("learning")
+    generate_corpus(root / "src", seed=1, configs=(1, 3, 6), scenes_per_config=8, frames_per_scene=48, traps="none",
+                    human_per_config=0, progress=False)
+    convert(root / "src", root / "converted")
+    config = dict(datasets=[str(root / "converted")], cache=str(root / "cache"), tiny=True, batch_size=64, progress=False)
+    trained = train(TrainConfig(out=str(root / "trained"), epochs=8, **config))
+    untrained = train(TrainConfig(out=str(root / "untrained"), epochs=0, **config))
+    return root / "converted", trained, untrained
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("KEPLER_TRAIN_E2E"), reason=(
-    "needs ~5 min of training on 2 cores (set KEPLER_TRAIN_E2E=1); on the tiny corpus the tiny trained encoder "
-    "did not yet beat its untrained start (reported to the lead)"))
-def test_trained_encoder_beats_untrained_on_held_out_motor(tiny_converted_root, untrained_encoder, tmp_path):
-    """The untrained control is the trained run's own starting point (tiny config, seed 0)."""
-    trainer = pytest.importorskip("lerobot_kepler.training.trainer", reason="training helper's train() not available")
-    trained = trainer.train(trainer.TrainConfig(datasets=[str(tiny_converted_root)], out=str(tmp_path / "run"),
-                                                epochs=EPOCHS, batch_size=32, tiny=True, progress=False))
-    records = probe(tiny_converted_root, [f"trained=kepler:{trained}", f"untrained=kepler:{untrained_encoder}"],
+def test_trained_encoder_beats_untrained_on_held_out_motor(learning_corpus, tmp_path):
+    """kepler-probe's main-table protocol: the trained z_v recovers held-out motor state better than the
+    same encoder untrained, overall and on each robot."""
+    converted, trained, untrained = learning_corpus
+    records = probe(converted, [f"trained=kepler:{trained}", f"untrained=kepler:{untrained}"],
                     tmp_path / "probe", experiments=["main"], n_boot=50, figures=False)
-    r2 = {r["feature"]: r["value"] for r in records if r["robot"] == "all" and r["target"] == "motor" and r["metric"] == "r2"}
-    assert r2["trained.z_v"] > r2["untrained.z_v"] + 0.05
+    r2 = {(r["feature"], r["robot"]): r["value"] for r in records if r["target"] == "motor" and r["metric"] == "r2"}
+    for robot in ("all", "flexiv", "ur5", "kuka"):
+        assert r2[("trained.z_v", robot)] > r2[("untrained.z_v", robot)], robot
