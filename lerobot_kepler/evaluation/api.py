@@ -17,7 +17,7 @@ import torch
 
 from . import report
 from .data import find_datasets, load_dataset
-from .experiments import EXPERIMENTS, Runner
+from .experiments import Runner
 from .extractors import Extractor, by_seed, extract, parse_features
 from .scoring import RobotRows, assemble
 from .targets import TargetSpec

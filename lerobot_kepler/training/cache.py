@@ -33,12 +33,10 @@ from tqdm.auto import tqdm
 from lerobot_kepler import features as F
 from lerobot_kepler.backbone import FrozenViTBackbone
 from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_kepler.evaluation.data import EPISODES_META, SPLITS_FILE, ProbeDataset, _rh20t_split, find_datasets, hash_split
+from lerobot_kepler.evaluation.data import find_datasets, load_dataset
 from lerobot_kepler.evaluation.frames import iter_frames
 from lerobot_kepler.packet import build_packet
-from lerobot_kepler.robots import get_robot, known_robots
 
 logger = logging.getLogger(__name__)
 
@@ -92,26 +90,6 @@ def _open_manifest(cache_dir: Path, identity: dict, num_tokens: int, vision_dim:
     if manifest["token_shape"] != [num_tokens, vision_dim]:
         raise ValueError(f"{cache_dir / MANIFEST}: token shape {manifest['token_shape']} != [{num_tokens}, {vision_dim}]")
     return manifest
-
-
-def load_rows(root: Path) -> ProbeDataset:
-    """One dataset's numeric columns and group split, by the evaluation's split rules
-    (`evaluation.data`), except that a dataset may lie wholly on one side: a configuration whose
-    groups are all train still trains."""
-    ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
-    robot_type = ds.meta.robot_type or "unknown"
-    robot = get_robot(robot_type) if robot_type in known_robots() else None
-    numeric = [k for k, spec in ds.features.items() if spec["dtype"] not in ("video", "image", "string")]
-    table = ds.hf_dataset.with_format("numpy").select_columns(numeric)[:]
-    columns = {k: np.asarray(table[k]) for k in numeric}
-    split_file = root.parent / SPLITS_FILE
-    if (root / EPISODES_META).is_file() and split_file.is_file():
-        group, held_out = _rh20t_split(root, columns["episode_index"], split_file)
-        source = str(split_file)
-    else:
-        group, held_out = hash_split(root.name, "episode_index", columns["episode_index"].reshape(-1))
-        source = "hash(episode_index)"
-    return ProbeDataset(root, robot_type, robot, int(ds.fps), columns, group, held_out, source, list(ds.meta.video_keys))
 
 
 def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
@@ -173,7 +151,7 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
     if entry is not None and entry["complete"]:
         logger.info("feature cache: %s already complete", name)
         return
-    probe_dataset = load_rows(root)
+    probe_dataset = load_dataset(root)  # the evaluation's split rules: training sees the same groups
     folder = cache_dir / name
     folder.mkdir(exist_ok=True)
     if not (folder / ROWS_FILE).is_file():
