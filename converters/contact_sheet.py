@@ -19,14 +19,7 @@ import numpy as np  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 from lerobot_kepler import features as F  # noqa: E402
-
-
-def dataset_folders(path: Path) -> list[Path]:
-    """A LeRobot dataset folder itself, or the dataset folders directly inside `path`."""
-    path = Path(path)
-    if (path / "meta" / "info.json").is_file():
-        return [path]
-    return sorted(p for p in path.iterdir() if (p / "meta" / "info.json").is_file())
+from lerobot_kepler.evaluation.data import find_datasets  # noqa: E402
 
 
 def _caption(item: dict, robot_type: str) -> str:
@@ -37,9 +30,7 @@ def _caption(item: dict, robot_type: str) -> str:
 
 
 def contact_sheet(path: Path, out: Path, frames_per_dataset: int = 4) -> Path:
-    folders = dataset_folders(path)
-    if not folders:
-        raise FileNotFoundError(f"{path}: no LeRobot dataset (meta/info.json) here or directly inside")
+    folders = find_datasets([path])
     fig, axes = plt.subplots(len(folders), frames_per_dataset, figsize=(3.2 * frames_per_dataset, 3.0 * len(folders)), squeeze=False)
     for row, folder in zip(axes, folders):
         dataset = LeRobotDataset(folder.name, root=folder, video_backend="pyav")

@@ -75,9 +75,9 @@ def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int) -> Path:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demo_out"))
-    parser.add_argument("--scenes-per-config", type=int, default=3)
-    parser.add_argument("--frames", type=int, default=60)
-    parser.add_argument("--epochs", type=int, default=3)
+    parser.add_argument("--scenes-per-config", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=50)
+    parser.add_argument("--epochs", type=int, default=12)
     args = parser.parse_args(argv)
     out = args.out
     started = time.time()
