@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lerobot_kepler import features as F
+from lerobot_kepler.encodings import sincos_to_angle
 from lerobot_kepler.packet import ee_block, motor_grid
 from lerobot_kepler.robots import GRIPPER_ROW
 
@@ -66,7 +67,7 @@ def motor_target(data: ProbeDataset) -> np.ndarray:
 def joint_angles(motor: np.ndarray, dof: int) -> np.ndarray:
     """Motor-target columns (true or predicted) [N, 2*dof + 1] -> joint angles [N, dof] via atan2."""
     sincos = motor[:, : 2 * dof].reshape(len(motor), dof, 2)
-    return np.arctan2(sincos[..., 0], sincos[..., 1])
+    return sincos_to_angle(sincos)
 
 
 def ee_target(data: ProbeDataset) -> np.ndarray:
