@@ -26,6 +26,7 @@ from converters.rh20t.convert import convert, summary
 from converters.rh20t.synth import generate_corpus
 from lerobot_kepler import KeplerConfig, KeplerEncoder
 from lerobot_kepler import features as F
+from lerobot_kepler.evaluation.data import find_datasets
 
 SEED = 0
 
@@ -49,7 +50,7 @@ def encoder_round_trip(lerobot_root: Path, folder: Path) -> None:
     encoder = KeplerEncoder(KeplerConfig.tiny(dim=256)).eval()
     encoder.save_pretrained(folder)
     reloaded = KeplerEncoder.from_pretrained(folder)
-    dataset_root = sorted(lerobot_root.glob("rh20t_cfg*"))[0]
+    dataset_root = find_datasets([lerobot_root])[0]
     dataset = LeRobotDataset(dataset_root.name, root=dataset_root, video_backend="pyav")
     frames = torch.stack([dataset[i][F.IMAGE] for i in range(min(16, len(dataset)))])
     z_saved, z_reloaded = encoder.encode_images(frames), reloaded.encode_images(frames)
