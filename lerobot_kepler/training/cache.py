@@ -101,7 +101,6 @@ def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
     if missing:
         raise ValueError(f"{probe_dataset.root}: not a converted dataset, lacks features {missing}")
     frame = {k: columns[k] for k in columns if k.startswith("observation.")}
-    frame[F.SOURCE_TIMESTAMP_MS] = frame[F.SOURCE_TIMESTAMP_MS].reshape(-1, 1)  # the packet reads [..., 1]
     packet = build_packet(frame, probe_dataset.robot)
     fields = {k: np.ascontiguousarray(packet[k]) for k in PACKET_KEYS}
     fields.update(

@@ -40,7 +40,6 @@ def test_tokens_and_packet_fields_match_the_dataset_frames(tiny_cache, converted
     robot = get_robot(read_manifest(tiny_cache)["datasets"][name]["robot_type"])
     for i, frame in zip(rows, frames):
         state = {k: v.numpy() for k, v in frame.items() if k.startswith("observation.") and k != F.IMAGE}
-        state[F.SOURCE_TIMESTAMP_MS] = state[F.SOURCE_TIMESTAMP_MS].reshape(1)  # the reader squeezes shape-(1,) features
         packet = build_packet(state, robot)
         for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
             assert np.allclose(fields[key][i], packet[key]), key
