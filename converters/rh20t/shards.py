@@ -126,7 +126,7 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
         return json.loads(marker.read_text())
     shutil.rmtree(root, ignore_errors=True)  # an interrupted attempt: start over
     shards_dir.mkdir(parents=True, exist_ok=True)
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from converters.rh20t.streaming import ConverterDataset
 
     dataset = None
     reports, rows = [], []
@@ -135,7 +135,7 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
             reports.append(loaded)
             continue
         if dataset is None:
-            dataset = LeRobotDataset.create(
+            dataset = ConverterDataset.create(
                 repo_id_of(cfg), fps, F.converted_features(size[1], size[0]), root=root,
                 robot_type=CONFIGS[cfg].robot_type, video_backend="pyav", **create_kwargs(encoder),
             )

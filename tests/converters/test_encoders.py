@@ -1,7 +1,10 @@
 """Every `--encoder` setting writes the codec it names, decodes close to the source, and leaves every
-non-video value identical (the encoder changes pixels only)."""
+non-video value identical (the encoder changes pixels only). The streamed settings' image statistics
+are those of LeRobot's default path ("baseline": PNG frames, `compute_episode_stats`) exactly."""
 
 from __future__ import annotations
+
+import json
 
 import av
 import numpy as np
@@ -27,7 +30,7 @@ def test_encoder_settings(scene, tmp_path, columns_of, frames_of):
     from converters.rh20t.convert import convert
 
     assert set(ENCODERS) == set(CODEC)
-    columns = {}
+    columns, image_stats = {}, {}
     for encoder in ENCODERS:
         report = convert(scene, tmp_path / encoder, encoder=encoder)["scenes"][0]
         root = tmp_path / encoder / "rh20t_cfg3"
@@ -37,8 +40,11 @@ def test_encoder_settings(scene, tmp_path, columns_of, frames_of):
         cam = next(scene.rglob(f"cam_{report['camera']}"))
         ticks = np.asarray(load_pickled_npy(cam / "timestamps.npy")["color"])
         columns[encoder] = columns_of(root)
+        image_stats[encoder] = json.loads((root / "meta/stats.json").read_text())[F.IMAGE]
         k = np.searchsorted(ticks, columns[encoder][F.SOURCE_TIMESTAMP_MS].reshape(-1))
         assert psnr_db(frames_of(root, step=3), decode_frames(cam / "color.mp4", (96, 64))[0][k][::3]) > 30.0, encoder
     for encoder in ENCODERS[1:]:
         for name, values in columns[ENCODERS[0]].items():
             np.testing.assert_array_equal(columns[encoder][name], values, err_msg=f"{encoder}: {name}")
+    for encoder in ENCODERS:
+        assert image_stats[encoder] == image_stats["baseline"], encoder

@@ -1,0 +1,118 @@
+"""LeRobot's streaming video encoder, with the video statistics of LeRobot's default path.
+
+LeRobot 0.6.1's streaming encoder thread (`video_utils._CameraEncoderThread`) folds every frame
+into a `RunningQuantileStats` (5000-bin histograms per channel, rebinned in a Python loop whenever
+the range grows): about 2.5 ms a 320x180 frame here, more than x264 ultrafast takes to encode it,
+and on short scenes the converter's critical path (bench/converter.py). LeRobot's default writer
+(PNG frames, `compute_episode_stats`) computes the image statistics once per episode instead, from
+evenly sampled frames (`sample_indices`, downsampled by `auto_downsample_height_width`) with
+`get_feature_stats`. The thread here encodes as LeRobot's does (same codec options, pixel format,
+pts and time base) and returns those default-path statistics from downsampled copies it keeps
+(160x90 for 320x180 frames), so a converted dataset's image stats equal the ones LeRobot's default
+writer gives on the same frames (tests/converters/test_encoders.py).
+
+It plugs in through `LeRobotDataset._build_streaming_encoder`, the factory `create` calls; the
+episode buffer, parquet and metadata writes and the concatenation of episode videos stay LeRobot's.
+Feeding, finishing and cancelling are StreamingVideoEncoder's own; only the thread differs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import tempfile
+import threading
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.video_utils import StreamingVideoEncoder, _CameraEncoderThread
+
+logger = logging.getLogger(__name__)
+
+
+class _SampledStatsThread(_CameraEncoderThread):
+    """Encodes one camera's episode from its queue; puts ("ok", stats | None) or ("error", msg).
+
+    Frames: RGB uint8 [H, W, 3] (what the converter feeds); stats as `get_feature_stats` over
+    images [n, 3, h, w] with axis (0, 2, 3), shapes [1, 3, 1, 1] (count [1]), None under 2 frames."""
+
+    def run(self) -> None:
+        container = stream = None
+        kept = []  # downsampled [3, h, w] copies, for the episode's statistics
+        try:
+            while True:
+                try:
+                    frame = self.frame_queue.get(timeout=1)
+                except queue.Empty:
+                    if self.stop_event.is_set():  # cancel_episode
+                        break
+                    continue
+                if frame is None:  # finish_episode's sentinel
+                    break
+                if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
+                    raise ValueError(f"expected RGB uint8 [H, W, 3] frames, got {frame.dtype} {frame.shape}")
+                if container is None:
+                    Path(self.video_path).parent.mkdir(parents=True, exist_ok=True)
+                    container = av.open(str(self.video_path), "w")
+                    options = self.video_encoder.get_codec_options(self.encoder_threads, as_strings=True)
+                    stream = container.add_stream(self.video_encoder.vcodec, self.fps, options=options)
+                    stream.pix_fmt = self.video_encoder.pix_fmt
+                    stream.height, stream.width = frame.shape[:2]
+                    stream.time_base = Fraction(1, self.fps)
+                video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                video_frame.pts = len(kept)
+                video_frame.time_base = Fraction(1, self.fps)
+                container.mux(stream.encode(video_frame))
+                kept.append(np.ascontiguousarray(auto_downsample_height_width(frame.transpose(2, 0, 1))))
+            if stream is not None:
+                container.mux(stream.encode())  # flush
+            if container is not None:
+                container.close()
+            stats = None
+            if len(kept) >= 2:
+                sampled = np.stack([kept[i] for i in sample_indices(len(kept))])
+                stats = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
+            self.result_queue.put(("ok", stats))
+        except Exception as err:
+            logger.error("encoder thread error: %s", err)
+            if container is not None:
+                with contextlib.suppress(Exception):
+                    container.close()
+            self.result_queue.put(("error", str(err)))
+
+
+class SampledStatsStreamingEncoder(StreamingVideoEncoder):
+    """StreamingVideoEncoder whose per-camera threads are `_SampledStatsThread`s (RGB cameras only)."""
+
+    def start_episode(self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None) -> None:
+        if depth_video_keys:
+            raise ValueError(f"depth videos {depth_video_keys} are not supported by the converter's encoder")
+        if self._episode_active:
+            self.cancel_episode()
+        self._dropped_frames.clear()
+        for key in video_keys:
+            self._frame_queues[key] = queue.Queue(maxsize=self.queue_maxsize)
+            self._result_queues[key] = queue.Queue(maxsize=1)
+            self._stop_events[key] = threading.Event()
+            self._video_paths[key] = Path(tempfile.mkdtemp(dir=temp_dir)) / f"{key.replace('/', '_')}_streaming.mp4"
+            self._threads[key] = _SampledStatsThread(
+                self._video_paths[key], self.fps, self._rgb_encoder, self._frame_queues[key],
+                self._result_queues[key], self._stop_events[key], self._encoder_threads,
+            )
+            self._threads[key].start()
+        self._episode_active = True
+
+
+class ConverterDataset(LeRobotDataset):
+    """LeRobotDataset whose `create(..., streaming_encoding=True)` streams through
+    `SampledStatsStreamingEncoder`; everything else is LeRobot's."""
+
+    @staticmethod
+    def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
+        return SampledStatsStreamingEncoder(fps=fps, rgb_encoder=rgb_encoder, depth_encoder=depth_encoder,
+                                            queue_maxsize=encoder_queue_maxsize, encoder_threads=encoder_threads)
