@@ -59,22 +59,73 @@ def _fp32_output(module: nn.Module, args: tuple, output):
     return output.float()
 
 
-def _bf16_compute(vit: nn.Module) -> None:
-    """bf16 weights and activations for the matmul-heavy parts (patch embedding, each block's attention
-    and MLP), fp32 for the residual stream, the norms and the position embedding.
+class Bf16Linear(nn.Linear):
+    """A frozen nn.Linear held in bf16: fp32 or bf16 input [..., in] -> bf16 [..., out], optionally with the
+    exact (erf) GELU after it. Same parameter names as the nn.Linear it replaces, so state dicts and the
+    weights hash are unchanged.
 
-    Pure bf16 (residual stream included) measured 1.01% relative token error on ViT-B/16 (random init,
+    On CPU it multiplies through oneDNN with the weight reordered once into oneDNN's blocked (AMX) layout,
+    bias and GELU fused as post-ops: the kernels torch.compile's CPU freezing path emits, without the
+    compile. Against F.linear in bf16 this saves the per-call weight reorder and the separate bias copy and
+    GELU passes (bench/encoder.py). The packed copy is rebuilt whenever the weight changes (load_state_dict,
+    .to()). Elsewhere (CUDA, autograd, under torch.compile, which packs by itself) it is F.linear."""
+
+    def __init__(self, linear: nn.Linear, gelu: bool = False):
+        super().__init__(linear.in_features, linear.out_features, bias=linear.bias is not None, device="meta")
+        self.weight = nn.Parameter(linear.weight.detach().to(torch.bfloat16), requires_grad=False)
+        if linear.bias is not None:
+            self.bias = nn.Parameter(linear.bias.detach().to(torch.bfloat16), requires_grad=False)
+        self.gelu = gelu
+        self._packed = (None, None)  # (weight version key, oneDNN-layout weight)
+
+    def __getstate__(self) -> dict:
+        """Copies and pickles leave the packed weight behind (an opaque oneDNN tensor has no storage to copy);
+        the copy packs its own on first use."""
+        return {**super().__getstate__(), "_packed": (None, None)}
+
+    def _packed_weight(self) -> torch.Tensor:
+        key = (self.weight.data_ptr(), self.weight._version)
+        if self._packed[0] != key:
+            self._packed = (key, torch.ops.mkldnn._reorder_linear_weight(self.weight.detach()))
+        return self._packed[1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.to(torch.bfloat16)
+        eager_inference = not torch.compiler.is_compiling() and not (torch.is_grad_enabled() and x.requires_grad)
+        if eager_inference and x.device.type == "cpu" and torch.backends.mkldnn.is_available():
+            attr, algorithm = ("gelu", "none") if self.gelu else ("none", "")
+            return torch.ops.mkldnn._linear_pointwise(x, self._packed_weight(), self.bias, attr, [], algorithm)
+        out = F.linear(x, self.weight, self.bias)
+        return F.gelu(out) if self.gelu else out
+
+
+def _bf16_compute(vit: nn.Module) -> None:
+    """bf16 weights and activations for the matmul-heavy parts (the patch embedding, every linear layer of
+    the blocks, attention itself), fp32 for the residual stream, the norms and the position embedding.
+
+    Pure bf16 (residual stream included) measured 1.02% relative token error on ViT-B/16 (random init,
     real frames): the rounding of the running sum accumulates over the 12 blocks. Keeping the sum in fp32
-    brings it to ~0.65% at nearly the same speed (bench/encoder.py records both)."""
-    parts = [getattr(vit, "patch_embed", None)]
-    parts += [getattr(block, name, None) for block in getattr(vit, "blocks", []) for name in ("attn", "mlp")]
-    if not all(isinstance(p, nn.Module) for p in parts):
+    brings it to ~0.62% at nearly the same speed (bench/encoder.py records both). The blocks' linears are
+    `Bf16Linear`s (fc1 with its GELU fused in); their bf16 outputs join the fp32 residual stream by type
+    promotion in the block's own `x + ...`, so no separate cast back runs."""
+    blocks = getattr(vit, "blocks", [])
+    parts = [getattr(vit, "patch_embed", None)] + [getattr(block, name, None) for block in blocks for name in ("attn", "mlp")]
+    if not blocks or not all(isinstance(p, nn.Module) for p in parts):
         vit.to(torch.bfloat16)  # not the timm ViT block layout: bf16 throughout, inputs cast by forward
         return
-    for part in parts:
-        part.to(torch.bfloat16)
-        part.register_forward_pre_hook(_cast_inputs)
-        part.register_forward_hook(_fp32_output)
+    vit.patch_embed.to(torch.bfloat16)
+    vit.patch_embed.register_forward_pre_hook(_cast_inputs)
+    vit.patch_embed.register_forward_hook(_fp32_output)
+    for block in blocks:
+        mlp = block.mlp
+        fuse_gelu = isinstance(getattr(mlp, "fc1", None), nn.Linear) and type(getattr(mlp, "act", None)) is nn.GELU \
+            and mlp.act.approximate == "none"
+        for parent in (block.attn, mlp):
+            for name, child in list(parent.named_children()):
+                if type(child) is nn.Linear:
+                    setattr(parent, name, Bf16Linear(child, gelu=fuse_gelu and child is mlp.fc1))
+        if fuse_gelu:
+            mlp.act = nn.Identity()
 
 
 class FrozenViTBackbone(nn.Module):

@@ -1,12 +1,16 @@
 from pathlib import Path
 
+import copy
+
 import pytest
 import timm
 import torch
+import torch.nn.functional as F
 from safetensors.torch import save_file
+from torch import nn
 
 from lerobot_kepler import KeplerConfig
-from lerobot_kepler.backbone import FrozenViTBackbone, native_bf16, resolve_precision
+from lerobot_kepler.backbone import Bf16Linear, FrozenViTBackbone, native_bf16, resolve_precision
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
 
@@ -82,7 +86,27 @@ def test_bf16_multiplies_in_bf16_keeps_the_residual_stream_fp32_and_returns_fp32
     assert vit.blocks[0].attn.qkv.weight.dtype == vit.blocks[0].mlp.fc1.weight.dtype == torch.bfloat16
     assert vit.pos_embed.dtype == vit.norm.weight.dtype == torch.float32
     assert all(block.attn.fused_attn for block in vit.blocks)  # timm's SDPA path
+    assert isinstance(vit.blocks[0].mlp.act, nn.Identity) and vit.blocks[0].mlp.fc1.gelu  # GELU fused into fc1
+    fp32 = FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="fp32")).vit
+    assert vit.state_dict().keys() == fp32.state_dict().keys()  # checkpoints load into either precision
     assert backbone(torch.rand(2, 3, 64, 64)).dtype == torch.float32
+
+
+def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    return ((a.float() - b).norm() / b.norm()).item()
+
+
+@torch.no_grad()
+def test_bf16_linear_matches_fp32_and_follows_new_weights_and_copies():
+    torch.manual_seed(0)
+    x = torch.randn(2, 7, 64)
+    linear, other = nn.Linear(64, 96), nn.Linear(64, 96)
+    fused = Bf16Linear(linear, gelu=True)
+    assert fused(x).dtype == torch.bfloat16 and _rel(fused(x), F.gelu(linear(x))) < 1e-2
+    fused.load_state_dict(other.state_dict())  # same keys as nn.Linear; the packed weight must not go stale
+    assert _rel(fused(x), F.gelu(other(x))) < 1e-2 and _rel(fused(x), F.gelu(linear(x))) > 0.5
+    assert _rel(copy.deepcopy(fused)(x), F.gelu(other(x))) < 1e-2  # EMA targets deep-copy encoders
+    assert _rel(Bf16Linear(other)(x), other(x)) < 1e-2
 
 
 def test_bf16_tokens_are_within_one_percent_of_fp32_on_real_frames(converted_root):
