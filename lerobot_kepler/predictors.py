@@ -7,10 +7,16 @@
   k visible; `mode="projection"`: the mean of the EMA copy of k's projected tokens (Figure "training
   objective" caption).
 
+- `TargetMoments`: running per-channel mean / variance of each target over training. Objectives with
+  batch-standardised targets (`target_norm="batch"`) train h_k to predict (target_k - mean) / std; the
+  monitor needs the same statistics to score a single frame, and with them every error is in one
+  unit, the fraction of the target's variance left unexplained (`Predictors.error`), whatever the
+  objective.
+
 They live below training and evaluation because they travel with a trained encoder: the trainer
-saves the heads and the EMA target fuser beside `model.safetensors` as `monitor.safetensors` +
-`monitor.json` (`save_predictors`), and the invalid-state monitor loads them strictly
-(`load_predictors`) to score a frame by its own cross-modal prediction error.
+saves the heads, the EMA target fuser and the target moments beside `model.safetensors` as
+`monitor.safetensors` + `monitor.json` (`save_predictors`), and the invalid-state monitor loads them
+strictly (`load_predictors`) to score a frame by its own cross-modal prediction error.
 """
 
 from __future__ import annotations
@@ -29,8 +35,10 @@ from lerobot_kepler.fuser import MODALITIES, Context, KeplerFuser
 PREDICTORS_WEIGHTS = "monitor.safetensors"
 PREDICTORS_CONFIG = "monitor.json"
 PREDICTORS_FORMAT = "kepler-predictors"
-PREDICTORS_VERSION = 1
+PREDICTORS_VERSION = 2  # 2: target moments and target_norm (a version-1 file loads with unit moments)
 TARGET_MODES = ("encoder", "projection")
+TARGET_NORMS = ("none", "batch")
+MOMENTS_MIN_MOMENTUM = 0.01  # running moments: cumulative average for the first 100 updates, then EMA 0.99
 # EMA target of modality k under the eq. (2) reading: only k visible.
 TARGET_HIDES = {k: tuple(o for o in MODALITIES if o != k) for k in MODALITIES}
 
@@ -66,27 +74,69 @@ def make_heads(dim: int, hidden_mult: int) -> nn.ModuleDict:
     return nn.ModuleDict({k: predictor_head(dim, hidden_mult) for k in MODALITIES})
 
 
-def save_predictors(folder: str | Path, heads: nn.ModuleDict, target_fuser: KeplerFuser, mode: str, hidden_mult: int) -> Path:
-    """Write monitor.safetensors (heads.* and target_fuser.*) and monitor.json into an encoder folder."""
-    folder = Path(folder)
-    state = {f"heads.{k}": v for k, v in heads.state_dict().items()}
-    state.update({f"target_fuser.{k}": v for k, v in target_fuser.state_dict().items()})
-    save_file({k: v.detach().cpu().contiguous() for k, v in state.items()}, str(folder / PREDICTORS_WEIGHTS), metadata={"format": "pt"})
-    meta = {"format": PREDICTORS_FORMAT, "version": PREDICTORS_VERSION, "target": mode, "head_hidden_mult": int(hidden_mult)}
-    (folder / PREDICTORS_CONFIG).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    return folder / PREDICTORS_WEIGHTS
+class TargetMoments(nn.Module):
+    """Running per-channel moments of the targets: mean, var [3, d] (rows in MODALITIES order) and the
+    number of updates [3]. An update of row k blends in a batch's moments with weight max(1 / (n + 1),
+    MOMENTS_MIN_MOMENTUM): a plain average at first (no bias towards the initial 0 / 1), then an EMA
+    that follows the slowly moving EMA target."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(len(MODALITIES), dim))
+        self.register_buffer("var", torch.ones(len(MODALITIES), dim))
+        self.register_buffer("count", torch.zeros(len(MODALITIES)))
+
+    @torch.no_grad()
+    def update(self, k: str, mean: torch.Tensor, var: torch.Tensor, n: torch.Tensor) -> None:
+        """Blend in one batch's moments [d] of target k over n [1] rows (n = 0: no change). Tensor-only,
+        so a training step needs no host sync for it."""
+        i = MODALITIES.index(k)
+        seen = (n > 0).to(self.mean.dtype).reshape(())
+        w = torch.clamp(1.0 / (self.count[i] + 1.0), min=MOMENTS_MIN_MOMENTUM) * seen
+        self.mean[i].lerp_(mean.to(self.mean.dtype), w)
+        self.var[i].lerp_(var.to(self.var.dtype), w)
+        self.count[i] += seen
+
+    def standardise(self, k: str, x: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+        """x [B, d] in units of target k's running std, centred on its running mean."""
+        i = MODALITIES.index(k)
+        return (x - self.mean[i]) / (self.var[i].clamp(min=0.0).sqrt() + eps)
 
 
 class Predictors(nn.Module):
-    """The heads h_k and the EMA target fuser of one trained encoder (what `monitor.safetensors` holds)."""
+    """The heads h_k, the EMA target fuser and the target moments of one trained encoder (what
+    `monitor.safetensors` holds). `target_norm`: "batch" if the heads predict standardised targets."""
 
-    def __init__(self, config: KeplerConfig, mode: str = "encoder", hidden_mult: int = 1):
+    def __init__(self, config: KeplerConfig, mode: str = "encoder", hidden_mult: int = 1, target_norm: str = "none"):
         super().__init__()
         if mode not in TARGET_MODES:
             raise ValueError(f"predictor target mode must be one of {TARGET_MODES}, got {mode!r}")
-        self.mode, self.hidden_mult = mode, hidden_mult
+        if target_norm not in TARGET_NORMS:
+            raise ValueError(f"predictor target_norm must be one of {TARGET_NORMS}, got {target_norm!r}")
+        self.mode, self.hidden_mult, self.target_norm = mode, hidden_mult, target_norm
         self.heads = make_heads(config.dim, hidden_mult)
         self.target_fuser = KeplerFuser(config)
+        self.moments = TargetMoments(config.dim)
+
+    def error(self, k: str, latent: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """|| h_k(latent) - target_k ||^2 / d in units of target k's variance, [B]: with raw-target heads the
+        prediction and the target are both standardised by the running moments (the same difference,
+        rescaled per channel); with standardised-target heads only the target is."""
+        prediction = self.heads[k](latent)
+        if self.target_norm == "none":
+            prediction = self.moments.standardise(k, prediction)
+        return (prediction - self.moments.standardise(k, target)).square().mean(-1)
+
+
+def save_predictors(folder: str | Path, predictors: Predictors) -> Path:
+    """Write monitor.safetensors (heads.*, target_fuser.*, moments.*) and monitor.json into an encoder folder."""
+    folder = Path(folder)
+    state = predictors.state_dict()
+    save_file({k: v.detach().cpu().contiguous() for k, v in state.items()}, str(folder / PREDICTORS_WEIGHTS), metadata={"format": "pt"})
+    meta = {"format": PREDICTORS_FORMAT, "version": PREDICTORS_VERSION, "target": predictors.mode,
+            "head_hidden_mult": int(predictors.hidden_mult), "target_norm": predictors.target_norm}
+    (folder / PREDICTORS_CONFIG).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return folder / PREDICTORS_WEIGHTS
 
 
 def load_predictors(folder: str | Path, config: KeplerConfig) -> Predictors:
@@ -100,8 +150,8 @@ def load_predictors(folder: str | Path, config: KeplerConfig) -> Predictors:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as err:
         raise ValueError(f"{meta_path}: not valid JSON ({err})") from err
-    if meta.get("format") != PREDICTORS_FORMAT or meta.get("version") != PREDICTORS_VERSION:
-        raise ValueError(f"{meta_path}: not a {PREDICTORS_FORMAT} v{PREDICTORS_VERSION} file")
-    predictors = Predictors(config, meta["target"], int(meta["head_hidden_mult"]))
-    hub.load_weights_strict(predictors, weights)
+    if meta.get("format") != PREDICTORS_FORMAT or meta.get("version") not in (1, PREDICTORS_VERSION):
+        raise ValueError(f"{meta_path}: not a {PREDICTORS_FORMAT} v1 or v{PREDICTORS_VERSION} file")
+    predictors = Predictors(config, meta["target"], int(meta["head_hidden_mult"]), meta.get("target_norm", "none"))
+    hub.load_weights_strict(predictors, weights, skip_prefixes=("moments.",) if meta["version"] == 1 else ())
     return predictors.eval().requires_grad_(False)

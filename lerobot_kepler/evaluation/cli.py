@@ -31,7 +31,7 @@ def experiment_names(text: str) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kepler-probe", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", nargs="+", required=True, help="converted dataset folder(s) or folder(s) of them")
-    p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, ptvit, pca256, linhead:FILE, NAME=...")
+    p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, shuffled:DIR, pixels, ptvit, pca256, linhead:FILE, NAME=...")
     p.add_argument("--out", required=True, help="output folder (results.json, report.md, figures, cache/)")
     p.add_argument("--split", default=None, help="splits.csv (default: the one in each dataset folder's parent)")
     p.add_argument("--backbone", default=None, help="timm name or ViT weights for PT-ViT when no Kepler encoder is given")

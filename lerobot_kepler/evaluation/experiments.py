@@ -22,7 +22,7 @@ Feature naming convention (the `NAME=` prefix of `--features`):
 | `loro` | loro | each loro_<robot> on its held-out robot |
 | `matched` | matched | matched encoder's motor R^2 |
 | `mlp` | state read-out | MLP probe (2 x 512, trained to convergence) on motor for the main features |
-| `objective` | (issue 13) objective comparison | z_v of `kepler`, `export`, `subsets`, `vo`, `vov` encoders: R^2 motor/ee/force, d_corr, RankMe, paired differences |
+| `objective` | (issue 13) objective comparison | z_v of `kepler`, `export`, `subsets`, `vo`, `vov` encoders and their `<role>_shuffled` copies: R^2 motor/ee/force, d_corr, RankMe, paired differences (each role against the first, and against its shuffled copy) |
 
 "all" averages the robots that carry every main target (the paper's flexiv/ur5/kuka mean: robots
 without a F/T sensor have no ee target and are reported per robot only).
@@ -48,6 +48,7 @@ DETERMINISTIC = ("ptvit", "pca256", "pixels")
 # `objective`: encoders trained with different objectives, compared on z_v (kepler-probe --experiments
 # objective --features kepler:A,export:B,vo:C,vov:D); each role's z_v is scored like the main feature.
 OBJECTIVE_ROLES = ("kepler", "export", "subsets", "vo", "vov")
+SHUFFLED = "_shuffled"  # `<role>_shuffled=shuffled:DIR`: that role's weight-shuffled control (extractors.shuffle_weights)
 
 
 def main_features(names) -> list[str]:
@@ -208,18 +209,20 @@ class Runner:
 
     def objective(self) -> list[dict]:
         """z_v of each objective's encoder: ridge R^2 on every main target and force, d_corr, RankMe,
-        and the paired cluster bootstrap of every encoder against the first role present."""
+        the paired cluster bootstrap of every encoder against the first role present, and of each
+        encoder against its weight-shuffled copy (`<role>_shuffled`) where one is given."""
         out = []
         for rows in self.robots.values():
             feats = [f"{r}.z_v" for r in OBJECTIVE_ROLES if f"{r}.z_v" in rows.features]
+            shuffled = {f: f"{f.split('.')[0]}{SHUFFLED}.z_v" for f in feats if f"{f.split('.')[0]}{SHUFFLED}.z_v" in rows.features}
             targets = main_targets(rows) + [t for t in ("force",) if t in rows.targets]
-            for feature in feats:
+            for feature in feats + list(shuffled.values()):
                 out += [self._r2(rows, feature, t, "objective") for t in targets]
                 out.append({**rankme_record(rows, feature), "experiment": "objective"})
                 out += [{**r, "experiment": "objective"} for r in geometry_records(rows, feature, main_targets(rows), n_boot=0)
                         if r["metric"] == "dcorr"]
-            for other in feats[1:]:
-                out += [self._paired(rows, feats[0], other, t, "objective") for t in main_targets(rows)]
+            pairs = [(feats[0], other) for other in feats[1:]] + list(shuffled.items())
+            out += [self._paired(rows, a, b, t, "objective") for a, b in pairs for t in main_targets(rows)]
         return self._with_mean(out, "objective") + self._paired_mean(out, "objective")
 
     def run(self, experiments=EXPERIMENTS) -> list[dict]:

@@ -6,6 +6,7 @@ Named options (`parse_features` reads the CLI form, comma-separated):
 |------|---------------|------|
 | `kepler:DIR` | `kepler.z_v`, `kepler.z`, `kepler.z_state` | Kepler encoder: vision-only z_v (motor + ee hidden, the exported embedding), full-context z, state-only latent (vision hidden) |
 | `vo:DIR` | `vo.z_v` | the vision-only control encoder z_v^vo (a Kepler encoder trained with state masked) |
+| `shuffled:DIR` | `shuffled.z_v`, ... | the weight-shuffled control: the encoder in DIR with the entries of every fuser tensor permuted (seeded), so each tensor keeps its trained scale and distribution but none of its structure; name it after its encoder (`kepler_shuffled=shuffled:DIR`) to pair the two in `objective` |
 | `pixels` / `pixels:S` | `pixels` | raw pixels: the frame area-averaged to S x S (default 24), RGB in [0, 1], flattened channel-major to [3*S*S]; the floor every report shows (can any read-out at all reach the targets under this split?) |
 | `ptvit` | `ptvit` | PT-ViT: mean-pooled frozen patch tokens of the backbone |
 | `pca256` | `pca256` | PCA-256 of PT-ViT, fit on train rows only (derived in `experiments`, not extracted) |
@@ -144,16 +145,19 @@ class KeplerLatents(Extractor):
     """A trained Kepler encoder: z_v, z (all modalities visible) and the state-only latent z_state
     (vision hidden). `vision_only=True` keeps only z_v (the control encoder, generic datasets)."""
 
-    def __init__(self, directory: str | Path, name: str = "kepler", vision_only: bool = False, seed: int = 0):
+    def __init__(self, directory: str | Path, name: str = "kepler", vision_only: bool = False, seed: int = 0,
+                 shuffled: bool = False):
         self.directory = Path(directory)
         self.encoder = KeplerEncoder.from_pretrained(self.directory).eval()
+        if shuffled:
+            shuffle_weights(self.encoder.fuser, seed)
         self.backbone = self.encoder.backbone
         self.vision_only, self.suffix = vision_only, f"{SEED_SEP}{seed}"
         self.latent_names = {"z_v": f"{name}.z_v"} if vision_only else {
             "z_v": f"{name}.z_v", "z": f"{name}.z", "z_hide_v": f"{name}.z_state"}
         self.outputs = tuple(n + self.suffix for n in self.latent_names.values())
         digest = hashlib.sha256((self.directory / "model.safetensors").read_bytes()).hexdigest()[:16]
-        self.cache_key = f"kepler-{digest}-{'v' if vision_only else 'all'}"
+        self.cache_key = f"kepler-{digest}-{'v' if vision_only else 'all'}" + (f"-shuffled{seed}" if shuffled else "")
 
     @torch.no_grad()
     def __call__(self, tokens, images, packet):
@@ -162,6 +166,17 @@ class KeplerLatents(Extractor):
             return {self.latent_names["z_v"] + self.suffix: z_v}
         latents = self.encoder.latents({**packet, "vision_tokens": tokens})
         return {name + self.suffix: latents[key] for key, name in self.latent_names.items()}
+
+
+@torch.no_grad()
+def shuffle_weights(module: torch.nn.Module, seed: int) -> torch.nn.Module:
+    """Permute the entries of every parameter tensor of `module` in place (one seeded permutation per
+    tensor): the weight-shuffled control keeps each tensor's values, so its scale, but none of what
+    training put where."""
+    gen = torch.Generator().manual_seed(seed)
+    for p in module.parameters():
+        p.copy_(p.flatten()[torch.randperm(p.numel(), generator=gen)].view_as(p))
+    return module
 
 
 class CallableFeature(Extractor):
@@ -188,10 +203,11 @@ def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extract
     for raw in filter(None, (t.strip() for t in text.split(","))):
         name, _, body = raw.partition("=") if "=" in raw.split(":")[0] else ("", "", raw)
         kind, _, arg = body.partition(":")
-        if kind in ("kepler", "vo"):
+        if kind in ("kepler", "vo", "shuffled"):
             if not arg:
                 raise ValueError(f"feature {raw!r}: needs a directory ({kind}:DIR)")
-            kepler += [KeplerLatents(d, name or kind, vision_only=kind == "vo", seed=s) for s, d in enumerate(encoder_dirs(arg))]
+            kepler += [KeplerLatents(d, name or kind, vision_only=kind == "vo", seed=s, shuffled=kind == "shuffled")
+                       for s, d in enumerate(encoder_dirs(arg))]
         elif kind == "pixels":
             if arg and not arg.isdigit():
                 raise ValueError(f"feature {raw!r}: pixels takes a size, e.g. pixels:24")
@@ -199,7 +215,7 @@ def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extract
         elif kind in ("ptvit", "pca256", "linhead"):
             others.append((name or kind, kind, arg))
         else:
-            raise ValueError(f"feature {raw!r}: unknown kind {kind!r} (kepler, vo, pixels, ptvit, pca256, linhead)")
+            raise ValueError(f"feature {raw!r}: unknown kind {kind!r} (kepler, vo, shuffled, pixels, ptvit, pca256, linhead)")
     extractors = list(kepler) + pixels
     if others:
         config = kepler[0].encoder.config if kepler else backbone_config(backbone)

@@ -24,7 +24,7 @@ from lerobot_kepler.monitor.corrupt import observed_ranges, out_of_range, scene_
 from lerobot_kepler.monitor.data import state_columns
 from lerobot_kepler.monitor.figures import roc_figure
 from lerobot_kepler.monitor.run import score_rows
-from lerobot_kepler.monitor.surprise import MODALITIES, SCORES, SurpriseMonitor
+from lerobot_kepler.monitor.surprise import SCORES, SurpriseMonitor
 
 CORRUPTIONS = ("out_of_range", "scene_swap")
 DEFAULT_FALSE_ALARM_RATE = 0.01
@@ -132,7 +132,7 @@ def _auroc_record(valid: dict, corrupt: dict, groups: np.ndarray, n_boot: int, s
     else:
         interval = {"se": float("nan"), "ci_low": float("nan"), "ci_high": float("nan")}
     by_score = {}
-    for k in MODALITIES:
+    for k in SCORES[:-1]:
         values = np.r_[valid[k], corrupt[k]]
         if np.isfinite(values).all():
             by_score[k] = float(roc_auc_score(labels, values))
@@ -147,8 +147,7 @@ def evaluate(encoder: str | Path, datasets, out: str | Path, seed: int = 0, n_bo
         raise FileExistsError(f"{out / RESULTS} exists; pass overwrite=True (--overwrite) to replace it")
     monitors = {"kepler": SurpriseMonitor.from_pretrained(encoder)}
     if control:
-        monitors["untrained"] = SurpriseMonitor.untrained(encoder, seed=seed)
-        monitors["untrained"].encoder.backbone = monitors["kepler"].encoder.backbone  # equal weights: one forward pass
+        monitors["untrained"] = monitors["kepler"].untrained(seed=seed)  # shares the backbone: one forward pass
     loaded = load_datasets(datasets) if not all(isinstance(d, ProbeDataset) for d in datasets) else list(datasets)
     for data in loaded:
         state_columns(data)  # bad input fails here, before any frame is decoded

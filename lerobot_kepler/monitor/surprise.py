@@ -1,16 +1,23 @@
 """The surprise score: a trained encoder's own cross-modal prediction error on one frame (eq. (2)).
 
-With vision and state in, each modality k is hidden in turn, its predictor head h_k predicts the EMA
-target embedding of k from the rest, and the per-sample squared error is k's score:
+With vision and state in, two families of errors are scored, each by `Predictors.error` (squared
+error / d in units of the target's variance, from the target moments saved with the heads):
 
-    s_k = || h_k(z^(\\k)) - sg[target_k] ||^2 / d,    s = sum of s_k over the modalities the frame has
+    s_k        = || h_k(z^(\\k)) - sg[target_k] ||^2 / d     k in {v, m, e}: eq. (2), modality k hidden
+    s_k_from_v = || h_k(z_v)     - sg[target_k] ||^2 / d     k in {m, e}: state predicted from the frame alone
 
-(a robot without a F/T sensor has no ee score: NaN, and it does not enter s). Frames are scored
+and `combined` is the mean of the scores a frame has. The eq. (2) scores catch state that disagrees
+with the rest of the state (a joint beyond its range) but not state that is self-consistent and merely
+belongs to another scene: the ee stream carries the TCP pose, so h_m(z^(\\m)) can read the arm from the
+swapped ee rows. The `_from_v` scores compare the state with what the camera shows, which is what a
+scene swap breaks; they are the `export_terms` objective's training terms (training/objective.py).
+
+A robot without a F/T sensor has no ee scores (NaN; they do not enter `combined`). Frames are scored
 independently (a single-timestep encoder), so a stream is scored one frame at a time in constant
 memory and gives exactly the batch scores.
 
     monitor = SurpriseMonitor.from_pretrained("out/pretrained_model")   # or the kepler-train folder
-    scores = monitor.score({"rgb": images, **packet})                     # {"v", "m", "e", "combined"}: [B]
+    scores = monitor.score({"rgb": images, **packet})                     # {score name: [B]}, see SCORES
 """
 
 from __future__ import annotations
@@ -23,9 +30,12 @@ import torch
 
 from lerobot_kepler.fuser import MODALITIES, KeplerFuser
 from lerobot_kepler.modeling_kepler import KeplerEncoder
-from lerobot_kepler.predictors import Predictors, load_predictors, modality_targets, prediction_error
+from lerobot_kepler.predictors import Predictors, load_predictors, modality_targets
 
-SCORES = (*MODALITIES, "combined")
+STATE = ("m", "e")
+EXPORT_HIDE = STATE  # z_v, eq. (8)
+CROSS = tuple(f"{k}_from_v" for k in STATE)
+SCORES = (*MODALITIES, *CROSS, "combined")
 STATE_KEYS = ("motor", "motor_mask", "ee", "ee_mask")
 PRETRAINED_DIR = "pretrained_model"  # where kepler-train exports the encoder inside its output folder
 
@@ -54,19 +64,18 @@ class SurpriseMonitor:
         encoder = KeplerEncoder.from_pretrained(folder, map_location=map_location)
         return cls(encoder, load_predictors(folder, encoder.config), name=str(folder))
 
-    @classmethod
-    def untrained(cls, path: str | Path, seed: int = 0, map_location: str = "cpu") -> "SurpriseMonitor":
-        """The control: the same backbone and architecture with the fuser, heads and EMA target at
-        their initialisation (the EMA target starts as a copy of the online fuser, as in training)."""
-        folder = encoder_folder(path)
-        trained = cls.from_pretrained(folder, map_location)
-        encoder, mode, mult = trained.encoder, trained.predictors.mode, trained.predictors.hidden_mult
+    def untrained(self, seed: int = 0) -> "SurpriseMonitor":
+        """The control: this monitor's backbone (the same module, so a frame's tokens serve both) and
+        architecture, with the fuser and heads at their initialisation, the EMA target a copy of the
+        fresh fuser (as training starts) and unit target moments (an untrained encoder has no statistics)."""
+        encoder = copy.deepcopy(self.encoder, memo={id(self.encoder.backbone): self.encoder.backbone})
+        trained = self.predictors
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             encoder.fuser = KeplerFuser(encoder.config).to(encoder.device)
-            predictors = Predictors(encoder.config, mode, mult)
+            predictors = Predictors(encoder.config, trained.mode, trained.hidden_mult, trained.target_norm)
         predictors.target_fuser = copy.deepcopy(encoder.fuser)
-        return cls(encoder, predictors, name=f"untrained({folder})")
+        return SurpriseMonitor(encoder, predictors, name=f"untrained({self.name})")
 
     @property
     def device(self) -> torch.device:
@@ -83,14 +92,17 @@ class SurpriseMonitor:
         streams = tuple(s.float() if s.is_floating_point() else s for s in streams)
         fuser = self.encoder.fuser
         ctx = fuser.embed(*streams)
-        latents = fuser.pool(ctx.tokens, torch.stack([fuser.attend_mask(ctx, (k,)) for k in MODALITIES]))  # z^(\\k)
+        hides = [(k,) for k in MODALITIES] + [EXPORT_HIDE]
+        latents = fuser.pool(ctx.tokens, torch.stack([fuser.attend_mask(ctx, h) for h in hides])).unbind(0)  # z^(\\k), z_v
         targets = modality_targets(self.predictors.target_fuser, streams, self.predictors.mode)
+        pairs = [(k, k, latents[i]) for i, k in enumerate(MODALITIES)] + [(f"{k}_from_v", k, latents[-1]) for k in STATE]
         out = {}
-        for k, latent in zip(MODALITIES, latents.unbind(0)):
-            error = prediction_error(self.predictors.heads[k], latent, targets[k]).double()
+        for name, k, latent in pairs:
+            error = self.predictors.error(k, latent, targets[k]).double()
             present = ctx.modality(k)[1].any(1)
-            out[k] = torch.where(present, error, torch.nan).cpu().numpy()
-        out["combined"] = np.nansum(np.stack([out[k] for k in MODALITIES]), axis=0)
+            out[name] = torch.where(present, error, torch.nan).cpu().numpy()
+        parts = np.stack([out[name] for name, _, _ in pairs])
+        out["combined"] = np.nanmean(parts, axis=0)  # v is always present, so never all-NaN
         return out
 
     def stream(self) -> "StreamScorer":

@@ -28,7 +28,8 @@ likewise the EMA targets. `reference.py` is the straightforward version of `pape
 
 Under torch.distributed every term equals its value on the global batch: SIGReg all-reduces its
 statistics (sigreg.py), masked means divide by the global count (`_masked_mean`) and batch-standardised
-targets use global moments (`_standardise`).
+targets use global moments (`_moments`).
+The running target moments (`TargetMoments`, updated in training mode) are saved with the heads.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ import torch.distributed as dist
 from torch import nn
 
 from lerobot_kepler.fuser import MODALITIES, Context, KeplerFuser
-from lerobot_kepler.predictors import make_heads, modality_targets, pooled_modality, prediction_error
+from lerobot_kepler.predictors import Predictors, TargetMoments, make_heads, modality_targets, pooled_modality, prediction_error
 from lerobot_kepler.training.ema import ema_update, make_target, momentum_at
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley, global_count
 
@@ -67,10 +68,14 @@ OBJECTIVES = {
     "export_terms": {"export_terms": True, "target_norm": "batch", "sigreg_latents": "z+z_v"},
     "subsets": {"hidden_sets": "subsets", "target_norm": "batch", "sigreg_latents": "all"},
 }
-# The default stays the paper's: export_terms measured better but meets neither done criterion of
-# issue 13 yet (z_v RankMe >= 25% of d), and its batch-standardised targets change what the saved
-# predictor heads (monitor.safetensors) predict, which lerobot_kepler.monitor does not yet read.
-DEFAULT_OBJECTIVE = "paper"
+# The default is `export_terms`, the variant that measures best on z_v, the latent the package exports.
+# Demo corpus, the demo's self-pretrained backbone, 30 epochs of batch 64 (kepler-probe --experiments
+# objective, held-out groups, robot mean, paired cluster bootstrap; README "Objective"):
+#   z_v motor R^2: export_terms 0.564 vs paper 0.426 (difference +0.138, 95% CI [+0.099, +0.204]);
+#   against its own weight-shuffled copy: export_terms +0.210 [+0.139, +0.270], paper +0.128 [+0.026, +0.215].
+# Its heads predict batch-standardised targets; the running target moments saved with them
+# (predictors.TargetMoments) let the monitor score one frame in the same units.
+DEFAULT_OBJECTIVE = "export_terms"
 # What the joint SIGReg sees: "z" (the paper), "z+z_v" (also the exported latent), "all" (every online
 # latent of the step, averaged into one term: with `subsets` these include the online copies of the
 # only-k-visible latents that serve as EMA targets, which no term of the paper regularises).
@@ -161,15 +166,19 @@ def _masked_mean(values: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tenso
 
 
 @torch.no_grad()
-def _standardise(target: torch.Tensor, present: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """target [B, d] with each channel standardised by the global-batch moments of the present rows."""
+def _moments(target: torch.Tensor, present: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Global-batch count [1], per-channel mean and variance [d] of target [B, d] over the present rows."""
     w = present.to(target.dtype)[:, None]
     moments = _all_reduce(torch.cat([w.sum(0), (target * w).sum(0), (target.square() * w).sum(0)]))
     d = target.shape[1]
-    n, s1, s2 = moments[:1].clamp(min=1.0), moments[1 : d + 1], moments[d + 1 :]
-    mean = s1 / n
-    std = (s2 / n - mean.square()).clamp(min=0.0).sqrt()
-    return (target - mean) / (std + eps)
+    n, s1, s2 = moments[:1], moments[1 : d + 1], moments[d + 1 :]
+    mean = s1 / n.clamp(min=1.0)
+    return n, mean, (s2 / n.clamp(min=1.0) - mean.square()).clamp(min=0.0)
+
+
+def _standardise(target: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """target [B, d] with each channel standardised by the given (global-batch) moments [d]."""
+    return (target - mean) / (var.sqrt() + eps)
 
 
 def subset_attend(ctx: Context, draws: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -197,12 +206,20 @@ class KeplerObjective(nn.Module):
         dim = fuser.config.dim
         self.heads = make_heads(dim, config.head_hidden_mult)  # h_k live in lerobot_kepler.predictors (they travel with the encoder)
         self.target_fuser = make_target(fuser)
+        self.moments = TargetMoments(dim)  # running target moments: they travel with the heads (predictors.py)
         self.sigreg = SlicedEppsPulley(config.num_slices)
 
     def train(self, mode: bool = True):
         super().train(mode)
         self.target_fuser.eval()
         return self
+
+    def predictors(self) -> Predictors:
+        """The heads, EMA target and target moments as the `Predictors` that travel with the encoder."""
+        cfg = self.config
+        out = Predictors(self.fuser.config, cfg.target, cfg.head_hidden_mult, cfg.target_norm)
+        out.heads, out.target_fuser, out.moments = self.heads, self.target_fuser, self.moments
+        return out
 
     @torch.no_grad()
     def targets(self, batch: dict) -> dict[str, torch.Tensor]:
@@ -242,7 +259,10 @@ class KeplerObjective(nn.Module):
         total = 0.0
         for k in MODALITIES:
             pooled, present = pooled_modality(ctx, k)
-            target = _standardise(targets[k], present) if cfg.target_norm == "batch" else targets[k]
+            n, mean, var = _moments(targets[k], present)
+            if self.training:  # the moments the monitor scores with (predictors.TargetMoments)
+                self.moments.update(k, mean, var, n)
+            target = _standardise(targets[k], mean, var) if cfg.target_norm == "batch" else targets[k]
             if cfg.hidden_sets == "single":
                 error = prediction_error(self.heads[k], latents[k], target)  # eq. (2), per sample
                 terms[f"pred_{k}"], count = _masked_mean(error, present)

@@ -72,6 +72,7 @@ class ReferenceObjective(KeplerObjective):
         self.target_fuser = reference_fuser(objective.target_fuser)
         self.target_fuser.requires_grad_(False)
         self.sigreg = copy.deepcopy(objective.sigreg)
+        self.moments = copy.deepcopy(objective.moments)
 
     @torch.no_grad()
     def targets(self, batch: dict) -> dict[str, torch.Tensor]:

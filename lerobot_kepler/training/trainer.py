@@ -197,7 +197,7 @@ def train(cfg: TrainConfig) -> Path:
         encoder.save_pretrained(pretrained)
         # The heads h_k and the EMA target travel with the encoder: the invalid-state monitor scores with them.
         if isinstance(objective, KeplerObjective):  # the multi-view control has no heads or EMA target
-            save_predictors(pretrained, objective.heads, objective.target_fuser, cfg.objective.target, cfg.objective.head_hidden_mult)
+            save_predictors(pretrained, objective.predictors())
     accelerator.wait_for_everyone()
     return pretrained
 

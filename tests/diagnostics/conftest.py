@@ -49,10 +49,12 @@ def plain_dataset(tmp_path_factory) -> Path:
 def tiny_encoder_dir(tmp_path_factory) -> Path:
     """An untrained tiny encoder saved as kepler-train exports one (model + predictor heads + EMA target)."""
     from lerobot_kepler import KeplerConfig, KeplerEncoder
-    from lerobot_kepler.predictors import make_heads, save_predictors
+    from lerobot_kepler.predictors import Predictors, save_predictors
 
     torch.manual_seed(0)
     encoder = KeplerEncoder(KeplerConfig.tiny())
     folder = encoder.save_pretrained(tmp_path_factory.mktemp("enc") / "pretrained_model")
-    save_predictors(folder, make_heads(encoder.config.dim, 1), copy.deepcopy(encoder.fuser), "encoder", 1)
+    predictors = Predictors(encoder.config)
+    predictors.target_fuser = copy.deepcopy(encoder.fuser)  # the EMA target starts as the online fuser
+    save_predictors(folder, predictors)
     return folder

@@ -21,6 +21,7 @@ def test_trainer_exports_the_predictors_and_they_load_strictly(trained_run, tmp_
     monitor = SurpriseMonitor.from_pretrained(trained_run)  # the kepler-train folder resolves to pretrained_model/
     stored = load_file(str(folder / PREDICTORS_WEIGHTS))
     assert torch.equal(stored["heads.v.1.weight"], monitor.predictors.heads["v"][1].weight)
+    assert (monitor.predictors.moments.count > 0).all()  # training kept the target moments the scores use
     broken = tmp_path / "broken"
     broken.mkdir()
     for f in folder.iterdir():
@@ -47,8 +48,10 @@ def test_streaming_score_equals_batch_score(trained_run):
         step = stream.step({k: v[i] for k, v in packet.items()})
         for name, value in step.items():
             np.testing.assert_allclose(value, batch[name][i], rtol=1e-5, equal_nan=True)
-    assert np.isnan(batch["e"][2]) and np.isfinite(batch["e"][[0, 1, 3, 4]]).all()
-    np.testing.assert_allclose(batch["combined"][2], batch["v"][2] + batch["m"][2], rtol=1e-6)
+    for score in ("e", "e_from_v"):
+        assert np.isnan(batch[score][2]) and np.isfinite(batch[score][[0, 1, 3, 4]]).all()
+    np.testing.assert_allclose(batch["combined"][2], np.mean([batch[s][2] for s in ("v", "m", "m_from_v")]), rtol=1e-6)
+    np.testing.assert_allclose(batch["combined"][0], np.mean([batch[s][0] for s in ("v", "m", "e", "m_from_v", "e_from_v")]), rtol=1e-6)
 
 
 def test_calibration_reads_held_out_valid_rows_only(trained_run, converted_root):

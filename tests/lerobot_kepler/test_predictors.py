@@ -1,0 +1,45 @@
+"""The predictors that travel with an encoder: running target moments, and errors in target-variance units."""
+
+import torch
+
+from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.predictors import Predictors, TargetMoments, load_predictors, save_predictors
+
+
+def test_running_moments_average_the_batches_then_follow_them():
+    moments = TargetMoments(4)
+    g = torch.Generator().manual_seed(0)
+    batches = [3.0 + 2.0 * torch.randn(64, 4, generator=g) for _ in range(5)]
+    for b in batches:
+        moments.update("m", b.mean(0), b.var(0, unbiased=False), torch.tensor([64.0]))
+    expected_mean = torch.stack([b.mean(0) for b in batches]).mean(0)  # a plain average, no pull towards the initial 0
+    torch.testing.assert_close(moments.mean[1], expected_mean)
+    moments.update("m", torch.full((4,), 100.0), torch.ones(4), torch.tensor([0.0]))  # a batch without the modality
+    torch.testing.assert_close(moments.mean[1], expected_mean)
+    assert torch.equal(moments.mean[0], torch.zeros(4)) and moments.count.tolist() == [0.0, 5.0, 0.0]
+
+
+def test_error_is_in_units_of_the_target_variance_for_both_head_kinds():
+    """A raw-target head and a standardised-target head that make the same mistake score the same."""
+    config = KeplerConfig(vision_dim=8, dim=16, heads=2)
+    raw, std = Predictors(config, target_norm="none"), Predictors(config, target_norm="batch")
+    for p in (raw, std):
+        p.moments.mean[1], p.moments.var[1] = 5.0, 9.0
+    std.heads.load_state_dict(raw.heads.state_dict())
+    latent, target = torch.randn(6, 16), 5.0 + 3.0 * torch.randn(6, 16)
+    with torch.no_grad():  # make the standardised head predict exactly the raw head's output, standardised
+        last = std.heads["m"][-1]
+        last.weight /= 3.0
+        last.bias.copy_((last.bias - 5.0) / 3.0)
+    torch.testing.assert_close(raw.error("m", latent, target), std.error("m", latent, target))
+    torch.testing.assert_close(raw.error("m", latent, target), ((raw.heads["m"](latent) - target) / 3.0).square().mean(-1), rtol=1e-5, atol=1e-6)
+
+
+def test_moments_and_target_norm_round_trip(tmp_path):
+    config = KeplerConfig(vision_dim=8, dim=16, heads=2)
+    p = Predictors(config, target_norm="batch")
+    p.moments.update("e", torch.arange(16.0), torch.full((16,), 4.0), torch.tensor([10.0]))
+    save_predictors(tmp_path, p)
+    loaded = load_predictors(tmp_path, config)
+    assert loaded.target_norm == "batch"
+    assert torch.equal(loaded.moments.mean, p.moments.mean) and torch.equal(loaded.moments.var, p.moments.var)
