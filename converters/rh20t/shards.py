@@ -141,9 +141,7 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
             )
         task = task_string(plan)
         for episode in loaded.episodes:
-            for frame in episode_frames(episode, loaded.frames, task):
-                dataset.add_frame(frame)
-            dataset.save_episode()
+            dataset.add_episode(episode_frames(episode, loaded.frames, task))
         rows.extend(_sidecar_rows(plan, loaded))
         reports.append({
             "scene": plan.name, "cfg": plan.cfg, "status": "converted", "camera": loaded.camera,

@@ -13,7 +13,10 @@ writer gives on the same frames (tests/converters/test_encoders.py).
 
 It plugs in through `LeRobotDataset._build_streaming_encoder`, the factory `create` calls; the
 episode buffer, parquet and metadata writes and the concatenation of episode videos stay LeRobot's.
-Feeding, finishing and cancelling are StreamingVideoEncoder's own; only the thread differs.
+Feeding, finishing and cancelling are StreamingVideoEncoder's own; only the thread differs, and
+`ConverterDataset.add_episode` ends the threads' input before `save_episode`, so they flush and
+compute the image statistics while LeRobot computes the other features' (LeRobot sends the end of
+input only when `save_episode` waits for the video).
 """
 
 from __future__ import annotations
@@ -107,10 +110,25 @@ class SampledStatsStreamingEncoder(StreamingVideoEncoder):
             self._threads[key].start()
         self._episode_active = True
 
+    def end_input(self) -> None:
+        """No more frames this episode: the threads flush and compute their statistics now.
+        (finish_episode's own sentinel then lands in a finished thread's queue, cleared by _cleanup.)"""
+        for frame_queue in self._frame_queues.values():
+            frame_queue.put(None)
+
 
 class ConverterDataset(LeRobotDataset):
     """LeRobotDataset whose `create(..., streaming_encoding=True)` streams through
     `SampledStatsStreamingEncoder`; everything else is LeRobot's."""
+
+    def add_episode(self, frames) -> None:
+        """`add_frame` each frame dict, then `save_episode`; streamed videos finish alongside the stats."""
+        for frame in frames:
+            self.add_frame(frame)
+        encoder = self.writer._streaming_encoder  # None unless streaming_encoding
+        if encoder is not None:
+            encoder.end_input()
+        self.save_episode()
 
     @staticmethod
     def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
