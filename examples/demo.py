@@ -5,9 +5,10 @@
 3. contact sheet of converted frames with their state                     -> demo_out/contact_sheet.png
 4. save an untrained encoder, reload it with from_pretrained, encode      -> demo_out/encoder/
 5. pretrain a small ViT with LeJEPA on the train groups' frames           -> demo_out/backbone/
-6. train the Kepler encoder and the vision-only control on its tokens     -> demo_out/train/, demo_out/train_vo/
+6. train the Kepler encoder and the vision-only control on its tokens     -> demo_out/train/, demo_out/train_vo/ (tokens: demo_out/feature_cache/)
 7. probe report: raw pixels, PT-ViT random-init and self-pretrained,      -> demo_out/report/
-   PCA-256, Kepler z_v, vision-only control; paired bootstrap of the two PT-ViTs
+   PCA-256, Kepler z_v, its weight-shuffled copy, vision-only control;
+   paired bootstrap of the two PT-ViTs and of z_v against every row
 8. gallery: monitor ROC (vs the untrained encoder), attention, patch PCA,  -> demo_out/gallery/
    z_v PCA by gripper, decodes (lerobot_kepler.diagnostics.gallery)
 
@@ -82,13 +83,16 @@ def pretrain_demo_backbone(lerobot_root: Path, folder: Path, epochs: int, max_fr
     return cfg
 
 
-def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int, backbone: dict, variant: str) -> Path:
+def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int, backbone: dict, variant: str, objective: str | None = None) -> Path:
+    """kepler-train's `train` with the demo's recipe; `objective` None = the default objective."""
     from lerobot_kepler.training import TrainConfig, train
+    from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, ObjectiveConfig
     from lerobot_kepler.training.trainer import LOG_FILE
 
     shutil.rmtree(run_dir, ignore_errors=True)
     pretrained = train(TrainConfig(datasets=[lerobot_root], out=run_dir, tiny=True, encoder=backbone, variant=variant,
-                                   epochs=epochs, batch_size=64, seed=SEED))
+                                   epochs=epochs, batch_size=64, seed=SEED, cache=str(lerobot_root.parent / "feature_cache"),
+                                   objective=ObjectiveConfig.named(objective or DEFAULT_OBJECTIVE)))
     log = [json.loads(line) for line in (run_dir / LOG_FILE).read_text().splitlines() if line.strip()]
     for entry in log[-1:]:
         print("  last epoch: " + "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in entry.items()))
@@ -103,7 +107,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=FRAMES)
     parser.add_argument("--pretrain-epochs", type=int, default=4)
     parser.add_argument("--pretrain-frames", type=int, default=1024, help="train frames the backbone pretrains on")
-    parser.add_argument("--epochs", type=int, default=6, help="Kepler encoder training epochs")
+    # 20 epochs (540 steps): z_v's held-out RankMe passes 25% of d after about 13 (issue 13; README "Objective").
+    parser.add_argument("--epochs", type=int, default=20, help="Kepler encoder training epochs")
     args = parser.parse_args(argv)
     out = args.out
     started = time.time()
@@ -131,9 +136,10 @@ def main(argv: list[str] | None = None) -> None:
     backbone = pretrain.kepler_config_fields()
     print(f"backbone: {out / 'backbone'} ({time.time() - t:.0f} s)")
 
-    t = _step("6. feature cache + training: Kepler encoder and the vision-only control on the pretrained tokens")
+    t = _step("6. feature cache + training: Kepler encoder (default objective) and the paper's vision-only control")
+    shutil.rmtree(out / "feature_cache", ignore_errors=True)  # the tokens of this run's backbone, shared by both runs
     encoder = train_demo_encoder(out / "lerobot", out / "train", args.epochs, backbone, "fused")
-    control = train_demo_encoder(out / "lerobot", out / "train_vo", args.epochs, backbone, "vision_only")
+    control = train_demo_encoder(out / "lerobot", out / "train_vo", args.epochs, backbone, "vision_only", objective="paper")
     print(f"trained encoders: {encoder}, {control} ({time.time() - t:.0f} s)")
 
     t = _step("7. probe report on held-out (cfg, task, user) groups")
@@ -147,6 +153,9 @@ def main(argv: list[str] | None = None) -> None:
     pair = result["pair"]
     print(f"PT-ViT self-pretrained minus random-init, motor R² (robot mean): {pair['value']:+.3f} "
           f"[{pair['ci_low']:+.3f}, {pair['ci_high']:+.3f}] 95% paired cluster-bootstrap CI, p={pair['p']:.3g}")
+    if shuffled := result["shuffled_pair"]:
+        print(f"Kepler z_v minus its weight-shuffled copy, motor R² (robot mean): {shuffled['value']:+.3f} "
+              f"[{shuffled['ci_low']:+.3f}, {shuffled['ci_high']:+.3f}] 95% paired cluster-bootstrap CI, p={shuffled['p']:.3g}")
     print(f"held-out groups per robot: {result['held_out_groups']}; train groups: {result['train_groups']}")
     print(f"report: {out / 'report' / 'report.md'} (+ results.json) ({time.time() - t:.0f} s)")
 

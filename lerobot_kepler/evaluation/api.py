@@ -65,14 +65,15 @@ def _possible_experiments(names: set[str]) -> list[str]:
 
 def probe(datasets, features, out, split=None, backbone=None, experiments=None, cache_dir=None,
           n_boot: int = 2000, targets: list[str] | None = None, group_key: str = "episode_index",
-          mlp_epochs: int | None = None, batch_size: int = 32, figures: bool = True) -> list[dict]:
+          mlp_epochs: int | None = None, batch_size: int = 32, figures: bool = True, labels: dict | None = None) -> list[dict]:
     """Run the probe report; returns the records also written to <out>/results.json.
 
     datasets: paths (dataset folders or folders of them). features: the CLI string
     ("kepler:DIR,ptvit,pca256") or a list of such strings and `Extractor` objects. split: a
     splits.csv (default: the one beside each dataset). backbone: timm name or weights for PT-ViT
     when no Kepler encoder is given. experiments: names from `experiments.EXPERIMENTS` (default:
-    every one the features allow). targets: "name=feature[:i,j]" overrides of the probe targets."""
+    every one the features allow). targets: "name=feature[:i,j]" overrides of the probe targets.
+    labels: {feature: report label} over the extractors' own labels."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = find_datasets([datasets] if isinstance(datasets, (str, Path)) else datasets)
@@ -114,5 +115,5 @@ def probe(datasets, features, out, split=None, backbone=None, experiments=None, 
     names = set().union(*(set(r.features) for r in robots.values()))
     chosen = list(experiments) if experiments else _possible_experiments(names)
     records = Runner(robots, n_boot=n_boot, mlp_epochs=mlp_epochs).run(chosen)
-    report.write(out, records, robots if figures else None, notes, labels=feature_labels(extractors, derived))
+    report.write(out, records, robots if figures else None, notes, labels={**feature_labels(extractors, derived), **(labels or {})})
     return records

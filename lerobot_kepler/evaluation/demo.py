@@ -1,6 +1,7 @@
 """The demo's probe report: the main table of pixels, PT-ViT (random-init and self-pretrained), PCA-256,
-Kepler z_v and the vision-only control, on motor, ee and force, with the paired cluster bootstrap of
-the self-pretrained backbone against its random initialisation.
+Kepler z_v, its weight-shuffled copy and the vision-only control, on motor, ee and force, with the
+paired cluster bootstrap of the self-pretrained backbone against its random initialisation and of
+Kepler z_v against every other row (the main experiment's pairs).
 
 Everything runs through `probe` (held-out ridge probes, cluster bootstrap over held-out (cfg, task,
 user) groups); this module only adds what the main experiment does not score: force R^2 for every
@@ -26,13 +27,14 @@ from .scoring import assemble, mean_over_robots, paired_mean_over_robots, paired
 
 TABLE_TARGETS = ["motor", "ee", "force"]
 RANDOM, PRETRAINED = "ptvit_random", "ptvit"
+SHUFFLED_PAIR = "kepler.z_v - kepler_shuffled.z_v"  # what training added over the same weights without their structure
 
 
 def _features(encoder_dir, control_dir, random_backbone: KeplerConfig):
     """(probe's feature list, the same extractors parsed here, derived names); the two lists share
     cache keys, so the second extraction reads probe's cache."""
     own = [RawPixels(), PTViT(FrozenViTBackbone(random_backbone), RANDOM, label="PT-ViT (random-init ViT)")]
-    spec = f"kepler:{encoder_dir},vo:{control_dir},{PRETRAINED},pca256"
+    spec = f"kepler:{encoder_dir},kepler_shuffled=shuffled:{encoder_dir},vo:{control_dir},{PRETRAINED},pca256"
     parsed, derived = parse_features(spec)
     return [*own, spec], [*own, *parsed], derived
 
@@ -40,7 +42,8 @@ def _features(encoder_dir, control_dir, random_backbone: KeplerConfig):
 def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, random_backbone: KeplerConfig,
                 out: str | Path, pretrained_label: str = "self-pretrained LeJEPA ViT", n_boot: int = 1000) -> dict:
     """Probe the demo's features on the held-out groups of `datasets`; writes <out>/report.md and
-    results.json and returns {"table": main table (Markdown), "pair": the PT-ViT paired record, "groups": ...}.
+    results.json and returns {"table": main table (Markdown), "pair": the PT-ViT paired record,
+    "shuffled_pair": Kepler z_v minus its weight-shuffled copy on motor (robot mean), "groups": ...}.
 
     random_backbone: the config of the untrained ViT of the same architecture as the encoder's
     (self-pretrained) backbone."""
@@ -66,8 +69,9 @@ def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, rand
     notes = [f"held-out (cfg, task, user) groups per robot: {groups}; train groups: {train_groups}",
              f"paired cluster bootstrap: {n_boot} replicates over held-out groups; 1 training seed per encoder"]
     report.write(out, records, robots, notes=notes, labels=labels)
+    shuffled = report.find(records, experiment="main", feature=SHUFFLED_PAIR, target="motor", robot="all", metric="r2_diff")
     return {"table": report.main_table_markdown(records, labels=labels, targets=TABLE_TARGETS), "pair": pair,
-            "held_out_groups": groups, "train_groups": train_groups}
+            "shuffled_pair": shuffled, "held_out_groups": groups, "train_groups": train_groups}
 
 
 def _force_and_pair(robots: dict, n_boot: int) -> tuple[list[dict], dict | None]:

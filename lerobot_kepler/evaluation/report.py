@@ -11,7 +11,7 @@ import json
 import math
 from pathlib import Path
 
-from .experiments import CONTROL, MAIN_ENCODER, main_features
+from .experiments import CONTROL, MAIN_ENCODER, OBJECTIVE_ROLES, SHUFFLED, main_features
 
 # Default labels. A backbone's provenance is not known from a feature name, so the frozen-backbone
 # defaults never say "pretrained"; `probe` passes each extractor's own label (extractors.backbone_label:
@@ -28,6 +28,9 @@ def label(feature: str, labels: dict | None = None) -> str:
     """A feature's display name; a paired difference "a - b" is labelled part by part."""
     if " - " in feature:
         return " − ".join(label(part, labels) for part in feature.split(" - "))
+    role, dot, rest = feature.partition(".")
+    if role.endswith(SHUFFLED):  # a role's weight-shuffled control is labelled after the role
+        return f"{label(role.removesuffix(SHUFFLED) + dot + rest, labels)} (weight-shuffled)"
     return {**LABELS, **(labels or {})}.get(feature, feature)
 
 
@@ -96,6 +99,29 @@ def main_table_markdown(records: list[dict], robot: str | None = None, labels: d
     return f"robot: {robot}\n\n" + _table(["feature", "dim", "RankMe"] + [f"{t} R²" for t in targets], rows)
 
 
+def objective_table_markdown(records: list[dict], labels: dict | None = None) -> str:
+    """The objective comparison (kepler-probe --experiments objective): z_v of each role on the robot
+    mean ("all"): ridge R^2 per target, d_corr per target, RankMe; then the paired differences."""
+    recs = [r for r in records if r.get("experiment") == "objective"]
+    feats = sorted({r["feature"] for r in recs if r["metric"] == "r2"}, key=lambda f: (_role_rank(f.replace(SHUFFLED, "")), SHUFFLED in f))
+    targets = _targets(recs, "objective")
+    dcorr = [t for t in targets if find(recs, metric="dcorr", target=t, robot="all")]
+    rows = [[label(f, labels)] + [cell(find(recs, feature=f, robot="all", metric="r2", target=t)) for t in targets]
+            + [cell(find(recs, feature=f, robot="all", metric="dcorr", target=t)) for t in dcorr]
+            + [cell(find(recs, feature=f, robot="all", metric="rankme"))] for f in feats]
+    header = ["z_v of"] + [f"{t} R²" for t in targets] + [f"d_corr {t}" for t in dcorr] + ["RankMe"]
+    diffs = [r for r in recs if r["metric"] == "r2_diff" and r["robot"] == "all"]
+    diff_rows = [[label(r["feature"], labels), r["target"], _num(r["value"], "r2"), f"[{_num(r['ci_low'], 'r2')}, {_num(r['ci_high'], 'r2')}]",
+                  _num(r.get("p"), "r2")] for r in diffs]
+    return (_table(header, rows) + "\nPaired cluster bootstrap on the robot mean (a minus b):\n\n"
+            + _table(["a − b", "target", "difference", "95% CI", "p"], diff_rows))
+
+
+def _role_rank(feature: str) -> int:
+    role = feature.split(".")[0]
+    return OBJECTIVE_ROLES.index(role) if role in OBJECTIVE_ROLES else len(OBJECTIVE_ROLES)
+
+
 def _per_robot(records, experiment, metric="r2", probe="ridge", labels=None) -> str:
     recs = [r for r in records if r["experiment"] == experiment and r["metric"] == metric and r.get("probe", probe) == probe]
     feats = sorted({r["feature"] for r in recs}, key=lambda f: (main_features([f]) == [], f))
@@ -146,7 +172,8 @@ def render(records: list[dict], notes=(), figures=(), labels: dict | None = None
                 ("matrix", "Specialist transfer matrix", lambda: _matrix(records)),
                 ("loro", "Leave-one-robot-out (zero-shot)", lambda: _listing(records, "loro", {"r2"})),
                 ("matched", "Data-budget-matched encoder", lambda: _listing(records, "matched", {"r2"})),
-                ("mlp", "MLP read-out (2 x 512, trained to convergence)", lambda: _listing(records, "mlp", {"r2"}, labels=labels))]
+                ("mlp", "MLP read-out (2 x 512, trained to convergence)", lambda: _listing(records, "mlp", {"r2"}, labels=labels)),
+                ("objective", "Objective comparison (z_v, robot mean)", lambda: objective_table_markdown(records, labels))]
     for name, title, build in sections:
         if name in present:
             parts += [f"\n## {title}\n", build()]

@@ -132,10 +132,11 @@ def _auroc_record(valid: dict, corrupt: dict, groups: np.ndarray, n_boot: int, s
     else:
         interval = {"se": float("nan"), "ci_low": float("nan"), "ci_high": float("nan")}
     by_score = {}
-    for k in SCORES[:-1]:
+    for k in SCORES[:-1]:  # each score on the frames that have it (no ee scores without a F/T sensor)
         values = np.r_[valid[k], corrupt[k]]
-        if np.isfinite(values).all():
-            by_score[k] = float(roc_auc_score(labels, values))
+        has = np.isfinite(values)
+        if len(np.unique(labels[has])) == 2:
+            by_score[k] = float(roc_auc_score(labels[has], values[has]))
     return {"value": point, **interval, "by_score": by_score}
 
 

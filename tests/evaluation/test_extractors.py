@@ -31,6 +31,20 @@ def test_parse_features_names_roles_seeds_and_shares_the_backbone(seed_dirs):
         parse_features("clip")
 
 
+def test_weight_shuffled_control_keeps_each_tensors_values_but_not_their_places(seed_dirs):
+    encoder_dir = seed_dirs / "seed0"
+    (plain,), _ = parse_features(f"kepler:{encoder_dir}")
+    (shuffled,), _ = parse_features(f"export_shuffled=shuffled:{encoder_dir}")
+    assert shuffled.outputs[0] == "export_shuffled.z_v#0" and shuffled.cache_key != plain.cache_key
+    for (name, a), b in zip(plain.encoder.fuser.named_parameters(), shuffled.encoder.fuser.parameters()):
+        assert torch.equal(a.flatten().sort().values, b.flatten().sort().values), name  # same values ...
+        assert len(a.unique()) == 1 or not torch.equal(a, b), name  # ... elsewhere (a constant tensor stays itself)
+    assert all(torch.equal(a, b) for a, b in zip(plain.backbone.parameters(), shuffled.backbone.parameters()))
+    tokens = torch.randn(3, 196, plain.encoder.config.vision_dim)
+    z, z_shuffled = (e(tokens, None, None) for e in (plain, shuffled))
+    assert not torch.allclose(z["kepler.z_v#0"], z_shuffled["export_shuffled.z_v#0"])
+
+
 def test_extract_streams_every_row_and_reuses_the_cache(tiny_converted_root, seed_dirs, tmp_path):
     data = load_dataset(tiny_converted_root / "rh20t_cfg3")
     calls = []

@@ -8,6 +8,7 @@ from scipy import stats
 from lerobot_kepler import metrics
 from lerobot_kepler.evaluation import bootstrap
 from lerobot_kepler.evaluation.experiments import Runner
+from lerobot_kepler.evaluation.report import objective_table_markdown
 from lerobot_kepler.evaluation.scoring import paired_mean_over_robots
 
 ROBOTS = ("flexiv", "ur5", "kuka")
@@ -101,7 +102,7 @@ def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference
     for robot in ROBOTS:
         y, ee = rng.normal(size=(300, 4)), rng.normal(size=(300, 15))
         feats = {f"{role}.z_v": [np.c_[y + noise * rng.normal(size=y.shape), rng.normal(size=(300, 8))]]
-                 for role, noise in (("kepler", 1.0), ("export", 0.5), ("vo", 2.0), ("vov", 1.5))}
+                 for role, noise in (("kepler", 1.0), ("export", 0.5), ("vo", 2.0), ("vov", 1.5), ("export_shuffled", 3.0))}
         robots[robot] = RobotRows(robot, 7, feats, {"motor": y, "ee": ee, "force": ee[:, :6]}, groups % 3 == 0,
                                   groups.astype(str), groups, np.tile(np.arange(10), 30), None)
     records = Runner(robots, n_boot=100).run(["objective"])
@@ -111,3 +112,7 @@ def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference
     better = mean[("kepler.z_v - export.z_v", "r2_diff")]
     assert better["ci_high"] < 0 and better["p"] < 0.05
     assert {"rankme", "dcorr"} <= {m for _, m in mean} | {r["metric"] for r in records if r["robot"] == "ur5"}
+    own = mean[("export.z_v - export_shuffled.z_v", "r2_diff")]  # each role against its own weight-shuffled copy
+    assert own["ci_low"] > 0 and ("kepler.z_v - export_shuffled.z_v", "r2_diff") not in mean
+    table = objective_table_markdown(records, {"export.z_v": "export_terms"})
+    assert "| export_terms (weight-shuffled) | " + f"{mean[('export_shuffled.z_v', 'r2')]['value']:.3f}" in table

@@ -1,0 +1,100 @@
+"""The objective comparison of the README (issue 13): which training objective gives the best z_v.
+
+Trains one encoder per (role, seed) on the demo corpus with the demo's recipe, then scores them all
+with `kepler-probe --experiments objective`, each role beside its own weight-shuffled copy:
+
+| role | kepler-train settings |
+|------|-----------------------|
+| `kepler` | `--objective paper` (eq. (2) as written) |
+| `export` | `--objective export_terms` (the default) |
+| `subsets` | `--objective subsets` (I-JEPA-style hidden sets) |
+| `vo` | `--variant vision_only --objective paper` (the paper's control, state always masked) |
+| `vov` | `--variant vision_only_views` (LeJEPA multi-view crops of the vision stream) |
+
+    python examples/objective_comparison.py                      # after `make demo` (its corpus and backbone)
+    python examples/objective_comparison.py --seeds 3 --roles kepler,export,vo,vov
+    python examples/objective_comparison.py --random-backbone     # the default objective on a random-init ViT
+
+Writes OUT/runs/<role>/seed<k>/ (kepler-train output folders; a finished one is reused, so the
+script resumes), OUT/encoders/<role>/seed<k> (links to their pretrained_model/), and
+OUT/probe/results.json + report.md, whose "Objective comparison" section is the README table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+ROLES = {"kepler": ("paper", "fused"), "export": ("export_terms", "fused"), "subsets": ("subsets", "fused"),
+         "vo": ("paper", "vision_only"), "vov": ("paper", "vision_only_views")}
+LABELS = {"kepler.z_v": "paper objective", "export.z_v": "export_terms (default)", "subsets.z_v": "subsets",
+          "vo.z_v": "vision-only control (paper)", "vov.z_v": "vision-only multi-view control"}
+SHUFFLED_ROLES = ("kepler", "export", "subsets")  # the fused encoders, each paired with its weight-shuffled copy
+# The demo's recipe (examples/demo.py): tiny fuser (d=64) on the demo's 64 px patch-8 ViT, batch 64.
+EPOCHS, BATCH, BACKBONE = 20, 64, dict(backbone="vit_tiny_patch16_224", backbone_kwargs={"depth": 4, "patch_size": 8}, image_size=64)
+
+
+def train_role(dataset: Path, out: Path, role: str, seed: int, backbone: dict, cache: Path, epochs: int) -> Path:
+    from lerobot_kepler.training import TrainConfig, train
+    from lerobot_kepler.training.objective import ObjectiveConfig
+
+    run = out / "runs" / role / f"seed{seed}"
+    pretrained = run / "pretrained_model"
+    if not (pretrained / "config.json").is_file():
+        objective, variant = ROLES[role]
+        tic = time.time()
+        train(TrainConfig(datasets=[str(dataset)], out=str(run), cache=str(cache), tiny=True, encoder=backbone, variant=variant,
+                          epochs=epochs, batch_size=BATCH, seed=seed, objective=ObjectiveConfig.named(objective)))
+        print(f"{role} seed {seed}: {time.time() - tic:.0f} s")
+    link = out / "encoders" / role / f"seed{seed}"
+    link.parent.mkdir(parents=True, exist_ok=True)
+    if not link.exists():
+        link.symlink_to(pretrained.resolve(), target_is_directory=True)
+    return link
+
+
+def features(out: Path, roles: list[str]) -> str:
+    specs = [f"{role}=kepler:{out / 'encoders' / role}" for role in roles]
+    specs += [f"{role}_shuffled=shuffled:{out / 'encoders' / role}" for role in roles if role in SHUFFLED_ROLES]
+    return ",".join(specs)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--dataset", type=Path, default=Path("demo_out/lerobot"), help="converted corpus (make demo writes it)")
+    p.add_argument("--backbone-weights", type=Path, default=Path("demo_out/backbone"), help="the demo's pretrained backbone")
+    p.add_argument("--random-backbone", action="store_true", help="use the same ViT at random init (no weights) instead")
+    p.add_argument("--out", type=Path, default=None, help="default demo_out/objective (or demo_out/objective_random)")
+    p.add_argument("--roles", default="kepler,export,subsets,vo,vov")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--epochs", type=int, default=EPOCHS)
+    p.add_argument("--n-boot", type=int, default=1000)
+    args = p.parse_args(argv)
+    roles = [r.strip() for r in args.roles.split(",") if r.strip()]
+    if unknown := sorted(set(roles) - set(ROLES)):
+        p.error(f"--roles: unknown {unknown}; choose from {sorted(ROLES)}")
+    if not (args.dataset / "splits.csv").is_file():
+        p.error(f"--dataset {args.dataset}: no splits.csv (run `make demo` first, or give a converted corpus)")
+    backbone = dict(BACKBONE)
+    if not args.random_backbone:
+        if not (args.backbone_weights / "model.safetensors").is_file():
+            p.error(f"--backbone-weights {args.backbone_weights}: no model.safetensors (run `make demo` first)")
+        backbone["backbone_weights"] = str(args.backbone_weights)
+    out = args.out or Path("demo_out") / ("objective_random" if args.random_backbone else "objective")
+    cache = out / "feature_cache"
+    for seed in range(args.seeds):
+        for role in roles:
+            train_role(args.dataset, out, role, seed, backbone, cache, args.epochs)
+
+    from lerobot_kepler.evaluation import probe
+
+    probe([args.dataset], features(out, roles), out / "probe", experiments=["objective"], n_boot=args.n_boot,
+          figures=False, labels=LABELS)
+    print(f"objective comparison: {out / 'probe' / 'report.md'} (+ results.json)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
