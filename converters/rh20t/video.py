@@ -11,8 +11,10 @@ LeRobotDataset writer:
   times faster than SVT-AV1 (bench/converter.py; crf 18 gave files 2-3x larger).
 - "av1": streaming, with LeRobot's own codec settings (libsvtav1 crf 30, g=2, preset 12): the
   default's files and quality without the PNG round trip, slower than "fast".
-The encoder queue is made large enough that the streaming encoder never drops a frame (it drops
-on a full queue), at the cost of holding up to one episode's frames twice in memory.
+The streamed settings run through converters/rh20t/streaming.py (LeRobot's streaming encoder with
+the image statistics of its default path, once per episode instead of per frame). The encoder queue
+is made large enough that the streaming encoder never drops a frame (it drops on a full queue), at
+the cost of holding up to one episode's frames twice in memory.
 """
 
 from __future__ import annotations
