@@ -24,6 +24,12 @@ FT_DIM = 6  # Fx Fy Fz (N), Tx Ty Tz (N·m)
 TCP_DIM = 7  # x y z (m), qw qx qy qz
 EE_SAMPLE_DIM = FT_DIM + TCP_DIM  # one row of observation.ee_window: zeroed F/T then TCP pose
 
+# Per-frame shapes of the streams `packet.build_packet` reads besides observation.state. A dataset
+# that lacks one (no F/T sensor, no joint velocity) feeds zeros: the zero mask marks it invalid,
+# exactly as a hardware-absent sensor does (the processor and the monitor both fill them from here).
+PACKET_STREAM_SHAPES = {JOINT_VELOCITY: (MAX_JOINTS,), EE_WINDOW: (EE_WINDOW_ROWS, EE_SAMPLE_DIM),
+                        EE_WINDOW_MASK: (EE_WINDOW_ROWS,), SOURCE_TIMESTAMP_MS: ()}
+
 JOINT_NAMES = [f"q{i + 1}" for i in range(MAX_JOINTS)]
 FT_NAMES = ["fx", "fy", "fz", "tx", "ty", "tz"]
 TCP_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz"]

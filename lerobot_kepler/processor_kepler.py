@@ -40,13 +40,6 @@ KEPLER_LATENT = "observation.kepler_latent"
 REGISTRY_NAME = "kepler_latent"
 # The latents of eq. (8) a step or an encoded dataset can carry, by the modalities each hides.
 LATENT_HIDE = {"z_v": ("m", "e"), "z": (), "z_state": ("v",)}
-# Per-frame shapes of the streams `build_packet` reads besides observation.state (features.converted_features).
-_STREAM_SHAPES = {
-    F.JOINT_VELOCITY: (F.MAX_JOINTS,),
-    F.EE_WINDOW: (F.EE_WINDOW_ROWS, F.EE_SAMPLE_DIM),
-    F.EE_WINDOW_MASK: (F.EE_WINDOW_ROWS,),
-    F.SOURCE_TIMESTAMP_MS: (),
-}
 
 
 def needs_camera(latent: str) -> bool:
@@ -75,7 +68,7 @@ def state_streams(observation: dict, robot: RobotSchema) -> dict[str, torch.Tens
         raise ValueError(f"kepler_latent: {F.STATE} must be [..., {F.STATE_DIM}] (q1..q7, gripper width m), got {tuple(state.shape)}")
     batch = state.shape[:-1]
     streams = {F.STATE: state}
-    for key, shape in _STREAM_SHAPES.items():
+    for key, shape in F.PACKET_STREAM_SHAPES.items():
         value = observation.get(key)
         streams[key] = torch.zeros(*batch, *shape, device=state.device) if value is None else torch.as_tensor(value, device=state.device)
     return streams
@@ -195,7 +188,7 @@ def _batched_streams(observation: dict) -> tuple[dict, bool]:
     if F.STATE not in observation:
         raise KeyError(f"kepler_latent: {F.STATE} not in the observation (keys: {sorted(observation)})")
     unbatched = np.ndim(observation[F.STATE]) == 1
-    keys = [F.STATE, *_STREAM_SHAPES]
+    keys = [F.STATE, *F.PACKET_STREAM_SHAPES]
     streams = {k: torch.as_tensor(observation[k]) for k in keys if k in observation}
     return ({k: v[None] for k, v in streams.items()} if unbatched else streams), unbatched
 

@@ -35,12 +35,9 @@ def state_columns(data: ProbeDataset) -> dict[str, np.ndarray]:
     else:
         raise ValueError(f"{data.root}: {F.STATE} has width {raw.shape[1]}; robot {data.robot.name!r} "
                          f"(dof={dof}) needs {dof + 1} (joints, gripper) or {F.STATE_DIM}")
-    zeros = {F.JOINT_VELOCITY: np.zeros((n, F.MAX_JOINTS), np.float32),
-             F.EE_WINDOW: np.zeros((n, F.EE_WINDOW_ROWS, F.EE_SAMPLE_DIM), np.float32),
-             F.EE_WINDOW_MASK: np.zeros((n, F.EE_WINDOW_ROWS), np.float32)}
     out = {F.STATE: state}
-    for key, default in zeros.items():
-        out[key] = np.asarray(data.columns[key], np.float32) if key in data.columns else default
+    for key in STATE_COLUMNS[1:]:  # absent streams are zero-filled (features.PACKET_STREAM_SHAPES)
+        out[key] = np.asarray(data.columns[key], np.float32) if key in data.columns else np.zeros((n, *F.PACKET_STREAM_SHAPES[key]), np.float32)
     return out
 
 
