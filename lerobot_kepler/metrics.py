@@ -18,6 +18,9 @@ Definitions (the paper cites these but does not spell all of them out; these are
   sampled pairs of rows in feature space and in standardised target space.
 - `alignment` / `uniformity`: Wang & Isola 2020 on L2-normalised features, alpha = 2, t = 2.
 - `auroc`: scikit-learn's roc_auc_score (= Mann-Whitney U / (n_pos * n_neg), ties averaged).
+- `ridge_probe`: the paper's linear probe, scikit-learn `Pipeline(StandardScaler, Ridge(alpha=10))`.
+  It lives here, below training and evaluation, because both read latents with it: the evaluation's
+  probes (evaluation/probes.py) and the trainer's per-epoch health log (training/health.py).
 """
 
 from __future__ import annotations
@@ -25,9 +28,19 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import spearmanr
 from sklearn import metrics as sk_metrics
+from sklearn.linear_model import Ridge
+from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 RANKME_EPS = 1e-7
+RIDGE_ALPHA = 10.0  # the paper's probe (Experiments, "Robot-state recovery")
+
+
+def ridge_probe(alpha: float = RIDGE_ALPHA) -> Pipeline:
+    """The paper's linear probe (features standardised, unpenalised intercept): fit([N, D], [N, T]),
+    then predict([M, D]) -> [M, T]. sklearn's cholesky solver takes the dual (kernel) form itself
+    when features outnumber rows."""
+    return make_pipeline(StandardScaler(), Ridge(alpha=alpha))
 
 
 def _matrix(x, name: str) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from lerobot_kepler import metrics  # noqa: E402
 from .experiments import CONTROL, MAIN_ENCODER, main_features  # noqa: E402
-from .probes import ridge_probe  # noqa: E402
+from lerobot_kepler.metrics import ridge_probe  # noqa: E402
 from .scoring import RobotRows  # noqa: E402
 from .targets import joint_angles  # noqa: E402
 

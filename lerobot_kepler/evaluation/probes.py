@@ -1,8 +1,7 @@
 """Read-outs fit on train rows of a frozen feature (paper, "Robot-state recovery" and "State read-out").
 
-- `ridge_probe`: scikit-learn `Pipeline(StandardScaler, Ridge(alpha=10))`, the paper's standard linear
-  probe (features standardised, unpenalised intercept). sklearn's cholesky solver switches to the
-  dual (kernel) form itself when features outnumber rows, the speed-up the hand-written probe had.
+- `ridge_probe` (lerobot_kepler.metrics, shared with the trainer's health log): scikit-learn
+  `Pipeline(StandardScaler, Ridge(alpha=10))`, the paper's standard linear probe.
 - `MLPProbe`: two hidden layers of 512 (ReLU), trained to convergence: a fixed number of full
   epochs (default 300) with no early stopping (sklearn's MLPRegressor has no fixed-epoch,
   no-early-stopping mode with these inputs clipped). Inputs standardised and clipped at +-10 std (the
@@ -18,12 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from sklearn.linear_model import LogisticRegression, Ridge
+from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from torch import nn
 
-RIDGE_ALPHA = 10.0
+from lerobot_kepler.metrics import RIDGE_ALPHA
 MLP_HIDDEN = 512
 MLP_EPOCHS = 300
 INPUT_CLIP_STD = 10.0
@@ -36,11 +35,6 @@ def _check_rows(x, y, what: str) -> tuple[np.ndarray, np.ndarray]:
     if not (np.isfinite(x).all() and np.isfinite(y).all()):
         raise ValueError(f"{what}: features or targets hold non-finite values")
     return x, y
-
-
-def ridge_probe(alpha: float = RIDGE_ALPHA) -> Pipeline:
-    """The paper's linear probe: fit([N, D], [N, T]) then predict([M, D]) -> [M, T]."""
-    return make_pipeline(StandardScaler(), Ridge(alpha=alpha))
 
 
 def logistic_probe(alpha: float = RIDGE_ALPHA, max_iter: int = 1000, tol: float = 1e-10) -> Pipeline:

@@ -15,7 +15,9 @@ import numpy as np
 from lerobot_kepler import metrics
 from . import bootstrap
 from lerobot_kepler.data.datasets import ProbeDataset
-from .probes import MLPProbe, logistic_probe, ridge_probe
+from lerobot_kepler.metrics import ridge_probe
+
+from .probes import MLPProbe, logistic_probe
 from .targets import add_force_perp_pose, gripper_labels, is_converted, regression_targets
 
 MIN_CLUSTERS = 5  # fewer held-out groups than this: bootstrap over episodes instead (noted in the record)

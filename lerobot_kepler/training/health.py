@@ -22,13 +22,10 @@ import logging
 
 import numpy as np
 import torch
-from sklearn.linear_model import Ridge
 from sklearn.metrics import r2_score
-from sklearn.pipeline import make_pipeline
-from sklearn.preprocessing import StandardScaler
 
 from lerobot_kepler.fuser import MODALITIES
-from lerobot_kepler.metrics import rankme
+from lerobot_kepler.metrics import rankme, ridge_probe
 from lerobot_kepler.predictors import pooled_modality
 from lerobot_kepler.training.data import CachedRows
 from lerobot_kepler.training.objective import EXPORT_HIDE, batch_streams
@@ -36,7 +33,6 @@ from lerobot_kepler.training.objective import EXPORT_HIDE, batch_streams
 logger = logging.getLogger(__name__)
 
 WARN_FRACTION = 0.10
-RIDGE_ALPHA = 10.0  # the paper's probe (Experiments, "Robot-state recovery")
 
 
 def sample_rows(rows: np.ndarray, limit: int, seed: int) -> np.ndarray:
@@ -82,7 +78,7 @@ def ridge_r2(x_fit, y_fit, x_eval, y_eval) -> float:
     keep = (y_fit.std(0) > 1e-8) & (y_eval.std(0) > 1e-8)
     if not keep.any():
         return float("nan")
-    probe = make_pipeline(StandardScaler(), Ridge(alpha=RIDGE_ALPHA)).fit(x_fit, y_fit[:, keep])
+    probe = ridge_probe().fit(x_fit, y_fit[:, keep])
     return float(r2_score(y_eval[:, keep], probe.predict(x_eval)))
 
 

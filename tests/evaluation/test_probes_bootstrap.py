@@ -5,7 +5,8 @@ import pytest
 
 from lerobot_kepler import metrics
 from lerobot_kepler.evaluation import bootstrap
-from lerobot_kepler.evaluation.probes import MLPProbe, logistic_probe, ridge_probe
+from lerobot_kepler.evaluation.probes import MLPProbe, logistic_probe
+from lerobot_kepler.metrics import ridge_probe
 
 
 def test_ridge_recovers_a_linear_map():

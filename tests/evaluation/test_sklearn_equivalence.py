@@ -9,7 +9,8 @@ from scipy.stats import rankdata
 
 from lerobot_kepler import metrics
 from lerobot_kepler.evaluation.api import pca_feature
-from lerobot_kepler.evaluation.probes import logistic_probe, ridge_probe
+from lerobot_kepler.evaluation.probes import logistic_probe
+from lerobot_kepler.metrics import ridge_probe
 
 
 def _standardise(x_fit, x):
