@@ -1,0 +1,55 @@
+"""The converter's streaming encoder writes every fed frame, and each episode's image statistics are
+what LeRobot's default path computes from the same frames written as PNGs (`compute_episode_stats`),
+also where the default path downsamples (frames of 300 px and more) and subsamples (over 100 frames)."""
+
+from __future__ import annotations
+
+import av
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from lerobot_kepler.features import IMAGE
+
+H, W = 16, 304  # W >= 300: the default path downsamples (by 2)
+FEATURE = {"dtype": "video", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
+
+
+def _frames(n: int, seed: int) -> np.ndarray:
+    """[n, H, W, 3] uint8: a moving gradient plus noise, so every statistic varies per episode."""
+    rng = np.random.default_rng(seed)
+    ramp = np.linspace(0, 200, W)[None, :, None] + np.arange(3)[None, None, :] * 20
+    return np.stack([np.clip(ramp + 2 * t + rng.normal(0, 8, (H, W, 3)), 0, 255).astype(np.uint8) for t in range(n)])
+
+
+def test_streamed_stats_are_the_default_paths(tmp_path):
+    from lerobot.datasets.compute_stats import compute_episode_stats
+    from lerobot.datasets.image_writer import write_image
+
+    from converters.rh20t.streaming import ConverterDataset
+    from converters.rh20t.video import create_kwargs
+
+    episodes = [_frames(30, seed=0), _frames(130, seed=1)]  # 130 > 100: the default path samples 100
+    root = tmp_path / "ds"
+    dataset = ConverterDataset.create("local/streaming", 10, {IMAGE: FEATURE}, root=root, video_backend="pyav",
+                                      **create_kwargs("fast"))
+    for frames in episodes:
+        dataset.add_episode({IMAGE: f, "task": "t"} for f in frames)
+    dataset.finalize()
+
+    (video,) = (root / "videos").rglob("*.mp4")
+    with av.open(str(video)) as container:
+        assert sum(1 for _ in container.decode(video=0)) == sum(len(f) for f in episodes)
+    stored = pa.concat_tables(pq.read_table(p) for p in sorted((root / "meta/episodes").rglob("*.parquet"))).to_pylist()
+    for e, frames in enumerate(episodes):
+        pngs = []
+        for i, frame in enumerate(frames):
+            pngs.append(tmp_path / f"png{e}" / f"{i:04d}.png")
+            pngs[-1].parent.mkdir(exist_ok=True)
+            write_image(frame, pngs[-1])
+        want = compute_episode_stats({IMAGE: [str(p) for p in pngs]}, {IMAGE: FEATURE})[IMAGE]
+        (row,) = (r for r in stored if r["episode_index"] == e)
+        for stat, value in want.items():
+            got = np.asarray(row[f"stats/{IMAGE}/{stat}"]).astype(value.dtype)  # stored as float64 lists
+            np.testing.assert_array_equal(got, value, err_msg=f"episode {e}: {stat}")
+        assert row[f"stats/{IMAGE}/count"] == [min(len(frames), 100)]
