@@ -3,14 +3,16 @@
 ViT-B/16 (random init: speed does not depend on the weights) -> 196 x 768 tokens, fuser d=256, M=8, L=2,
 8 heads, on real frames decoded from a small converted synthetic corpus (made here, camera-like 320x180).
 
-1. backbone: `FrozenViTBackbone` at default settings (backbone_precision="auto") vs timm's plain fp32
-   `forward_features` on the same weights and the same preprocessed frames, with the relative Frobenius
-   token error of the default against fp32 (worst frame). Also pure bf16 (the whole ViT cast), the
-   variant the default improves on in error.
+1. backbone: `FrozenViTBackbone` at default settings (backbone_precision="auto", preprocessing included)
+   vs timm's plain fp32 `forward_features` on the same weights and the same preprocessed frames, with the
+   relative Frobenius token error of the default against fp32 (worst frame). Also pure bf16 (the whole ViT
+   cast), the variant the default improves on in error; the opt-in `backbone_compile=True` (its first
+   call's compile time recorded); and the default against timm fp32 at kepler-cache / kepler-probe's batch
+   of 32. A profile of one default batch splits its time by operator kind (what limits it).
 2. extraction: frames/s of `iter_frames` + backbone over the converted dataset (decoding overlapped on a
    background thread) vs the backbone alone on already-decoded frames, same batch size (target >= 90%).
 3. fuser: its share of the z_v frame time (target <= 3%) and the trainable parameter count.
-Timings interleave the variants and keep each one's best repeat.
+Timings interleave the variants and keep each one's best repeat (the median is recorded beside it).
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
 
 BATCH = 8
-REPEATS = 3
+USER_BATCH = 32  # kepler-cache / kepler-probe --batch-size default
+REPEATS = 5
 SCENES, FRAMES, SIZE = 2, 48, (320, 180)
 
 
@@ -71,6 +74,34 @@ def _extraction(root: Path, backbone, batch: int) -> dict:
             "end_to_end_share_of_backbone_rate": round(end_to_end_rate / backbone_rate, 3), "target_share": 0.9}
 
 
+# operator kinds of a ViT forward, by profiler event name (first match wins)
+KINDS = {"linear": ("addmm", "linear_pointwise", "aten::mm"), "attention": ("scaled_dot_product",), "gelu": ("gelu",),
+         "layer_norm": ("layer_norm",), "add": ("aten::add",), "cast/copy": ("copy_",), "patch_conv": ("convolution",),
+         "preprocess": ("upsample", "aten::sub", "aten::div")}
+
+
+def _profile_ms(fn) -> dict:
+    """Self CPU ms of one call of `fn` by operator kind (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    split = dict.fromkeys([*KINDS, "other"], 0.0)
+    for event in prof.key_averages():
+        kind = next((k for k, names in KINDS.items() if any(n in event.key for n in names)), "other")
+        split[kind] += event.self_cpu_time_total / 1e3
+    return {k: round(v, 1) for k, v in split.items()}
+
+
+def _interleaved(fns: dict, repeats: int) -> dict:
+    """name -> seconds of each repeat, the variants run in turn within every repeat."""
+    timings = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            timings[name].append(_time(fn))
+    return timings
+
+
 @torch.no_grad()
 def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
     torch.manual_seed(0)
@@ -78,41 +109,45 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         root = _corpus(Path(tmp))
         data = load_dataset(root)
         _, frames = next(iter_frames(root, data.video_keys[0], data.episode_index, data.columns["timestamp"],
-                                     batch_size=4 * batch, fps=data.fps))
+                                     batch_size=USER_BATCH, fps=data.fps))
         images = torch.from_numpy(frames[:: len(frames) // batch][:batch])
+        user_images = torch.from_numpy(frames)
 
         encoder = KeplerEncoder(KeplerConfig()).eval()  # default backbone_precision="auto"
         default = encoder.backbone
         fp32 = FrozenViTBackbone(KeplerConfig(backbone_precision="fp32"))  # same seed: the same weights
+        compiled = FrozenViTBackbone(KeplerConfig(backbone_compile=True))
         timm_fp32 = fp32.vit  # timm's own model; its plain forward_features is the reference
         pure_bf16 = copy.deepcopy(timm_fp32).to(torch.bfloat16)
-        pixels = fp32.preprocess(images)
+        pixels, user_pixels = fp32.preprocess(images), fp32.preprocess(user_images)
 
-        def timm_tokens():
-            return timm_fp32.forward_features(pixels)[:, timm_fp32.num_prefix_tokens :]
+        def timm_tokens(x=pixels):
+            return timm_fp32.forward_features(x)[:, timm_fp32.num_prefix_tokens :]
 
         def pure_bf16_tokens():
             return pure_bf16.forward_features(pixels.bfloat16())[:, pure_bf16.num_prefix_tokens :].float()
 
         reference, tokens = timm_tokens(), default(images)
+        compile_s = _time(compiled, images)
         error, pure_error = _rel_error(tokens, reference), _rel_error(pure_bf16_tokens(), reference)
+        compiled_error = _rel_error(compiled(images), reference)
 
         def fuser_only(vision_tokens):
             return encoder.encode({"vision_tokens": vision_tokens}, hide=("m", "e"))
 
         fuser_only(tokens)
-        timings = {k: [] for k in ("timm_fp32", "default", "pure_bf16", "fuser", "z_v")}
-        for _ in range(repeats):
-            timings["timm_fp32"].append(_time(timm_tokens))
-            timings["default"].append(_time(default, images))
-            timings["pure_bf16"].append(_time(pure_bf16_tokens))
-            timings["fuser"].append(_time(fuser_only, tokens))
-            timings["z_v"].append(_time(encoder.encode_images, images))
+        timings = _interleaved({"timm_fp32": timm_tokens, "default": lambda: default(images), "pure_bf16": pure_bf16_tokens,
+                                "compiled": lambda: compiled(images), "fuser": lambda: fuser_only(tokens),
+                                "z_v": lambda: encoder.encode_images(images)}, repeats)
+        user = _interleaved({"timm_fp32": lambda: timm_tokens(user_pixels), "default": lambda: default(user_images)}, 2)
+        profile = {"timm_fp32": _profile_ms(timm_tokens), "default": _profile_ms(lambda: default(images))}
         best = {k: min(v) for k, v in timings.items()}
+        median = {k: float(np.median(v)) for k, v in timings.items()}
         rate = {k: batch / v for k, v in best.items()}
         extraction = _extraction(root, default, batch)
 
     speedup = rate["default"] / rate["timm_fp32"]
+    user_speedup = min(user["timm_fp32"]) / min(user["default"])
     return {
         "what": "ViT-B/16 backbone at default precision vs timm plain fp32 forward_features; extraction end to end "
                 "vs backbone only; fuser share of z_v time. Real frames from a converted synthetic corpus, CPU",
@@ -123,6 +158,9 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
              "figure": round(rate["default"], 2), "reference": round(rate["timm_fp32"], 2), "ratio": round(speedup, 2)},
             {"what": "backbone token rel. Frobenius error vs fp32 (worst frame; pure bf16 in reference column)",
              "figure": round(error, 5), "reference": round(pure_error, 5), "ratio": round(error / pure_error, 2)},
+            {"what": "backbone img/s, opt-in backbone_compile=True vs default",
+             "figure": round(rate["compiled"], 2), "reference": round(rate["default"], 2),
+             "ratio": round(rate["compiled"] / rate["default"], 2)},
             {"what": "extraction frames/s, iter_frames + backbone vs backbone only",
              "figure": extraction["end_to_end_frames_per_s"], "reference": extraction["backbone_only_frames_per_s"],
              "ratio": extraction["end_to_end_share_of_backbone_rate"]},
@@ -130,8 +168,15 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         "backbone": {
             "default_frames_per_s": round(rate["default"], 2), "timm_fp32_frames_per_s": round(rate["timm_fp32"], 2),
             "pure_bf16_frames_per_s": round(rate["pure_bf16"], 2), "speedup_vs_timm_fp32": round(speedup, 2),
+            "median_speedup_vs_timm_fp32": round(median["timm_fp32"] / median["default"], 2),
             "target_speedup": 4.0, "token_rel_error": round(error, 5), "pure_bf16_token_rel_error": round(pure_error, 5),
             "target_error": 0.01, "weights": "random init (seed 0)",
+            "compiled": {"frames_per_s": round(rate["compiled"], 2), "speedup_vs_timm_fp32": round(rate["compiled"] / rate["timm_fp32"], 2),
+                         "token_rel_error": round(compiled_error, 5), "first_call_compile_s": round(compile_s, 1)},
+            f"batch_{USER_BATCH}": {"default_frames_per_s": round(USER_BATCH / min(user["default"]), 2),
+                                    "timm_fp32_frames_per_s": round(USER_BATCH / min(user["timm_fp32"]), 2),
+                                    "speedup_vs_timm_fp32": round(user_speedup, 2)},
+            "profile_ms_per_batch": profile,
         },
         "extraction": extraction,
         "z_v_frames_per_s": round(rate["z_v"], 2),

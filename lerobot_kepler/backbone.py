@@ -151,6 +151,8 @@ class FrozenViTBackbone(nn.Module):
                                              img_size=config.image_size, **config.backbone_kwargs)
         self.name = config.backbone
         self.image_size = config.image_size
+        self.compile = config.backbone_compile
+        self._compiled = (None, None)  # (weights version key, compiled forward_features)
         self.vit.requires_grad_(False)
         self.vit.eval()
         if self.precision == "bf16":
@@ -180,14 +182,30 @@ class FrozenViTBackbone(nn.Module):
         pixels = as_image_batch(images)  # the one input contract (badinput)
         pixels = pixels.to(self.mean.device)
         if pixels.shape[-2:] != (self.image_size, self.image_size):
-            pixels = F.interpolate(pixels, size=(self.image_size, self.image_size), mode="bilinear", antialias=True)
-        return (pixels - self.mean) / self.std
+            # contiguous first: resizing a channel-last [B, H, W, 3] view is ~1.5x slower, same values
+            pixels = F.interpolate(pixels.contiguous(), size=(self.image_size, self.image_size), mode="bilinear", antialias=True)
+        return torch.sub(pixels, self.mean).div_(self.std)  # a new tensor: never writes into the caller's
 
     @torch.no_grad()
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Images -> patch tokens [B, N_v, D_v] fp32 (prefix tokens dropped, after the final norm)."""
-        tokens = self.vit.forward_features(self.preprocess(images).to(self.input_dtype))
+        tokens = self._forward_features()(self.preprocess(images).to(self.input_dtype))
         return tokens[:, self.vit.num_prefix_tokens :].float()
+
+    def _forward_features(self):
+        """`vit.forward_features`, or with `backbone_compile` its torch.compile'd form (inductor with the
+        weights frozen in as constants, so oneDNN-packed and fused with the norms and casts around them),
+        compiled on first use and again whenever the weights change."""
+        if not self.compile:
+            return self.vit.forward_features
+        key = tuple((p.data_ptr(), p._version) for p in self.vit.parameters())
+        if self._compiled[0] != key:
+            self._compiled = (key, torch.compile(self.vit.forward_features, options={"freezing": True}))
+        return self._compiled[1]
+
+    def __getstate__(self) -> dict:
+        """Copies and pickles leave the compiled function behind; the copy compiles its own on first use."""
+        return {**super().__getstate__(), "_compiled": (None, None)}
 
     def weights_hash(self) -> str:
         """sha256 over the weights as held (names, shapes, dtypes, bytes): identifies the features a cache

@@ -73,6 +73,9 @@ class KeplerConfig:
     # "auto": bf16 weights and activations where bf16 matmul is native (CPU AMX / AVX512-BF16, CUDA cc >= 8.0),
     # else fp32; "bf16" / "fp32" force one. Tokens leave the backbone as fp32 (backbone.resolve_precision).
     backbone_precision: str = "auto"
+    # Opt-in torch.compile of the backbone (inductor, weights frozen in): faster per frame after a compile of
+    # about a minute per input shape on CPU (bench/encoder.py measures both).
+    backbone_compile: bool = False
     image_size: int = 224
     vision_dim: int | None = None  # backbone token width; None = read off the backbone when built
     # Fuser (eqs. (4)-(9)).
