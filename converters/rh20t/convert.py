@@ -29,7 +29,7 @@ from converters.rh20t.shards import skipped_report, merge_shards, write_json_ato
 from converters.rh20t.splits import write_splits
 from converters.rh20t.video import quiet_ffmpeg
 
-CONVERTER_VERSION = 2  # 2: action from the next native tick (datasets of 1 differ)
+CONVERTER_VERSION = 3  # 2: action from the next native tick (datasets of 1 differ); 3: image stats as LeRobot's default path
 
 
 @dataclass
