@@ -120,7 +120,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{len(scenes)} scene folders in {out / 'rh20t'} ({time.time() - t:.0f} s)")
 
     t = _step("2. convert to LeRobotDataset v3")
-    report = convert(out / "rh20t", out / "lerobot", workers=2)
+    # overwrite: demo_out/lerobot is this demo's own output, rebuilt when its inputs or the converter changed
+    report = convert(out / "rh20t", out / "lerobot", workers=2, overwrite=True)
     print(summary_table(report))
     print(f"datasets, splits.csv and conversion_report.json in {out / 'lerobot'} ({time.time() - t:.0f} s)")
 
