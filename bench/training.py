@@ -1,9 +1,17 @@
-"""Training throughput on cached tokens: the batched objective vs. the plain reference, side by side.
+"""Training throughput on cached tokens: the trainer's step vs. the plain reference, side by side.
 
-Paper sizes: 196 vision tokens of width 768 (ViT-B/16), d=256, M=8 queries, L=2 blocks, 8 heads;
-batch 64 on CPU. Both objectives start from the same weights and must give the same loss values.
-A step is forward + backward + AdamW + EMA update. FLOPs per step come from
-torch.utils.flop_counter and are set against this machine's measured fp32 matmul rate.
+Paper sizes: batch 256, 196 vision tokens of width 768 (ViT-B/16), d=256, M=8 queries, L=2 blocks,
+8 heads. A step is forward + backward + AdamW + EMA update.
+- fast: `training.step.train_step`, exactly the trainer's step: shared context projection, all
+  hide-variants in one SDPA call, bf16 autocast where native (`backbone.resolve_precision`), fused
+  AdamW, vision tokens in the step's dtype as the loader delivers them.
+- fast_fp32: the same step in fp32 (what bf16 contributes).
+- reference: `training.reference`, nn.MultiheadAttention and one full forward per latent and per EMA
+  target, fp32, plain AdamW.
+All start from the same weights. Checked before timing: fast in fp32 gives the reference's loss terms
+(rtol 1e-4), and the fast step's precision gives the fp32 step's within `step.BF16_LOSS_RTOL`.
+Timed rounds interleave the three (the first round is warm-up); FLOPs per step come from
+torch.utils.flop_counter and are set against this machine's measured matmul rate at each precision.
 """
 
 from __future__ import annotations
@@ -14,13 +22,16 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from lerobot_kepler.backbone import resolve_precision
 from lerobot_kepler.configuration_kepler import KeplerConfig
 from lerobot_kepler.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.reference import ReferenceObjective
+from lerobot_kepler.training.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
 
-BATCH = 64
+BATCH = 256
 TIMED_STEPS = 3
+SIZES = {"batch": BATCH, "vision_tokens": 196, "vision_dim": 768, "dim": 256, "queries": 8, "depth": 2, "heads": 8}
 
 
 def _batch(b: int) -> dict:
@@ -33,24 +44,25 @@ def _batch(b: int) -> dict:
                 motor_mask=motor_mask, ee=torch.randn(b, 13, 15, generator=g), ee_mask=ee_mask)
 
 
-def _step(objective, optimizer, batch, step) -> dict:
-    terms = objective(batch, step)
-    terms["loss"].backward()
-    optimizer.step()
-    optimizer.zero_grad(set_to_none=True)
-    objective.update_target(step + 1, 1000)
-    return terms
+def _in_dtype(batch: dict, precision: str) -> dict:
+    return {**batch, "vision_tokens": batch["vision_tokens"].to(token_dtype(precision))}
 
 
-def _flops(objective, batch) -> int:
-    with FlopCounterMode(display=False) as counter:
-        objective(batch, 0)["loss"].backward()
+@torch.no_grad()
+def _terms(objective, batch, precision: str) -> dict[str, float]:
+    with autocast("cpu", precision):
+        return {k: v.item() for k, v in objective(_in_dtype(batch, precision), 0).items()}
+
+
+def _flops(objective, batch, precision: str) -> int:
+    with FlopCounterMode(display=False) as counter, autocast("cpu", precision):
+        objective(_in_dtype(batch, precision), 0)["loss"].backward()
     objective.zero_grad(set_to_none=True)
     return counter.get_total_flops()
 
 
-def matmul_gflops(n: int = 1024, repeats: int = 10) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def matmul_gflops(dtype: torch.dtype = torch.float32, n: int = 1024, repeats: int = 10) -> float:
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     a @ b
     tic = time.perf_counter()
     for _ in range(repeats):
@@ -60,36 +72,65 @@ def matmul_gflops(n: int = 1024, repeats: int = 10) -> float:
 
 def run() -> dict:
     torch.manual_seed(0)
+    precision = resolve_precision("auto")
     fast = KeplerObjective(KeplerFuser(KeplerConfig(vision_dim=768)), ObjectiveConfig())
-    ref = ReferenceObjective(fast)
+    fast_fp32, ref = KeplerObjective(KeplerFuser(fast.fuser.config), fast.config), ReferenceObjective(fast)
+    fast_fp32.load_state_dict(fast.state_dict())
     batch = _batch(BATCH)
-    first_fast, first_ref = fast(batch, 0), ref(batch, 0)
-    for k in first_fast:
-        assert torch.allclose(first_fast[k], first_ref[k], rtol=1e-4, atol=1e-5), (k, first_fast[k], first_ref[k])
-    flops = {"fast": _flops(fast, batch), "reference": _flops(ref, batch)}
-    optimizers = {name: torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-3, weight_decay=1e-4)
-                  for name, m in (("fast", fast), ("reference", ref))}
-    models = {"fast": fast, "reference": ref}
-    times = {"fast": [], "reference": []}
-    rate_before = matmul_gflops()
+    terms = {"fp32": _terms(fast, batch, "fp32"), "reference": _terms(ref, batch, "fp32"), precision: _terms(fast, batch, precision)}
+    for k, v in terms["fp32"].items():
+        assert abs(v - terms["reference"][k]) <= 1e-4 * abs(v) + 1e-5, (k, v, terms["reference"][k])
+    rel_diff = {k: abs(terms[precision][k] - v) / abs(v) for k, v in terms["fp32"].items()}
+    assert max(rel_diff.values()) <= BF16_LOSS_RTOL, rel_diff
+
+    steps = {"fast": (fast, precision), "fast_fp32": (fast_fp32, "fp32"), "reference": (ref, "fp32")}
+    flops = {name: _flops(m, batch, p) for name, (m, p) in steps.items()}
+    optimizers = {name: make_optimizer([p for p in m.parameters() if p.requires_grad], 1e-3, 1e-4) for name, (m, _) in steps.items()}
+    optimizers["reference"] = torch.optim.AdamW([p for p in ref.parameters() if p.requires_grad], lr=1e-3, weight_decay=1e-4)
+    batches = {name: _in_dtype(batch, p) for name, (_, p) in steps.items()}  # the loader delivers the step's dtype
+    times, cpu_times = {name: [] for name in steps}, {name: [] for name in steps}
+    dtypes = {p: torch.bfloat16 if p == "bf16" else torch.float32 for p in {precision, "fp32"}}
+    rate_before = {p: matmul_gflops(dt) for p, dt in dtypes.items()}
     for step in range(TIMED_STEPS + 1):  # interleaved, first round is warm-up
-        for name in ("fast", "reference"):
-            tic = time.perf_counter()
-            _step(models[name], optimizers[name], batch, step)
+        for name, (model, p) in steps.items():
+            tic, cpu = time.perf_counter(), time.process_time()
+            train_step(model, optimizers[name], batches[name], step, p)
+            model.update_target(step + 1, 1000)
             if step:
                 times[name].append(time.perf_counter() - tic)
-    rate = (rate_before + matmul_gflops()) / 2
+                cpu_times[name].append(time.process_time() - cpu)
+    rate = {p: (rate_before[p] + matmul_gflops(dt)) / 2 for p, dt in dtypes.items()}
     step_s = {k: statistics.median(v) for k, v in times.items()}
+    samples_per_s = {k: BATCH / v for k, v in step_s.items()}
+    speedup = step_s["reference"] / step_s["fast"]
+    worst = max(rel_diff, key=rel_diff.get)
     return {
-        "sizes": {"batch": BATCH, "vision_tokens": 196, "vision_dim": 768, "dim": 256, "queries": 8, "depth": 2, "heads": 8},
-        "loss_first_step": {k: v.item() for k, v in first_fast.items()},
+        "figures": [
+            {"what": f"training step samples/s at batch {BATCH} (196x768 tokens, d=256), trainer's step ({precision}) "
+                     "vs plain nn.MultiheadAttention reference (fp32)",
+             "figure": round(samples_per_s["fast"], 1), "reference": round(samples_per_s["reference"], 1), "ratio": round(speedup, 2)},
+            {"what": f"training loss terms, {precision} step vs fp32 step on the same weights and batch (worst rel. diff: {worst})",
+             "figure": round(terms[precision][worst], 5), "reference": round(terms["fp32"][worst], 5),
+             "ratio": f"{rel_diff[worst]:.1e} (tol {BF16_LOSS_RTOL:.0e})"},
+        ],
+        "sizes": SIZES,
+        "precision": precision,
+        "loss_first_step": terms,
+        "loss_rel_diff_vs_fp32": rel_diff,
+        "loss_rtol": BF16_LOSS_RTOL,
         "losses_match_reference": True,
         "step_s": step_s,
-        "samples_per_s": {k: BATCH / v for k, v in step_s.items()},
-        "speedup": step_s["reference"] / step_s["fast"],
+        "step_s_all": times,
+        # process CPU seconds per step: less sensitive than wall time to other jobs on a shared machine
+        "step_cpu_s": {k: statistics.median(v) for k, v in cpu_times.items()},
+        "speedup_cpu_time": statistics.median(cpu_times["reference"]) / statistics.median(cpu_times["fast"]),
+        "samples_per_s": samples_per_s,
+        "speedup": speedup,
+        "speedup_fp32_step": step_s["reference"] / step_s["fast_fp32"],
+        "target_speedup": 7.0,
         "gflop_per_step": {k: v / 1e9 for k, v in flops.items()},
         "matmul_gflops_measured": rate,
-        "fraction_of_matmul_rate": {k: flops[k] / step_s[k] / 1e9 / rate for k in flops},
+        "fraction_of_matmul_rate": {k: flops[k] / step_s[k] / 1e9 / rate[p] for k, (_, p) in steps.items()},
         "threads": torch.get_num_threads(),
     }
 

@@ -18,7 +18,7 @@ from typing import Iterable
 
 import torch
 import torch.nn.functional as F
-from einops import rearrange
+from einops import rearrange, repeat
 from torch import nn
 
 from lerobot_kepler.configuration_kepler import KeplerConfig
@@ -44,8 +44,11 @@ class CrossAttention(nn.Module):
 
     The context is projected to keys/values once and shared by all V mask variants (z, each z^(\\k), z_v),
     which is what makes the training step cheap. The default path is `F.scaled_dot_product_attention`
-    with the boolean mask; `return_attention=True` takes the explicit softmax path, which also returns
-    the weights [V, B, h, M, N] (diagnostics). The two paths compute the same function (tested)."""
+    with the boolean mask, the V variants riding on the query axis ([B, h, V*M, c] against the one
+    [B, h, N, c] keys): a 4-D call takes the fused (flash) kernel and never copies k, v V times (5-D
+    inputs fall back to the unfused math path, which does).
+    `return_attention=True` takes the explicit softmax path, which also returns the weights
+    [V, B, h, M, N] (diagnostics). The two paths compute the same function (tested)."""
 
     def __init__(self, dim: int, heads: int):
         super().__init__()
@@ -65,8 +68,9 @@ class CrossAttention(nn.Module):
             weights = logits.masked_fill(~allowed, float("-inf")).softmax(dim=-1)
             out = torch.einsum("vbhmn,xbhnc->vbhmc", weights, v)
         else:
-            out = F.scaled_dot_product_attention(q, k.expand(v_, *k.shape[1:]), v.expand(v_, *v.shape[1:]),
-                                                 attn_mask=allowed, scale=self.scale)
+            fused = F.scaled_dot_product_attention(rearrange(q, "v b h m c -> b h (v m) c"), k[0], v[0], scale=self.scale,
+                                                   attn_mask=repeat(attend, "v b n -> b 1 (v m) n", m=q.shape[3]))
+            out = rearrange(fused, "b h (v m) c -> v b h m c", v=v_)
         out = self.to_out(rearrange(out, "v b h m c -> v b m (h c)"))
         return (out, weights) if return_attention else out
 
@@ -118,9 +122,11 @@ class KeplerFuser(nn.Module):
         motor_mask = motor_mask.to(motor.dtype)
         phi_m = torch.cat([motor * motor_mask, motor_mask], dim=-1)  # eq. (3) [eq:motorfeat]
         e = self.modality_embed
-        t_v = self.proj_v(vision_tokens) + e["v"]  # eq. (4) [eq:proj]
-        t_m = self.proj_m(phi_m) + e["m"] + self.pos_m
-        t_e = self.proj_e(ee * ee_mask[..., None].to(ee.dtype)) + e["e"] + self.pos_e
+        t_v = self.proj_v(vision_tokens)
+        dtype = t_v.dtype  # bf16 under autocast: the context stays in the dtype the key/value projections take
+        t_v = t_v + e["v"].to(dtype)  # eq. (4) [eq:proj]
+        t_m = self.proj_m(phi_m) + (e["m"] + self.pos_m).to(dtype)
+        t_e = self.proj_e(ee * ee_mask[..., None].to(ee.dtype)) + (e["e"] + self.pos_e).to(dtype)
         b, n_v = vision_tokens.shape[:2]
         valid_v = torch.ones(b, n_v, dtype=torch.bool, device=vision_tokens.device)
         tokens = torch.cat([t_v, t_m, t_e], dim=1)  # eq. (5) [eq:context]
@@ -147,7 +153,7 @@ class KeplerFuser(nn.Module):
         single = attend.ndim == 2
         attend = attend[None] if single else attend
         n_variants, b = attend.shape[:2]
-        context = torch.cat([tokens, self.null_token.expand(b, 1, -1)], dim=1)
+        context = torch.cat([tokens, self.null_token.to(tokens.dtype).expand(b, 1, -1)], dim=1)
         attend = torch.cat([attend, attend.new_ones(n_variants, b, 1)], dim=-1)
         queries = self.queries.expand(n_variants, b, -1, -1)
         weights = []

@@ -71,7 +71,12 @@ class SlicedEppsPulley(nn.Module):
     def forward(self, x: torch.Tensor, step: int, valid: torch.Tensor | None = None) -> torch.Tensor:
         if x.ndim != 2:
             raise ValueError(f"SIGReg expects embeddings [N, D], got shape {tuple(x.shape)}")
-        x = x.float()
+        # fp32 even inside a bf16 autocast region (the trainer's step): cos/sin of t * a^T x up to t = 3
+        # would carry bf16's rounding of the projection, and the statistic is a difference of near-equal terms.
+        with torch.autocast(x.device.type, enabled=False):
+            return self._statistic(x.float(), step, valid)
+
+    def _statistic(self, x: torch.Tensor, step: int, valid: torch.Tensor | None) -> torch.Tensor:
         if valid is not None:
             x = x[valid]
         directions = random_slices(x.shape[1], self.num_slices, step, x.device)
