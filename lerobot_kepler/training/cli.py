@@ -71,6 +71,8 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--target", choices=("encoder", "projection"), default=None,
                    help="EMA target: eq. (2)'s EMA encoder with only k visible, or the figure caption's EMA projection "
                         "(default: the named objective's)")
+    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
+                   help="training step precision: auto = bf16 autocast where the hardware multiplies bf16 natively")
     p.add_argument("--checkpoint-every", type=positive_int, help="steps between checkpoints (always at each epoch end)")
     p.add_argument("--no-resume", action="store_true", help="start over: ignore (and replace) an existing OUT/checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace a finished OUT/pretrained_model of another run")
@@ -85,7 +87,7 @@ def parse_args(argv=None) -> TrainConfig:
         datasets=a.dataset, out=a.out, cache=a.cache, epochs=a.epochs, batch_size=a.batch_size, lr=a.lr,
         weight_decay=a.weight_decay, seed=a.seed, variant=a.variant, robots=a.robots, budget_frames=a.budget_frames,
         budget_like_robots=a.budget_like, encoder=encoder, tiny=a.tiny, objective=ObjectiveConfig.named(a.objective, **({"target": a.target} if a.target else {})),
-        checkpoint_every=a.checkpoint_every, resume=not a.no_resume, progress=not a.no_progress, overwrite=a.overwrite,
+        precision=a.precision, checkpoint_every=a.checkpoint_every, resume=not a.no_resume, progress=not a.no_progress, overwrite=a.overwrite,
     )
 
 

@@ -2,11 +2,17 @@
 
 Row selection implements the trainer's data variants: the group split (train rows only; held-out
 rows for monitoring), specialists (a subset of robot types), and a data-budget-matched random subset.
+`prefetch` runs the gathering of the next batches (memory-map reads, the cast, pinning, the device
+copy) on a background thread while the training thread computes.
 """
 
 from __future__ import annotations
 
+import itertools
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Callable, Iterable, Iterator, TypeVar
 
 import numpy as np
 import torch
@@ -45,10 +51,11 @@ class CachedRows:
             keep &= np.isin(self.robot_type, robots)
         return np.flatnonzero(keep)
 
-    def vision_tokens(self, rows: np.ndarray) -> np.ndarray:
-        """[len(rows), N_v, D_v] float32, read shard by shard in ascending order (memory-map friendly)."""
+    def vision_tokens(self, rows: np.ndarray, dtype=np.float32) -> np.ndarray:
+        """[len(rows), N_v, D_v] in `dtype` (the cache's float16 for no conversion), read shard by shard in
+        ascending order (memory-map friendly)."""
         first = self.tokens[0][0]
-        out = np.empty((len(rows), *first.shape[1:]), dtype=np.float32)
+        out = np.empty((len(rows), *first.shape[1:]), dtype=dtype)
         ds, local = self.dataset_id[rows], self.local_row[rows]
         for i in np.unique(ds):
             shard_rows = self.shard_rows[i]
@@ -59,12 +66,21 @@ class CachedRows:
                 out[pick[order]] = self.tokens[i][s][offsets[order]]
         return out
 
-    def batch(self, rows: np.ndarray, device: torch.device | str = "cpu", state_masked: bool = False) -> dict:
-        """Packet of `rows`: vision_tokens [B, N_v, D_v] f32 and the packet fields as tensors.
+    def batch(self, rows: np.ndarray, device: torch.device | str = "cpu", state_masked: bool = False,
+              dtype: torch.dtype = torch.float32, pin: bool = False) -> dict:
+        """Packet of `rows`: vision_tokens [B, N_v, D_v] in `dtype` and the packet fields as tensors.
 
-        `state_masked`: the vision-only control, whose motor and ee streams are permanently invalid."""
-        packet = {k: torch.from_numpy(self.fields[k][rows]).to(device) for k in PACKET_KEYS}
-        packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows)).to(device)
+        `state_masked`: the vision-only control, whose motor and ee streams are permanently invalid.
+        `dtype`: the training step's (training.step.token_dtype); bf16 is cast once from the fp16 cache.
+        `pin`: gather into page-locked memory and copy to `device` without blocking (a CUDA device)."""
+        packet = {k: torch.from_numpy(self.fields[k][rows]) for k in PACKET_KEYS}
+        if dtype == torch.float32:
+            packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows))
+        else:
+            packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows, np.float16)).to(dtype)
+        if pin:
+            packet = {k: v.pin_memory() for k, v in packet.items()}
+        packet = {k: v.to(device, non_blocking=pin) for k, v in packet.items()}
         if state_masked:
             packet["motor_mask"] = torch.zeros_like(packet["motor_mask"])
             packet["ee_mask"] = torch.zeros_like(packet["ee_mask"])
@@ -82,3 +98,26 @@ def budget_subset(rows: np.ndarray, budget: int, seed: int) -> np.ndarray:
 def epoch_order(rows: np.ndarray, seed: int, epoch: int) -> np.ndarray:
     """The epoch's shuffled rows, a function of (seed, epoch) only: resuming replays the same order."""
     return np.random.default_rng([seed, epoch]).permutation(rows)
+
+
+T = TypeVar("T")
+
+
+def prefetch(gather: Callable[[object], T], items: Iterable, depth: int = 2) -> Iterator[T]:
+    """gather(item) for each item, in order, computed up to `depth` items ahead on one background thread.
+
+    The same values in the same order as `map(gather, items)`; closing the iterator early (a break, an
+    exception in the training loop) cancels what is queued and waits for the gather in flight."""
+    if depth < 1:
+        raise ValueError(f"prefetch depth must be >= 1, got {depth}")
+    items = iter(items)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kepler-prefetch") as pool:
+        pending = deque(pool.submit(gather, item) for item in itertools.islice(items, depth))
+        try:
+            while pending:
+                done = pending.popleft()
+                pending.extend(pool.submit(gather, item) for item in itertools.islice(items, 1))
+                yield done.result()
+        finally:
+            for future in pending:
+                future.cancel()

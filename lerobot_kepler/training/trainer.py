@@ -7,6 +7,11 @@ read for the RankMe monitor only). Multi-process (DDP) runs through Hugging Face
 `accelerate launch --num_processes N -m lerobot_kepler.training.cli ...` (or torchrun); the
 batch size is the global batch and every loss term is its global-batch value (objective.py).
 
+Speed (bench/training.py): each step is `training.step.train_step` (bf16 autocast where native, fused
+AdamW); batches are gathered from the memory-mapped cache on a background thread (`data.prefetch`,
+pinned memory and non-blocking copies on a GPU); the loss terms stay on the device and are read
+(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only.
+
 Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; plus monitor.safetensors/.json, the
 predictor heads and EMA target for lerobot_kepler.monitor), train_log.jsonl (one line per
 epoch: every loss term, the held-out latent health of training/health.py (RankMe of backbone
@@ -18,6 +23,7 @@ throughput), checkpoint/
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import time
@@ -29,15 +35,17 @@ import torch
 from accelerate import Accelerator
 from tqdm.auto import tqdm
 
+from lerobot_kepler.backbone import PRECISIONS, resolve_precision
 from lerobot_kepler.configuration_kepler import KeplerConfig
 from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.modeling_kepler import KeplerEncoder
 from lerobot_kepler.predictors import save_predictors
 from lerobot_kepler.training.cache import cache_features
 from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint, save_checkpoint_synced
-from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order
+from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
 from lerobot_kepler.training.health import heldout_health, sample_rows
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, KeplerObjective, ObjectiveConfig
+from lerobot_kepler.training.step import make_optimizer, token_dtype, train_step
 from lerobot_kepler.training.views import ViewsObjective
 
 logger = logging.getLogger(__name__)
@@ -47,6 +55,7 @@ logger = logging.getLogger(__name__)
 VARIANTS = ("fused", "vision_only", "vision_only_views")
 # Fields that do not change the trained weights: a resumed run may differ in these.
 NON_RESULT_FIELDS = ("out", "cache", "progress", "resume", "checkpoint_every", "overwrite")
+LOG_EVERY = 10  # steps between reads of the loss terms (the training loop's one host sync)
 
 
 @dataclass
@@ -67,6 +76,7 @@ class TrainConfig:
     tiny: bool = False  # start from KeplerConfig.tiny() (tests, demo) instead of the paper's sizes
     objective: ObjectiveConfig = field(default_factory=lambda: ObjectiveConfig.named(DEFAULT_OBJECTIVE))
     rankme_rows: int = 4096  # held-out (and train, for the ridge fit) rows of the per-epoch health monitor
+    precision: str = "auto"  # the training step's: "auto" = bf16 where native (backbone.resolve_precision), "bf16", "fp32"
     checkpoint_every: int | None = None  # steps between checkpoints (always at the end of an epoch)
     resume: bool = True
     progress: bool = True
@@ -79,6 +89,8 @@ class TrainConfig:
         # every learning claim is measured against. Other counts of 0 fail late or train nothing.
         if self.epochs < 0:
             raise ValueError(f"epochs must be >= 0, got {self.epochs}")
+        if self.precision not in ("auto", *PRECISIONS):
+            raise ValueError(f"precision must be one of {('auto', *PRECISIONS)}, got {self.precision!r}")
         for name in ("batch_size", "rankme_rows", "budget_frames", "checkpoint_every"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -106,6 +118,31 @@ def _train_rows(cfg: TrainConfig, rows: CachedRows) -> np.ndarray:
     if len(train_rows) == 0:
         raise ValueError(f"no train rows in {cfg.datasets} for robots={cfg.robots}")
     return train_rows
+
+
+class DeviceSums:
+    """Sums of the steps' loss terms, kept on the device between reads so that a step needs no host sync."""
+
+    def __init__(self):
+        self.names, self.total, self.steps = [], None, 0
+
+    def add(self, terms: dict[str, torch.Tensor]) -> None:
+        self.names = sorted(terms)
+        values = torch.stack([terms[k].detach().float() for k in self.names])
+        self.total = values if self.total is None else self.total + values
+        self.steps += 1
+
+    def read(self, accelerator: Accelerator, into: dict) -> dict[str, float]:
+        """Adds the sums (mean over processes) into `into` and restarts; returns the mean terms since the
+        last read. The one host sync of the loop; every process must call it at the same steps."""
+        if not self.steps:
+            return {}
+        values = dict(zip(self.names, accelerator.reduce(self.total, reduction="mean").tolist()))
+        for k, v in values.items():
+            into[k] = into.get(k, 0.0) + v
+        means = {k: v / self.steps for k, v in values.items()}
+        self.total, self.steps = None, 0
+        return means
 
 
 def _fingerprint(cfg: TrainConfig) -> dict:
@@ -137,7 +174,7 @@ def train(cfg: TrainConfig) -> Path:
     if len(heldout) < 2:
         logger.warning("WARNING: the split of %s leaves %d held-out rows: the per-epoch held-out metrics will be empty "
                        "(check splits.csv)", cfg.datasets, len(heldout))
-    optimizer = torch.optim.AdamW([p for p in objective.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer([p for p in objective.parameters() if p.requires_grad], cfg.lr, cfg.weight_decay)
     state = load_checkpoint(out, objective, optimizer) if cfg.resume else None
     if state is not None and state["fingerprint"] != _fingerprint(cfg):
         raise ValueError(f"{out / 'checkpoint'}: made by another training config; use another --out or --no-resume")
@@ -150,35 +187,36 @@ def train(cfg: TrainConfig) -> Path:
     steps_per_epoch = len(train_rows) // batch_size
     total_steps = cfg.epochs * steps_per_epoch
     state_masked = cfg.variant != "fused"
-    logger.info("training on %d rows (%d held out), %d steps/epoch of %d, %d processes, %d trainable parameters",
-                len(train_rows), len(heldout), steps_per_epoch, batch_size, world, encoder.num_trainable_parameters())
+    precision = resolve_precision(cfg.precision)
+    on_gpu = accelerator.device.type == "cuda"
+    logger.info("training on %d rows (%d held out), %d steps/epoch of %d, %d processes, %d trainable parameters, %s",
+                len(train_rows), len(heldout), steps_per_epoch, batch_size, world, encoder.num_trainable_parameters(), precision)
+
+    def gather(order: np.ndarray, i: int) -> dict:
+        """This process's share of the epoch's i-th global batch, on the device in the step's dtype."""
+        rank_rows = np.array_split(order[i * batch_size : (i + 1) * batch_size], world)[rank]
+        return rows.batch(rank_rows, accelerator.device, state_masked, dtype=token_dtype(precision), pin=on_gpu)
+
+    running = DeviceSums()
     bar = tqdm(total=total_steps, initial=state["global_step"], desc="kepler-train", unit="step",
                disable=not (cfg.progress and accelerator.is_main_process))
     model.train()
     while state["epoch"] < cfg.epochs:
         order = epoch_order(train_rows, cfg.seed, state["epoch"])
         tic = time.perf_counter()
-        while state["step_in_epoch"] < steps_per_epoch:
-            i = state["step_in_epoch"]
-            global_rows = order[i * batch_size : (i + 1) * batch_size]
-            batch = rows.batch(np.array_split(global_rows, world)[rank], accelerator.device, state_masked)
-            terms = model(batch, state["global_step"])
-            accelerator.backward(terms["loss"])
-            optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
+        for batch in prefetch(functools.partial(gather, order), range(state["step_in_epoch"], steps_per_epoch)):
+            terms = train_step(model, optimizer, batch, state["global_step"], precision, accelerator.backward)
             state["global_step"] += 1
             state["step_in_epoch"] += 1
-            momentum = objective.update_target(state["global_step"], total_steps)
-            names = sorted(terms)
-            values = accelerator.reduce(torch.stack([terms[k].detach() for k in names]), reduction="mean")
-            values = dict(zip(names, values.tolist()))  # one host sync per step, shared by the log and the bar
-            for k, v in values.items():
-                state["sums"][k] = state["sums"].get(k, 0.0) + v
-            state["sums"]["momentum"] = momentum
+            state["sums"]["momentum"] = objective.update_target(state["global_step"], total_steps)
+            running.add(terms)
             bar.update(1)
-            bar.set_postfix(loss=f"{values['loss']:.3f}")
-            if cfg.checkpoint_every and state["global_step"] % cfg.checkpoint_every == 0 and state["step_in_epoch"] < steps_per_epoch:
+            checkpoint = cfg.checkpoint_every and state["global_step"] % cfg.checkpoint_every == 0 and state["step_in_epoch"] < steps_per_epoch
+            if checkpoint or state["global_step"] % LOG_EVERY == 0:
+                bar.set_postfix(loss=f"{running.read(accelerator, state['sums'])['loss']:.3f}")
+            if checkpoint:
                 save_checkpoint_synced(accelerator, out, objective, optimizer, state)
+        running.read(accelerator, state["sums"])
         sums = state["sums"]
         samples_per_s = steps_per_epoch * batch_size / (time.perf_counter() - tic)  # before the health pass
         entry = {"epoch": state["epoch"] + 1, "step": state["global_step"], "momentum": sums.pop("momentum", None),

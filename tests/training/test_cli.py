@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from lerobot_kepler.training.cli import parse_args
+from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, ObjectiveConfig
 
 
 def test_interface_flags_reach_the_train_config(tmp_path):
@@ -34,7 +35,9 @@ def test_unknown_variant_is_rejected(tmp_path):
 
 def test_objective_flag_selects_a_named_objective_and_target_overrides_it(tmp_path):
     base = ["--dataset", "a", "--out", str(tmp_path)]
-    assert parse_args(base).objective == parse_args(base + ["--objective", "paper"]).objective  # the default is eq. (2)
+    assert parse_args(base).objective == parse_args(base + ["--objective", DEFAULT_OBJECTIVE]).objective
+    assert parse_args(base + ["--objective", "paper"]).objective == ObjectiveConfig()  # eq. (2) as written
+    assert parse_args(base).precision == "auto" and parse_args(base + ["--precision", "fp32"]).precision == "fp32"
     export = parse_args(base + ["--objective", "export_terms", "--target", "projection", "--variant", "vision_only_views"])
     assert (export.objective.name, export.objective.export_terms, export.objective.target) == ("export_terms", True, "projection")
     assert export.variant == "vision_only_views"

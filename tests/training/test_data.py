@@ -1,11 +1,13 @@
-"""Row selection of the trainer's variants: group split, specialists, data-budget-matched subset."""
+"""Row selection of the trainer's variants (group split, specialists, data-budget-matched subset) and the
+batches the trainer reads (synchronously or prefetched on a background thread)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-from lerobot_kepler.training.data import CachedRows, epoch_order
+from lerobot_kepler.training.data import CachedRows, epoch_order, prefetch
 from lerobot_kepler.training.trainer import _train_rows
 
 NAMES = [f"rh20t_cfg{i}" for i in range(1, 8)]
@@ -42,3 +44,24 @@ def test_batch_gathers_tokens_and_vision_only_masks_state(tiny_cache):
     masked = rows.batch(pick, state_masked=True)
     assert not masked["motor_mask"].any() and not masked["ee_mask"].any()
     assert np.array_equal(epoch_order(np.arange(50), 0, 3), epoch_order(np.arange(50), 0, 3))
+
+
+def test_prefetching_yields_the_synchronous_batches_in_order(tiny_cache):
+    rows = CachedRows(tiny_cache, NAMES)
+    order = epoch_order(np.arange(len(rows)), seed=0, epoch=1)
+    chunks = [order[i : i + 24] for i in range(0, 120, 24)]
+    for dtype in (torch.float32, torch.bfloat16):
+        expected = [rows.batch(chunk, dtype=dtype) for chunk in chunks]
+        got = list(prefetch(lambda chunk: rows.batch(chunk, dtype=dtype), chunks, depth=2))
+        assert len(got) == len(expected)
+        for a, b in zip(expected, got):
+            assert a.keys() == b.keys() and b["vision_tokens"].dtype == dtype
+            for k in a:
+                assert torch.equal(a[k], b[k]), k
+    # bf16 tokens are the fp32 tokens cast once (the cache holds fp16)
+    assert torch.equal(rows.batch(chunks[0], dtype=torch.bfloat16)["vision_tokens"], expected[0]["vision_tokens"].float().bfloat16())
+    early = prefetch(lambda chunk: rows.batch(chunk), chunks, depth=3)
+    assert torch.equal(next(early)["vision_tokens"], rows.batch(chunks[0])["vision_tokens"])
+    early.close()  # a loop that stops early: queued gathers are cancelled, nothing hangs
+    with pytest.raises(ValueError, match="depth"):
+        next(prefetch(rows.batch, chunks, depth=0))

@@ -14,8 +14,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from lerobot_kepler.metrics import r2_score
-from lerobot_kepler.evaluation.probes import ridge_probe
+from lerobot_kepler.metrics import r2_score, ridge_probe
 from lerobot_kepler.modeling_kepler import KeplerEncoder
 from lerobot_kepler.training.checkpoint import CHECKPOINT_DIR, MODEL_FILE, STATE_FILE
 from lerobot_kepler.training.data import CachedRows
@@ -78,13 +77,16 @@ def test_resume_after_a_kill_reaches_the_same_weights(reference_run, train_confi
     assert load_file(str(out / CHECKPOINT_DIR / MODEL_FILE)).keys() >= {f"target_fuser.{k[len('fuser.'):]}" for k in expected if k.startswith("fuser.")}
 
 
-def test_two_processes_train_like_one_on_the_global_batch(reference_run, train_config, converted_root, tiny_cache, tmp_path, run_two_ranks):
-    out = tmp_path / "ddp"
-    cfg = train_config(out)
+def test_two_processes_train_like_one_on_the_global_batch(train_config, converted_root, tiny_cache, tmp_path, run_two_ranks):
+    """In fp32, where the equality is exact up to summation order (in bf16 each process rounds its half-batch
+    gradients to bf16 before the all-reduce, so the runs part by bf16 rounding, not by a DDP error)."""
+    out, reference_run = tmp_path / "ddp", tmp_path / "single"
+    cfg = train_config(out, precision="fp32")
+    train(train_config(reference_run, precision="fp32"))
     run_two_ranks(f"""
 from lerobot_kepler.training.trainer import TrainConfig, train
 train(TrainConfig(datasets=[{str(converted_root)!r}], out={str(out)!r}, cache={str(tiny_cache)!r}, tiny=True,
-                  epochs={cfg.epochs}, batch_size={cfg.batch_size}, progress=False))
+                  epochs={cfg.epochs}, batch_size={cfg.batch_size}, progress=False, precision="fp32"))
 """, timeout=600)
     expected, ddp = _weights(reference_run), _weights(out)
     for k in expected:
