@@ -14,10 +14,12 @@ with `kepler-probe --experiments objective`, each role beside its own weight-shu
     python examples/objective_comparison.py                      # after `make demo` (its corpus and backbone)
     python examples/objective_comparison.py --seeds 3 --roles kepler,export,vo,vov
     python examples/objective_comparison.py --random-backbone     # the default objective on a random-init ViT
+    python examples/objective_comparison.py --roles vo,vov --train-only &   # parallel workers, then one probe run
 
 Writes OUT/runs/<role>/seed<k>/ (kepler-train output folders; a finished one is reused, so the
 script resumes), OUT/encoders/<role>/seed<k> (links to their pretrained_model/), and
-OUT/probe/results.json + report.md, whose "Objective comparison" section is the README table.
+OUT/probe/results.json + report.md (every role trained so far), whose "Objective comparison" section is
+the README table.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--n-boot", type=int, default=1000)
+    p.add_argument("--train-only", action="store_true", help="train the missing runs, skip the probe (parallel workers)")
     args = p.parse_args(argv)
     roles = [r.strip() for r in args.roles.split(",") if r.strip()]
     if unknown := sorted(set(roles) - set(ROLES)):
@@ -87,10 +90,13 @@ def main(argv=None) -> int:
     for seed in range(args.seeds):
         for role in roles:
             train_role(args.dataset, out, role, seed, backbone, cache, args.epochs)
+    if args.train_only:
+        return 0
 
     from lerobot_kepler.evaluation import probe
 
-    probe([args.dataset], features(out, roles), out / "probe", experiments=["objective"], n_boot=args.n_boot,
+    trained = [r for r in ROLES if (out / "encoders" / r).is_dir()]  # every role trained so far, by any worker
+    probe([args.dataset], features(out, trained), out / "probe", experiments=["objective"], n_boot=args.n_boot,
           figures=False, labels=LABELS)
     print(f"objective comparison: {out / 'probe' / 'report.md'} (+ results.json)")
     return 0
