@@ -7,8 +7,9 @@ ViT-B/16 (random init: speed does not depend on the weights) -> 196 x 768 tokens
    vs timm's plain fp32 `forward_features` on the same weights and the same preprocessed frames, with the
    relative Frobenius token error of the default against fp32 (worst frame). Also pure bf16 (the whole ViT
    cast), the variant the default improves on in error; the opt-in `backbone_compile=True` (its first
-   call's compile time recorded); and the default against timm fp32 at kepler-cache / kepler-probe's batch
-   of 32. A profile of one default batch splits its time by operator kind (what limits it).
+   call's compile time recorded); the default against timm fp32 at kepler-cache / kepler-probe's batch
+   of 32; and the same pair on one thread in CPU seconds, a ratio that other agents' load on the shared
+   cores barely moves. A profile of one batch splits its time by operator kind (what limits it).
 2. extraction: frames/s of `iter_frames` + backbone over the converted dataset (decoding overlapped on a
    background thread) vs the backbone alone on already-decoded frames, same batch size (target >= 90%).
 3. fuser: its share of the z_v frame time (target <= 3%) and the trainable parameter count.
@@ -93,13 +94,26 @@ def _profile_ms(fn) -> dict:
     return {k: round(v, 1) for k, v in split.items()}
 
 
-def _interleaved(fns: dict, repeats: int) -> dict:
+def _interleaved(fns: dict, repeats: int, clock=time.perf_counter) -> dict:
     """name -> seconds of each repeat, the variants run in turn within every repeat."""
     timings = {k: [] for k in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            timings[name].append(_time(fn))
+            started = clock()
+            fn()
+            timings[name].append(clock() - started)
     return timings
+
+
+def _one_thread_cpu_s(fns: dict, repeats: int) -> dict:
+    """Like `_interleaved` on one intra-op thread, timed in this thread's CPU seconds: the ratio other
+    agents' load on the shared cores barely moves (their time slices are not counted)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _interleaved(fns, repeats, clock=time.thread_time)
+    finally:
+        torch.set_num_threads(threads)
 
 
 @torch.no_grad()
@@ -140,6 +154,7 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
                                 "compiled": lambda: compiled(images), "fuser": lambda: fuser_only(tokens),
                                 "z_v": lambda: encoder.encode_images(images)}, repeats)
         user = _interleaved({"timm_fp32": lambda: timm_tokens(user_pixels), "default": lambda: default(user_images)}, 2)
+        one = _one_thread_cpu_s({"timm_fp32": timm_tokens, "default": lambda: default(images)}, 3)
         profile = {"timm_fp32": _profile_ms(timm_tokens), "default": _profile_ms(lambda: default(images))}
         best = {k: min(v) for k, v in timings.items()}
         median = {k: float(np.median(v)) for k, v in timings.items()}
@@ -158,6 +173,9 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
              "figure": round(rate["default"], 2), "reference": round(rate["timm_fp32"], 2), "ratio": round(speedup, 2)},
             {"what": "backbone token rel. Frobenius error vs fp32 (worst frame; pure bf16 in reference column)",
              "figure": round(error, 5), "reference": round(pure_error, 5), "ratio": round(error / pure_error, 2)},
+            {"what": "backbone img per CPU-s on 1 thread (load-robust), default vs timm fp32 forward_features",
+             "figure": round(batch / min(one["default"]), 2), "reference": round(batch / min(one["timm_fp32"]), 2),
+             "ratio": round(min(one["timm_fp32"]) / min(one["default"]), 2)},
             {"what": "backbone img/s, opt-in backbone_compile=True vs default",
              "figure": round(rate["compiled"], 2), "reference": round(rate["default"], 2),
              "ratio": round(rate["compiled"] / rate["default"], 2)},
@@ -176,6 +194,9 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
             f"batch_{USER_BATCH}": {"default_frames_per_s": round(USER_BATCH / min(user["default"]), 2),
                                     "timm_fp32_frames_per_s": round(USER_BATCH / min(user["timm_fp32"]), 2),
                                     "speedup_vs_timm_fp32": round(user_speedup, 2)},
+            "one_thread_cpu": {"default_frames_per_cpu_s": round(batch / min(one["default"]), 2),
+                               "timm_fp32_frames_per_cpu_s": round(batch / min(one["timm_fp32"]), 2),
+                               "speedup_vs_timm_fp32": round(min(one["timm_fp32"]) / min(one["default"]), 2)},
             "profile_ms_per_batch": profile,
         },
         "extraction": extraction,
