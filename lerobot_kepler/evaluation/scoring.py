@@ -105,7 +105,7 @@ def fit_predict(rows: RobotRows, x_fit: np.ndarray, y: np.ndarray, x_eval: np.nd
 def r2_records(rows: RobotRows, feature: str, target: str, probe: str = "ridge", fit_on: str | None = None,
                n_boot: int = bootstrap.N_BOOT, mlp_epochs: int | None = None, keep_predictions: bool = False):
     """R^2 of `target` from `feature` (probe fit on `fit_on`'s train rows when given: probe transfer).
-    Returns (record, bootstrap replicates of seed 0 [B], held-out predictions per seed)."""
+    Returns (record, bootstrap replicates of the seed-mean R^2 [B], held-out predictions per seed)."""
     y = rows.targets[target]
     fit_arrays = rows.features[fit_on or feature]
     preds = [fit_predict(rows, xf, y, xe, probe, seed=s, mlp_epochs=mlp_epochs)
@@ -113,8 +113,9 @@ def r2_records(rows: RobotRows, feature: str, target: str, probe: str = "ridge",
     y_held = y[rows.held_out]
     scores = [metrics.r2_score(y_held, p) for p in preds]
     clusters, cluster_kind = rows.clusters
-    reps = _r2_reps(y_held, preds[0], clusters, cluster_kind, n_boot)
-    extra = {"probe": probe, "n": int(rows.held_out.sum()), "cluster": cluster_kind, **bootstrap.summarise(scores[0], reps)}
+    # The seeds share the resamples (bootstrap.replicate_counts), so the seed-mean's replicates average.
+    reps = np.mean([_r2_reps(y_held, p, clusters, cluster_kind, n_boot) for p in preds], axis=0)
+    extra = {"probe": probe, "n": int(rows.held_out.sum()), "cluster": cluster_kind, **bootstrap.summarise(float(np.mean(scores)), reps)}
     if fit_on:
         extra["fit_on"] = fit_on
     rec = _record(feature, target, rows.robot, "r2", scores, **extra)
@@ -122,24 +123,25 @@ def r2_records(rows: RobotRows, feature: str, target: str, probe: str = "ridge",
 
 
 def paired_r2_records(rows: RobotRows, feature_a: str, feature_b: str, target: str, n_boot: int = bootstrap.N_BOOT) -> tuple[dict, np.ndarray]:
-    """Paired cluster bootstrap of R^2(a) - R^2(b) on the same held-out resamples, per seed of a
-    (b's seed 0 when b has fewer seeds); value = mean difference, p = largest p over seeds.
-    Returns (record, seed 0's difference replicates [B]) (the robot mean's paired test averages them)."""
+    """Paired cluster bootstrap of R^2(a) - R^2(b) on the same held-out resamples, seed s of a against
+    seed s of b (b's seed 0 when b has one: a deterministic baseline). value = the difference averaged
+    over seeds; se / CI / p are those of that seed-averaged difference: every seed sees the same
+    resamples (bootstrap.replicate_counts depends on the groups only), so its replicates average too.
+    Returns (record, the seed-averaged difference replicates [B]) (the robot mean's test averages them)."""
     y = rows.targets[target]
     y_held = y[rows.held_out]
     clusters, cluster_kind = rows.clusters
     pred_b = [fit_predict(rows, x, y, x, "ridge") for x in rows.features[feature_b]]
-    tests, first_reps = [], None
+    diffs, reps = [], []
     for s, xa in enumerate(rows.features[feature_a]):
         pa, pb = fit_predict(rows, xa, y, xa, "ridge"), pred_b[min(s, len(pred_b) - 1)]
-        diff = metrics.r2_score(y_held, pa) - metrics.r2_score(y_held, pb)
-        reps = _r2_reps(y_held, pa, clusters, cluster_kind, n_boot) - _r2_reps(y_held, pb, clusters, cluster_kind, n_boot)
-        tests.append(bootstrap.paired_test(diff, reps))
-        first_reps = reps if first_reps is None else first_reps
-    rec = _record(f"{feature_a} - {feature_b}", target, rows.robot, "r2_diff", [t["diff"] for t in tests],
-                  cluster=cluster_kind, n=int(rows.held_out.sum()), p=max(t["p"] for t in tests),
-                  ci_low=tests[0]["ci_low"], ci_high=tests[0]["ci_high"], se=tests[0]["se"])
-    return rec, first_reps
+        diffs.append(metrics.r2_score(y_held, pa) - metrics.r2_score(y_held, pb))
+        reps.append(_r2_reps(y_held, pa, clusters, cluster_kind, n_boot) - _r2_reps(y_held, pb, clusters, cluster_kind, n_boot))
+    mean_reps = np.mean(reps, axis=0)
+    test = bootstrap.paired_test(float(np.mean(diffs)), mean_reps)
+    rec = _record(f"{feature_a} - {feature_b}", target, rows.robot, "r2_diff", diffs, cluster=cluster_kind,
+                  n=int(rows.held_out.sum()), **{k: test[k] for k in ("se", "ci_low", "ci_high", "p")})
+    return rec, mean_reps
 
 
 def paired_mean_over_robots(records: list[dict], diff_replicates: dict, robots: list[str]) -> list[dict]:
@@ -159,8 +161,8 @@ def paired_mean_over_robots(records: list[dict], diff_replicates: dict, robots: 
         seeds = [per_robot[r].get("seed_values", [per_robot[r]["value"]]) for r in robots]
         if len({len(x) for x in seeds}) != 1:
             continue
-        per_seed = np.mean(np.array(seeds), axis=0)
-        test = bootstrap.paired_test(float(per_seed[0]), np.mean(reps, axis=0))
+        per_seed = np.mean(np.array(seeds), axis=0)  # the robot mean per seed; reps are seed-averaged already
+        test = bootstrap.paired_test(float(per_seed.mean()), np.mean(reps, axis=0))
         rec = _record(feature, target, "all", "r2_diff", per_seed, robots=list(robots), test="paired cluster bootstrap")
         rec.update({k: test[k] for k in ("se", "ci_low", "ci_high", "p")})
         out.append(rec)

@@ -91,6 +91,25 @@ def test_paired_t_over_seeds_is_uniform_under_the_null():
     assert stats.kstest(p, "uniform").pvalue > 0.001
 
 
+def test_a_paired_difference_over_seeds_has_the_interval_of_its_seed_mean():
+    """Seeds of very different quality: the record's value is the seed-averaged difference, and its CI and
+    p are that average's (the seeds share the resamples), not seed 0's."""
+    from lerobot_kepler.evaluation.scoring import RobotRows, paired_r2_records
+
+    rng = np.random.default_rng(5)
+    groups = np.repeat(np.arange(30), 10)
+    y = rng.normal(size=(300, 3))
+    seeds = [np.c_[y + noise * rng.normal(size=y.shape), rng.normal(size=(300, 4))] for noise in (0.2, 3.0)]
+    baseline = [np.c_[y + 1.0 * rng.normal(size=y.shape), rng.normal(size=(300, 4))]]
+    rows = RobotRows("ur5", 6, {"a": seeds, "b": baseline}, {"motor": y}, groups % 3 == 0, groups.astype(str), groups,
+                     np.tile(np.arange(10), 30), None)
+    rec, reps = paired_r2_records(rows, "a", "b", "motor", n_boot=300)
+    assert rec["value"] == pytest.approx(np.mean(rec["seed_values"]))
+    assert rec["seed_values"][0] > 0 > rec["seed_values"][1]  # one seed better than b, one worse
+    assert rec["ci_low"] <= rec["value"] <= rec["ci_high"] and rec["ci_high"] < rec["seed_values"][0]
+    assert reps.mean() == pytest.approx(rec["value"], abs=0.05)
+
+
 def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference():
     """`--experiments objective`: z_v of each role scored per robot and on the mean, with the paired
     robot-mean bootstrap against the first role; an encoder with less noise wins with CI above 0."""
