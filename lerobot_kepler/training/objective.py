@@ -69,10 +69,12 @@ OBJECTIVES = {
     "subsets": {"hidden_sets": "subsets", "target_norm": "batch", "sigreg_latents": "all"},
 }
 # The default is `export_terms`, the variant that measures best on z_v, the latent the package exports.
-# Demo corpus, the demo's self-pretrained backbone, 30 epochs of batch 64 (kepler-probe --experiments
-# objective, held-out groups, robot mean, paired cluster bootstrap; README "Objective"):
-#   z_v motor R^2: export_terms 0.564 vs paper 0.426 (difference +0.138, 95% CI [+0.099, +0.204]);
-#   against its own weight-shuffled copy: export_terms +0.210 [+0.139, +0.270], paper +0.128 [+0.026, +0.215].
+# Demo corpus, the demo's self-pretrained backbone and recipe (20 epochs of batch 64), 3 seeds
+# (examples/objective_comparison.py -> examples/results/objective_comparison.json; README "Objectives";
+# held-out ridge, robot mean, paired cluster bootstrap of the seed mean):
+#   z_v motor R^2: export_terms 0.522, subsets 0.407 (1 seed), paper 0.330, vision-only control 0.317;
+#   export_terms - paper +0.192 [+0.129, +0.257]; against its own weight-shuffled copy export_terms
+#   +0.202 [+0.105, +0.296] (random-init backbone: +0.515), paper +0.041 [-0.076, +0.143].
 # Its heads predict batch-standardised targets; the running target moments saved with them
 # (predictors.TargetMoments) let the monitor score one frame in the same units.
 DEFAULT_OBJECTIVE = "export_terms"
