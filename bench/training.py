@@ -10,8 +10,10 @@ Paper sizes: batch 256, 196 vision tokens of width 768 (ViT-B/16), d=256, M=8 qu
   target, fp32, plain AdamW.
 All start from the same weights. Checked before timing: fast in fp32 gives the reference's loss terms
 (rtol 1e-4), and the fast step's precision gives the fp32 step's within `step.BF16_LOSS_RTOL`.
-Timed rounds interleave the three (the first round is warm-up); FLOPs per step come from
-torch.utils.flop_counter and are set against this machine's measured matmul rate at each precision.
+Timed rounds interleave the three (the first round is warm-up), at torch's default thread count and
+then fast vs reference again on 1 thread: on a shared machine a parallel region waits for a free core
+for every thread, which costs a step of many small ops (fast) more than one of few large ones. FLOPs
+per step come from torch.utils.flop_counter, set against the measured matmul rate at each precision.
 """
 
 from __future__ import annotations
@@ -70,6 +72,32 @@ def matmul_gflops(dtype: torch.dtype = torch.float32, n: int = 1024, repeats: in
     return 2 * n**3 * repeats / (time.perf_counter() - tic) / 1e9
 
 
+def small_op_ms(repeats: int = 200) -> float:
+    """Milliseconds of one [256, 256] copy: ~0.01 on an idle core; with every core busy, each of a
+    multi-threaded op's parallel regions waits for a time slice (several ms)."""
+    a = torch.randn(256, 256)
+    b = torch.empty_like(a)
+    b.copy_(a)
+    tic = time.perf_counter()
+    for _ in range(repeats):
+        b.copy_(a)
+    return (time.perf_counter() - tic) / repeats * 1e3
+
+
+def _timed(steps: dict, optimizers: dict, batches: dict) -> tuple[dict, dict]:
+    """Wall and process-CPU seconds of TIMED_STEPS steps of each, interleaved (the first round is warm-up)."""
+    wall, cpu = {name: [] for name in steps}, {name: [] for name in steps}
+    for step in range(TIMED_STEPS + 1):
+        for name, (model, p) in steps.items():
+            tic, tic_cpu = time.perf_counter(), time.process_time()
+            train_step(model, optimizers[name], batches[name], step, p)
+            model.update_target(step + 1, 1000)
+            if step:
+                wall[name].append(time.perf_counter() - tic)
+                cpu[name].append(time.process_time() - tic_cpu)
+    return wall, cpu
+
+
 def run() -> dict:
     torch.manual_seed(0)
     precision = resolve_precision("auto")
@@ -88,18 +116,19 @@ def run() -> dict:
     optimizers = {name: make_optimizer([p for p in m.parameters() if p.requires_grad], 1e-3, 1e-4) for name, (m, _) in steps.items()}
     optimizers["reference"] = torch.optim.AdamW([p for p in ref.parameters() if p.requires_grad], lr=1e-3, weight_decay=1e-4)
     batches = {name: _in_dtype(batch, p) for name, (_, p) in steps.items()}  # the loader delivers the step's dtype
-    times, cpu_times = {name: [] for name in steps}, {name: [] for name in steps}
     dtypes = {p: torch.bfloat16 if p == "bf16" else torch.float32 for p in {precision, "fp32"}}
     rate_before = {p: matmul_gflops(dt) for p, dt in dtypes.items()}
-    for step in range(TIMED_STEPS + 1):  # interleaved, first round is warm-up
-        for name, (model, p) in steps.items():
-            tic, cpu = time.perf_counter(), time.process_time()
-            train_step(model, optimizers[name], batches[name], step, p)
-            model.update_target(step + 1, 1000)
-            if step:
-                times[name].append(time.perf_counter() - tic)
-                cpu_times[name].append(time.process_time() - cpu)
+    small_op = {"default_threads": small_op_ms()}
+    times, cpu_times = _timed(steps, optimizers, batches)
     rate = {p: (rate_before[p] + matmul_gflops(dt)) / 2 for p, dt in dtypes.items()}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        one = {name: steps[name] for name in ("fast", "reference")}
+        one_thread = {k: statistics.median(v) for k, v in _timed(one, optimizers, batches)[0].items()}
+        small_op["one_thread"] = small_op_ms()
+    finally:
+        torch.set_num_threads(threads)
     step_s = {k: statistics.median(v) for k, v in times.items()}
     samples_per_s = {k: BATCH / v for k, v in step_s.items()}
     speedup = step_s["reference"] / step_s["fast"]
@@ -112,6 +141,10 @@ def run() -> dict:
             {"what": f"training loss terms, {precision} step vs fp32 step on the same weights and batch (worst rel. diff: {worst})",
              "figure": round(terms[precision][worst], 5), "reference": round(terms["fp32"][worst], 5),
              "ratio": f"{rel_diff[worst]:.1e} (tol {BF16_LOSS_RTOL:.0e})"},
+            {"what": f"the same step samples/s on 1 thread (on a shared machine each of the {threads} threads' parallel "
+                     "regions waits for a core: many small ops pay more than a few large ones)",
+             "figure": round(BATCH / one_thread["fast"], 1), "reference": round(BATCH / one_thread["reference"], 1),
+             "ratio": round(one_thread["reference"] / one_thread["fast"], 2)},
         ],
         "sizes": SIZES,
         "precision": precision,
@@ -131,7 +164,10 @@ def run() -> dict:
         "gflop_per_step": {k: v / 1e9 for k, v in flops.items()},
         "matmul_gflops_measured": rate,
         "fraction_of_matmul_rate": {k: flops[k] / step_s[k] / 1e9 / rate[p] for k, (_, p) in steps.items()},
-        "threads": torch.get_num_threads(),
+        "threads": threads,
+        "small_op_ms": small_op,  # the contention probe (small_op_ms), before the default-thread and the 1-thread timing
+        "step_s_one_thread": one_thread,
+        "speedup_one_thread": one_thread["reference"] / one_thread["fast"],
     }
 
 

@@ -61,14 +61,14 @@ class CrossAttention(nn.Module):
     def forward(self, queries: torch.Tensor, context: torch.Tensor, attend: torch.Tensor, return_attention: bool = False):
         v_ = queries.shape[0]
         q = rearrange(self.to_q(queries), "v b m (h c) -> v b h m c", h=self.heads)
-        k, v = rearrange(self.to_kv(context), "b n (two h c) -> two 1 b h n c", two=2, h=self.heads)
+        k, v = rearrange(self.to_kv(context), "b n (two h c) -> two b h n c", two=2, h=self.heads)
         allowed = attend[:, :, None, None, :]  # [V, B, 1, 1, N]; eq. (6) [eq:fuse]: blocked keys get no weight
         if return_attention:
-            logits = torch.einsum("vbhmc,xbhnc->vbhmn", q, k) * self.scale
+            logits = torch.einsum("vbhmc,bhnc->vbhmn", q, k) * self.scale
             weights = logits.masked_fill(~allowed, float("-inf")).softmax(dim=-1)
-            out = torch.einsum("vbhmn,xbhnc->vbhmc", weights, v)
+            out = torch.einsum("vbhmn,bhnc->vbhmc", weights, v)
         else:
-            fused = F.scaled_dot_product_attention(rearrange(q, "v b h m c -> b h (v m) c"), k[0], v[0], scale=self.scale,
+            fused = F.scaled_dot_product_attention(rearrange(q, "v b h m c -> b h (v m) c"), k, v, scale=self.scale,
                                                    attn_mask=repeat(attend, "v b n -> b 1 (v m) n", m=q.shape[3]))
             out = rearrange(fused, "b h (v m) c -> v b h m c", v=v_)
         out = self.to_out(rearrange(out, "v b h m c -> v b m (h c)"))
