@@ -35,7 +35,8 @@ def roc_figure(path: Path, corruption: str, curves: dict[tuple[str, str], tuple[
     ax.set(xlabel="false-alarm rate (valid frames flagged)", ylabel="detection rate (corrupted frames flagged)",
            title=f"invalid-state monitor: {corruption}")
     ax.legend(fontsize=7, loc="lower right")
-    caption = (f"Surprise = sum over modalities k of ||h_k(z^(\\k)) - EMA target_k||^2 / d (eq. 2), vision and state in. "
+    caption = (f"Surprise = mean of ||h_k(z^(\\k)) - EMA target_k||^2 / d (eq. 2, k = v, m, e) and ||h_k(z_v) - EMA target_k||^2 / d "
+               f"(k = m, e: state from the frame), in units of each target's variance; vision and state in. "
                f"Positives: {CAPTIONS.get(corruption, corruption)}; negatives: the same frames unchanged. "
                "Dashed: the same monitor on the untrained encoder.")
     fig.text(0.01, 0.01, caption, fontsize=6.5, wrap=True, va="bottom")
