@@ -72,7 +72,7 @@ def parse_args(argv=None) -> TrainConfig:
                    help="EMA target: eq. (2)'s EMA encoder with only k visible, or the figure caption's EMA projection "
                         "(default: the named objective's)")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
-                   help="training step precision: auto = bf16 autocast where the hardware multiplies bf16 natively")
+                   help="training step precision: auto = bf16 autocast where the hardware multiplies bf16 natively (fp32 for --tiny, where it is slower)")
     p.add_argument("--checkpoint-every", type=positive_int, help="steps between checkpoints (always at each epoch end)")
     p.add_argument("--no-resume", action="store_true", help="start over: ignore (and replace) an existing OUT/checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace a finished OUT/pretrained_model of another run")

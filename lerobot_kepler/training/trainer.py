@@ -101,6 +101,14 @@ class TrainConfig:
         self.out = str(self.out)
         self.cache = None if self.cache is None else str(self.cache)
 
+    def step_precision(self) -> str:
+        """The training step's precision. "auto" is bf16 where native, except for `tiny` runs: on CPU,
+        bf16 autocast pays off for the paper-size step (ViT-B tokens, d=256, batch 256: bench/training.py)
+        but costs more than it saves on small ones (the demo's d=64 step, CPU: 300 vs 950 samples/s)."""
+        if self.precision == "auto" and self.tiny:
+            return "fp32"
+        return resolve_precision(self.precision)
+
     def encoder_config(self) -> KeplerConfig:
         return KeplerConfig.tiny(**self.encoder) if self.tiny else KeplerConfig(**self.encoder)
 
@@ -187,7 +195,7 @@ def train(cfg: TrainConfig) -> Path:
     steps_per_epoch = len(train_rows) // batch_size
     total_steps = cfg.epochs * steps_per_epoch
     state_masked = cfg.variant != "fused"
-    precision = resolve_precision(cfg.precision)
+    precision = cfg.step_precision()
     on_gpu = accelerator.device.type == "cuda"
     logger.info("training on %d rows (%d held out), %d steps/epoch of %d, %d processes, %d trainable parameters, %s",
                 len(train_rows), len(heldout), steps_per_epoch, batch_size, world, encoder.num_trainable_parameters(), precision)

@@ -94,3 +94,13 @@ train(TrainConfig(datasets=[{str(converted_root)!r}], out={str(out)!r}, cache={s
     single = [json.loads(line)["loss"] for line in (reference_run / "train_log.jsonl").read_text().splitlines()]
     double = [json.loads(line)["loss"] for line in (out / "train_log.jsonl").read_text().splitlines()]
     assert np.allclose(single, double, rtol=1e-4)
+
+
+def test_auto_precision_is_fp32_for_tiny_runs_and_the_hardware_rule_otherwise():
+    """bf16 autocast is slower than fp32 for the tiny fuser on CPU, so "auto" leaves tiny runs in fp32."""
+    from lerobot_kepler.backbone import resolve_precision
+    from lerobot_kepler.training.trainer import TrainConfig
+
+    assert TrainConfig(datasets=["d"], out="o", tiny=True).step_precision() == "fp32"
+    assert TrainConfig(datasets=["d"], out="o", tiny=True, precision="bf16").step_precision() == "bf16"
+    assert TrainConfig(datasets=["d"], out="o").step_precision() == resolve_precision("auto")
