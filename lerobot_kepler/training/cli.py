@@ -61,6 +61,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--backbone-weights", help="weights for a timm-name --backbone")
     p.add_argument("--backbone-kwargs", type=json_object, help='timm create_model overrides as JSON, e.g. \'{"depth": 2}\'')
     p.add_argument("--backbone-seed", type=int, help="seed of a randomly initialised backbone")
+    p.add_argument("--image-size", type=positive_int, help="frame size the backbone sees (default 224; the demo's backbone: 64)")
     p.add_argument("--tiny", action="store_true", help="start from KeplerConfig.tiny() (small random ViT, d=64)")
     p.add_argument("--dim", type=positive_int, help="latent width d (paper: 256)")
     p.add_argument("--queries", type=positive_int, help="learned queries M (paper: 8)")
@@ -79,7 +80,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     encoder = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
-    for name, value in (("backbone_kwargs", a.backbone_kwargs), ("backbone_seed", a.backbone_seed), ("dim", a.dim),
+    for name, value in (("backbone_kwargs", a.backbone_kwargs), ("backbone_seed", a.backbone_seed), ("image_size", a.image_size), ("dim", a.dim),
                         ("num_queries", a.queries), ("depth", a.depth), ("heads", a.heads)):
         if value is not None:
             encoder[name] = value

@@ -43,3 +43,11 @@ def test_objective_flag_selects_a_named_objective_and_target_overrides_it(tmp_pa
     assert export.variant == "vision_only_views"
     with pytest.raises(SystemExit):
         parse_args(base + ["--objective", "other"])
+
+
+def test_image_size_reaches_the_encoder_config_so_the_demos_64_px_backbone_trains_from_the_cli(tmp_path):
+    base = ["--dataset", "a", "--out", str(tmp_path), "--tiny", "--backbone", "vit_tiny_patch16_224"]
+    assert parse_args(base + ["--image-size", "64"]).encoder_config().image_size == 64
+    assert parse_args(base).encoder_config().image_size == 224
+    with pytest.raises(SystemExit):
+        parse_args(base + ["--image-size", "0"])
