@@ -12,9 +12,8 @@ from lerobot_kepler.backbone import FrozenViTBackbone
 from lerobot_kepler.configuration_kepler import KeplerConfig
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from lerobot_kepler.evaluation.extractors import PTViT, extract
-from lerobot_kepler.metrics import ridge_probe
 from lerobot_kepler.evaluation.targets import motor_target
-from lerobot_kepler.metrics import r2_score
+from lerobot_kepler.metrics import r2_score, ridge_probe
 
 
 def heldout_motor_r2(folder, converted_root) -> float:
