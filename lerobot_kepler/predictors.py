@@ -74,6 +74,12 @@ def make_heads(dim: int, hidden_mult: int) -> nn.ModuleDict:
     return nn.ModuleDict({k: predictor_head(dim, hidden_mult) for k in MODALITIES})
 
 
+def standardise(x: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """x [..., d] with each channel centred on `mean` and divided by sqrt(`var`) [d]: a batch-standardised
+    target (the objective, from the batch's moments) or a single frame (the monitor, from TargetMoments)."""
+    return (x - mean) / (var.clamp(min=0.0).sqrt() + eps)
+
+
 class TargetMoments(nn.Module):
     """Running per-channel moments of the targets: mean, var [3, d] (rows in MODALITIES order) and the
     number of updates [3]. An update of row k blends in a batch's moments with weight max(1 / (n + 1),
@@ -97,10 +103,10 @@ class TargetMoments(nn.Module):
         self.var[i].lerp_(var.to(self.var.dtype), w)
         self.count[i] += seen
 
-    def standardise(self, k: str, x: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    def standardise(self, k: str, x: torch.Tensor) -> torch.Tensor:
         """x [B, d] in units of target k's running std, centred on its running mean."""
         i = MODALITIES.index(k)
-        return (x - self.mean[i]) / (self.var[i].clamp(min=0.0).sqrt() + eps)
+        return standardise(x, self.mean[i], self.var[i])
 
 
 class Predictors(nn.Module):

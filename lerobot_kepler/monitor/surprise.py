@@ -29,11 +29,10 @@ import numpy as np
 import torch
 
 from lerobot_kepler.fuser import MODALITIES, KeplerFuser
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.modeling_kepler import LATENT_VARIANTS, KeplerEncoder
 from lerobot_kepler.predictors import Predictors, load_predictors, modality_targets
 
-STATE = ("m", "e")
-EXPORT_HIDE = STATE  # z_v, eq. (8)
+STATE = LATENT_VARIANTS["z_v"]  # the state modalities, which z_v hides (eq. (8))
 CROSS = tuple(f"{k}_from_v" for k in STATE)
 SCORES = (*MODALITIES, *CROSS, "combined")
 STATE_KEYS = ("motor", "motor_mask", "ee", "ee_mask")
@@ -92,7 +91,7 @@ class SurpriseMonitor:
         streams = tuple(s.float() if s.is_floating_point() else s for s in streams)
         fuser = self.encoder.fuser
         ctx = fuser.embed(*streams)
-        hides = [(k,) for k in MODALITIES] + [EXPORT_HIDE]
+        hides = [(k,) for k in MODALITIES] + [STATE]
         latents = fuser.pool(ctx.tokens, torch.stack([fuser.attend_mask(ctx, h) for h in hides])).unbind(0)  # z^(\\k), z_v
         targets = modality_targets(self.predictors.target_fuser, streams, self.predictors.mode)
         pairs = [(k, k, latents[i]) for i, k in enumerate(MODALITIES)] + [(f"{k}_from_v", k, latents[-1]) for k in STATE]

@@ -42,13 +42,15 @@ import torch.distributed as dist
 from torch import nn
 
 from lerobot_kepler.fuser import MODALITIES, Context, KeplerFuser
-from lerobot_kepler.predictors import Predictors, TargetMoments, make_heads, modality_targets, pooled_modality, prediction_error
+from lerobot_kepler.modeling_kepler import LATENT_VARIANTS
+from lerobot_kepler.predictors import (Predictors, TargetMoments, make_heads, modality_targets, pooled_modality, prediction_error,
+                                       standardise)
 from lerobot_kepler.training.ema import ema_update, make_target, momentum_at
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley, global_count
 
 # Online latents computed per step, with the modalities each hides (eq. (8)).
 ONLINE_VARIANTS = {"z": (), "v": ("v",), "m": ("m",), "e": ("e",)}
-EXPORT_HIDE = ("m", "e")  # z_v, eq. (8)
+EXPORT_HIDE = LATENT_VARIANTS["z_v"]  # z_v hides motor and ee, eq. (8)
 # The non-empty proper subsets of {v, m, e} (the `subsets` hidden sets), as [6, 3] membership.
 SUBSETS = [s for n in (1, 2) for s in itertools.combinations(MODALITIES, n)]
 SUBSET_HIDES = torch.tensor([[k in s for k in MODALITIES] for s in SUBSETS])
@@ -178,11 +180,6 @@ def _moments(target: torch.Tensor, present: torch.Tensor) -> tuple[torch.Tensor,
     return n, mean, (s2 / n.clamp(min=1.0) - mean.square()).clamp(min=0.0)
 
 
-def _standardise(target: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """target [B, d] with each channel standardised by the given (global-batch) moments [d]."""
-    return (target - mean) / (var.sqrt() + eps)
-
-
 def subset_attend(ctx: Context, draws: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Masks for per-sample hidden sets: draws [D, B] indices into SUBSETS -> attend [D, B, N] (True =
     may attend) and hidden [D, B, 3] (whether modality k is hidden in that row's set)."""
@@ -264,7 +261,7 @@ class KeplerObjective(nn.Module):
             n, mean, var = _moments(targets[k], present)
             if self.training:  # the moments the monitor scores with (predictors.TargetMoments)
                 self.moments.update(k, mean, var, n)
-            target = _standardise(targets[k], mean, var) if cfg.target_norm == "batch" else targets[k]
+            target = standardise(targets[k], mean, var) if cfg.target_norm == "batch" else targets[k]
             if cfg.hidden_sets == "single":
                 error = prediction_error(self.heads[k], latents[k], target)  # eq. (2), per sample
                 terms[f"pred_{k}"], count = _masked_mean(error, present)

@@ -121,12 +121,13 @@ def test_subsets_hide_distinct_nonempty_proper_subsets_per_sample():
 
 def test_batch_standardised_targets_make_prediction_terms_scale_free():
     """target_norm="batch": a constant offset or a rescaling of the target changes no prediction term."""
-    from lerobot_kepler.training.objective import _moments, _standardise
+    from lerobot_kepler.predictors import standardise
+    from lerobot_kepler.training.objective import _moments
 
     t = torch.randn(40, 8)
     present = torch.rand(40) > 0.3
-    a = _standardise(t, *_moments(t, present)[1:])
-    b = _standardise(5.0 + 3.0 * t, *_moments(5.0 + 3.0 * t, present)[1:])
+    a = standardise(t, *_moments(t, present)[1:])
+    b = standardise(5.0 + 3.0 * t, *_moments(5.0 + 3.0 * t, present)[1:])
     assert torch.allclose(a, b, atol=1e-4)
     assert torch.allclose(a[present].mean(0), torch.zeros(8), atol=1e-5)
     assert torch.allclose(a[present].std(0, unbiased=False), torch.ones(8), atol=1e-3)
