@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import platform
+import re
+from pathlib import Path
 
 import timm
 import torch
@@ -41,12 +44,29 @@ def native_bf16() -> bool:
     return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
 
 
+def _machine() -> str:
+    """The device bf16 would run on, for error messages: the GPU's name, else the CPU model."""
+    if torch.cuda.is_available():
+        return torch.cuda.get_device_name()
+    cpuinfo = Path("/proc/cpuinfo")
+    models = re.findall(r"^model name\s*:\s*(.+)$", cpuinfo.read_text(), re.M) if cpuinfo.is_file() else []
+    return f"CPU {models[0].strip() if models else platform.processor() or platform.machine()}"
+
+
 def resolve_precision(precision: str) -> str:
-    """"auto" | "bf16" | "fp32" -> "bf16" or "fp32"."""
+    """"auto" | "bf16" | "fp32" -> "bf16" or "fp32".
+
+    An explicit "bf16" where it is not native is refused here, before any weights load: on a CPU with
+    neither AMX nor AVX512-BF16 (e.g. AVX2-only) oneDNN's packed bf16 linear fails deep inside the first
+    forward, and where it does run it is emulated and slower than fp32."""
     if precision == "auto":
         return "bf16" if native_bf16() else "fp32"
     if precision not in PRECISIONS:
         raise ValueError(f"backbone_precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
+    if precision == "bf16" and not native_bf16():
+        need = "compute capability >= 8.0" if torch.cuda.is_available() else "the CPU flag amx_bf16 or avx512_bf16"
+        raise ValueError(f"precision 'bf16' is not native on this machine ({_machine()}): needs {need}; "
+                         "use 'auto', which picks fp32 here, or 'fp32'")
     return precision
 
 

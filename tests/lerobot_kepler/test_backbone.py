@@ -10,6 +10,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from lerobot_kepler import KeplerConfig
+from lerobot_kepler import backbone as backbone_module
 from lerobot_kepler.backbone import Bf16Linear, FrozenViTBackbone, native_bf16, resolve_precision
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
@@ -80,6 +81,22 @@ def test_auto_precision_is_bf16_exactly_where_bf16_matmul_is_native():
         resolve_precision("fp16")
 
 
+# bf16-only code paths run where bf16 is native; elsewhere the request must fail early and clearly.
+needs_native_bf16 = pytest.mark.skipif(not native_bf16(), reason="bf16 is not native here: "
+                                       "test_bf16_where_it_is_not_native_is_refused_before_any_weights_load covers this CPU")
+
+
+def test_bf16_where_it_is_not_native_is_refused_before_any_weights_load(monkeypatch, tmp_path):
+    if native_bf16():  # on a bf16-native machine, ask as an AVX2-only CPU would answer
+        monkeypatch.setattr(backbone_module, "native_bf16", lambda: False)
+    absent = str(tmp_path / "absent.safetensors")  # a weights error would name this file: it must not be reached
+    with pytest.raises(ValueError, match=r"^precision 'bf16' is not native on this machine \(.+\): needs "
+                       r".*; use 'auto', which picks fp32 here, or 'fp32'$"):
+        FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="bf16", backbone_weights=absent))
+    assert FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="auto")).precision == "fp32"
+
+
+@needs_native_bf16
 def test_bf16_multiplies_in_bf16_keeps_the_residual_stream_fp32_and_returns_fp32():
     backbone = FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="bf16"))
     vit = backbone.vit
@@ -96,6 +113,7 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
     return ((a.float() - b).norm() / b.norm()).item()
 
 
+@needs_native_bf16
 @torch.no_grad()
 def test_bf16_linear_matches_fp32_and_follows_new_weights_and_copies():
     torch.manual_seed(0)
@@ -109,6 +127,7 @@ def test_bf16_linear_matches_fp32_and_follows_new_weights_and_copies():
     assert _rel(Bf16Linear(other)(x), other(x)) < 1e-2
 
 
+@needs_native_bf16
 def test_bf16_tokens_are_within_one_percent_of_fp32_on_real_frames(converted_root):
     """ViT-B/16 (the default backbone), frames decoded from a converted dataset."""
     root = converted_root / "rh20t_cfg1"

@@ -10,7 +10,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_kepler import features as F
-from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.backbone import FrozenViTBackbone, native_bf16
 from lerobot_kepler.configuration_kepler import KeplerConfig
 from lerobot_kepler.packet import build_packet
 from lerobot_kepler.robots import get_robot
@@ -52,6 +52,7 @@ def test_another_backbone_is_refused(tiny_cache, converted_root):
         cache_features([converted_root / "rh20t_cfg1"], tiny_cache, other, progress=False)
 
 
+@pytest.mark.skipif(not native_bf16(), reason="bf16 is not native here (tests/lerobot_kepler/test_backbone.py checks its refusal)")
 def test_fp32_and_bf16_tokens_of_the_same_weights_never_mix(converted_root, tmp_path):
     bf16, fp32 = (FrozenViTBackbone(KeplerConfig.tiny(backbone_precision=p)) for p in ("bf16", "fp32"))
     cache = cache_features([converted_root / "rh20t_cfg6"], tmp_path / "cache", bf16, progress=False)

@@ -98,9 +98,14 @@ train(TrainConfig(datasets=[{str(converted_root)!r}], out={str(out)!r}, cache={s
 
 def test_auto_precision_is_fp32_for_tiny_runs_and_the_hardware_rule_otherwise():
     """bf16 autocast is slower than fp32 for the tiny fuser on CPU, so "auto" leaves tiny runs in fp32."""
-    from lerobot_kepler.backbone import resolve_precision
+    from lerobot_kepler.backbone import native_bf16, resolve_precision
     from lerobot_kepler.training.trainer import TrainConfig
 
     assert TrainConfig(datasets=["d"], out="o", tiny=True).step_precision() == "fp32"
-    assert TrainConfig(datasets=["d"], out="o", tiny=True, precision="bf16").step_precision() == "bf16"
+    explicit = TrainConfig(datasets=["d"], out="o", tiny=True, precision="bf16")
+    if native_bf16():
+        assert explicit.step_precision() == "bf16"
+    else:  # the one rule of resolve_precision: an explicit bf16 where it is not native is refused
+        with pytest.raises(ValueError, match="not native"):
+            explicit.step_precision()
     assert TrainConfig(datasets=["d"], out="o").step_precision() == resolve_precision("auto")
