@@ -28,9 +28,11 @@ demo: $(STAMP)
 	$(PY) -m examples.demo --out demo_out
 
 test: $(STAMP)
+	$(PY) -m ruff check .
 	$(PY) -m pytest -q --timeout=900
 
 test-fast: $(STAMP)
+	$(PY) -m ruff check .
 	$(PY) -m pytest -q -m "not slow"
 
 bench: $(STAMP)

@@ -44,7 +44,7 @@ def camera_like(scene_dir: Path, seed: int) -> None:
     import av
 
     from converters.rh20t.reader import decode_frames
-    from converters.rh20t.synth_render import write_mp4
+    from converters.rh20t.synth.render import write_mp4
 
     rng = np.random.default_rng(seed)
     for mp4 in sorted(Path(scene_dir).glob("cam_*/color.mp4")):
@@ -63,7 +63,7 @@ def camera_like(scene_dir: Path, seed: int) -> None:
 
 def make_scenes(src: Path, scenes: int, frames: int, size: tuple[int, int], camera: bool) -> None:
     from converters.rh20t.synth import SceneSpec, generate_scene
-    from converters.rh20t.synth_scene import EXTERNAL_SERIALS
+    from converters.rh20t.synth.scene import EXTERNAL_SERIALS
 
     # Camera-like sets keep two fixed cameras (texture and noise cost generation time); short sets
     # keep the default cameras, so planning probes as many as a real scene has.
@@ -82,7 +82,7 @@ def psnr(root: Path, cameras: list[Path], samples: int = 30) -> float:
 
     from converters.rh20t.reader import decode_frames, read_color_timestamps
     from converters.rh20t.video import psnr_db
-    from lerobot_kepler.features import IMAGE, SOURCE_TIMESTAMP_MS
+    from lerobot_kepler.spec.features import IMAGE, SOURCE_TIMESTAMP_MS
 
     dataset = LeRobotDataset("local/bench", root=root, video_backend="pyav")
     size = tuple(dataset.meta.features[IMAGE]["shape"][1::-1])
@@ -107,7 +107,7 @@ def straightforward(src: Path, out: Path) -> list[Path]:
     from converters.rh20t.convert import plan_all
     from converters.rh20t.scenes import dataset_size, load_scene
     from converters.rh20t.shards import episode_frames, task_string
-    from lerobot_kepler.features import converted_features
+    from lerobot_kepler.spec.features import converted_features
 
     (cfg, plans), = plan_all(src, None).items()
     size = dataset_size(plans)

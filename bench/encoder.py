@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
-from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
+from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
+from lerobot_kepler.spec.latents import Z_V
 
 BATCH = 8
 USER_BATCH = 32  # kepler-cache / kepler-probe --batch-size default
@@ -127,10 +128,10 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         images = torch.from_numpy(frames[:: len(frames) // batch][:batch])
         user_images = torch.from_numpy(frames)
 
-        encoder = KeplerEncoder(KeplerConfig()).eval()  # default backbone_precision="auto"
+        encoder = KeplerEncoder(KeplerEncoderConfig()).eval()  # default backbone_precision="auto"
         default = encoder.backbone
-        fp32 = FrozenViTBackbone(KeplerConfig(backbone_precision="fp32"))  # same seed: the same weights
-        compiled = FrozenViTBackbone(KeplerConfig(backbone_compile=True))
+        fp32 = FrozenViTBackbone(KeplerEncoderConfig(backbone_precision="fp32"))  # same seed: the same weights
+        compiled = FrozenViTBackbone(KeplerEncoderConfig(backbone_compile=True))
         timm_fp32 = fp32.vit  # timm's own model; its plain forward_features is the reference
         pure_bf16 = copy.deepcopy(timm_fp32).to(torch.bfloat16)
         pixels, user_pixels = fp32.preprocess(images), fp32.preprocess(user_images)
@@ -147,7 +148,7 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         compiled_error = _rel_error(compiled(images), reference)
 
         def fuser_only(vision_tokens):
-            return encoder.encode({"vision_tokens": vision_tokens}, hide=("m", "e"))
+            return encoder.encode({"vision_tokens": vision_tokens}, hide=Z_V)
 
         fuser_only(tokens)
         timings = _interleaved({"timm_fp32": timm_tokens, "default": lambda: default(images), "pure_bf16": pure_bf16_tokens,

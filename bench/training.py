@@ -24,9 +24,9 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from lerobot_kepler.backbone import resolve_precision
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.fuser import KeplerFuser
+from lerobot_kepler.model.backbone import resolve_precision
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.reference import ReferenceObjective
 from lerobot_kepler.training.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
@@ -101,7 +101,7 @@ def _timed(steps: dict, optimizers: dict, batches: dict) -> tuple[dict, dict]:
 def run() -> dict:
     torch.manual_seed(0)
     precision = resolve_precision("auto")
-    fast = KeplerObjective(KeplerFuser(KeplerConfig(vision_dim=768)), ObjectiveConfig())
+    fast = KeplerObjective(KeplerFuser(KeplerEncoderConfig(vision_dim=768)), ObjectiveConfig())
     fast_fp32, ref = KeplerObjective(KeplerFuser(fast.fuser.config), fast.config), ReferenceObjective(fast)
     fast_fp32.load_state_dict(fast.state_dict())
     batch = _batch(BATCH)

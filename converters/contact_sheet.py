@@ -11,22 +11,19 @@ import argparse
 import json
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
-
-from lerobot_kepler import features as F  # noqa: E402
-from lerobot_kepler.data.datasets import find_datasets  # noqa: E402
+from lerobot_kepler.plotting import plt
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.data.datasets import find_datasets
 
 
 def _caption(item: dict, robot_type: str) -> str:
-    state = item[F.STATE].numpy()
-    force = np.linalg.norm(item[F.FORCE_TORQUE].numpy()[:3])
+    state = item[kf.STATE].numpy()
+    force = np.linalg.norm(item[kf.FORCE_TORQUE].numpy()[:3])
     joints = " ".join(f"{q:+.2f}" for q in state[:7])
-    return f"{robot_type} ep{int(item['episode_index'])} t={int(item[F.SOURCE_TIMESTAMP_MS].reshape(-1)[0])}\nq: {joints}\ngrip {state[7] * 1000:.0f} mm  |F| {force:.1f} N"
+    return f"{robot_type} ep{int(item['episode_index'])} t={int(item[kf.SOURCE_TIMESTAMP_MS].reshape(-1)[0])}\nq: {joints}\ngrip {state[7] * 1000:.0f} mm  |F| {force:.1f} N"
 
 
 def contact_sheet(path: Path, out: Path, frames_per_dataset: int = 4) -> Path:
@@ -38,7 +35,7 @@ def contact_sheet(path: Path, out: Path, frames_per_dataset: int = 4) -> Path:
         picks = np.linspace(0, len(dataset) - 1, frames_per_dataset).round().astype(int)
         for ax, index in zip(row, picks):
             item = dataset[int(index)]
-            ax.imshow(item[F.IMAGE].permute(1, 2, 0).numpy())
+            ax.imshow(item[kf.IMAGE].permute(1, 2, 0).numpy())
             ax.set_title(_caption(item, robot_type), fontsize=6.5, loc="left")
             ax.axis("off")
         row[0].text(-0.08, 0.5, folder.name, transform=row[0].transAxes, rotation=90, va="center", ha="right", fontsize=9)

@@ -29,8 +29,8 @@ import torch
 from converters.contact_sheet import contact_sheet
 from converters.rh20t.convert import convert, summary
 from converters.rh20t.synth import generate_corpus
-from lerobot_kepler import KeplerConfig, KeplerEncoder
-from lerobot_kepler import features as F
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import find_datasets
 
 SEED = 0
@@ -57,12 +57,12 @@ def summary_table(report: dict) -> str:
 def encoder_round_trip(lerobot_root: Path, folder: Path) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    encoder = KeplerEncoder(KeplerConfig.tiny(dim=256)).eval()
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny(dim=256)).eval()
     encoder.save_pretrained(folder)
     reloaded = KeplerEncoder.from_pretrained(folder)
     dataset_root = find_datasets([lerobot_root])[0]
     dataset = LeRobotDataset(dataset_root.name, root=dataset_root, video_backend="pyav")
-    frames = torch.stack([dataset[i][F.IMAGE] for i in range(min(16, len(dataset)))])
+    frames = torch.stack([dataset[i][kf.IMAGE] for i in range(min(16, len(dataset)))])
     z_saved, z_reloaded = encoder.encode_images(frames), reloaded.encode_images(frames)
     same = torch.equal(z_saved, z_reloaded)
     print(f"encoder saved to {folder} ({encoder.num_trainable_parameters():,} trainable parameters)")
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> None:
     from lerobot_kepler.evaluation.demo import demo_report
 
     shutil.rmtree(out / "report", ignore_errors=True)
-    random_backbone = KeplerConfig.tiny(**{**backbone, "backbone_weights": None})
+    random_backbone = KeplerEncoderConfig.tiny(**{**backbone, "backbone_weights": None})
     result = demo_report([out / "lerobot"], encoder, control, random_backbone, out / "report",
                          pretrained_label="self-pretrained LeJEPA, demo corpus")
     print(result["table"])

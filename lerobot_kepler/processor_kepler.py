@@ -11,7 +11,7 @@ one computation both use).
 
 It must run *before* the normalizer: the encoder normalises pixels itself (ImageNet mean/std) and
 expects raw frames (uint8 0..255 or float 0..1), and the state streams in their dataset units.
-`latent` picks a latent of eq. (8) by the modalities it hides (`LATENT_HIDE`): z_v (default,
+`latent` picks a latent of eq. (8) by the modalities it hides (`EXPORTED`): z_v (default,
 `KeplerEncoder.encode_images`: motor and end-effector tokens hidden), z (nothing hidden) or z_state
 (vision hidden). z and z_state read the state streams through the packet rules of the robot's schema.
 
@@ -31,29 +31,28 @@ import torch
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
 
-from lerobot_kepler import features as F
-from lerobot_kepler.features import IMAGE
-from lerobot_kepler.packet import build_packet
-from lerobot_kepler.robots import RobotSchema, get_robot
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.spec.features import IMAGE
+from lerobot_kepler.spec.latents import EXPORTED
+from lerobot_kepler.spec.packet import build_packet
+from lerobot_kepler.spec.robots import RobotSchema, get_robot
 
 KEPLER_LATENT = "observation.kepler_latent"
 REGISTRY_NAME = "kepler_latent"
-# The latents of eq. (8) a step or an encoded dataset can carry, by the modalities each hides.
-LATENT_HIDE = {"z_v": ("m", "e"), "z": (), "z_state": ("v",)}
 
 
 def needs_camera(latent: str) -> bool:
-    return "v" not in LATENT_HIDE[latent]
+    return "v" not in EXPORTED[latent]
 
 
 def required_streams(robot: RobotSchema) -> list[str]:
     """Features z and z_state need from a frame of this robot: observation.state always, joint velocities
     and the F/T window only where the schema says the robot has them (they are masked out otherwise)."""
-    needed = [F.STATE]
+    needed = [kf.STATE]
     if robot.joint_velocity:
-        needed.append(F.JOINT_VELOCITY)
+        needed.append(kf.JOINT_VELOCITY)
     if robot.force_sensor:
-        needed += [F.EE_WINDOW, F.EE_WINDOW_MASK]
+        needed += [kf.EE_WINDOW, kf.EE_WINDOW_MASK]
     return needed
 
 
@@ -63,12 +62,12 @@ def state_streams(observation: dict, robot: RobotSchema) -> dict[str, torch.Tens
     missing = [k for k in required_streams(robot) if k not in observation]
     if missing:
         raise KeyError(f"kepler_latent: robot {robot.name!r} needs {missing} for the state streams (keys: {sorted(observation)})")
-    state = torch.as_tensor(observation[F.STATE], dtype=torch.float32)
-    if state.shape[-1] != F.STATE_DIM:
-        raise ValueError(f"kepler_latent: {F.STATE} must be [..., {F.STATE_DIM}] (q1..q7, gripper width m), got {tuple(state.shape)}")
+    state = torch.as_tensor(observation[kf.STATE], dtype=torch.float32)
+    if state.shape[-1] != kf.STATE_DIM:
+        raise ValueError(f"kepler_latent: {kf.STATE} must be [..., {kf.STATE_DIM}] (q1..q7, gripper width m), got {tuple(state.shape)}")
     batch = state.shape[:-1]
-    streams = {F.STATE: state}
-    for key, shape in F.PACKET_STREAM_SHAPES.items():
+    streams = {kf.STATE: state}
+    for key, shape in kf.PACKET_STREAM_SHAPES.items():
         value = observation.get(key)
         streams[key] = torch.zeros(*batch, *shape, device=state.device) if value is None else torch.as_tensor(value, device=state.device)
     return streams
@@ -87,7 +86,7 @@ def latent_of(encoder, latent: str, images: torch.Tensor | None = None, observat
         # z_state hides v, so its attention weights on vision tokens are exactly zero: an empty vision
         # token set gives the same latent without decoding a frame.
         packet["vision_tokens"] = torch.zeros(len(packet["ts"]), 0, encoder.config.vision_dim, device=encoder.device)
-    return encoder.encode(packet, hide=LATENT_HIDE[latent])
+    return encoder.encode(packet, hide=EXPORTED[latent])
 
 
 @ProcessorStepRegistry.register(name=REGISTRY_NAME)
@@ -103,8 +102,8 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
         camera_key: the observation key of the camera frames.
         output_key: where the latent goes; an `observation.*` key so LeRobot treats it as a state input
             (`observation.environment_state` for ACT and Diffusion).
-        latent: "z_v" (vision only), "z" (all modalities) or "z_state" (vision hidden), see `LATENT_HIDE`.
-        robot_type: the robot schema z and z_state read the state streams with (`lerobot_kepler.robots`).
+        latent: "z_v" (vision only), "z" (all modalities) or "z_state" (vision hidden), see `EXPORTED`.
+        robot_type: the robot schema z and z_state read the state streams with (`lerobot_kepler.spec.robots`).
         device: where the encoder runs ("cpu", "cuda", ...).
     """
 
@@ -120,8 +119,8 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
     def __post_init__(self):
         if not self.encoder_path:
             raise ValueError("kepler_latent: `encoder_path` (local encoder folder or hub repo id) is required")
-        if self.latent not in LATENT_HIDE:
-            raise ValueError(f"kepler_latent: latent={self.latent!r}; choose one of {sorted(LATENT_HIDE)}")
+        if self.latent not in EXPORTED:
+            raise ValueError(f"kepler_latent: latent={self.latent!r}; choose one of {sorted(EXPORTED)}")
         if self.latent != "z_v" and not self.robot_type:
             raise ValueError(f"kepler_latent: latent={self.latent!r} reads the state streams and needs `robot_type`")
         if self.latent != "z_v":
@@ -135,7 +134,7 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
     def encoder(self):
         """The frozen `KeplerEncoder`, loaded on first access."""
         if self._encoder is None:
-            from lerobot_kepler.modeling_kepler import KeplerEncoder  # lazy: keeps pipeline deserialisation light
+            from lerobot_kepler.model.modeling_kepler import KeplerEncoder  # lazy: keeps pipeline deserialisation light
 
             encoder = KeplerEncoder.from_pretrained(self.encoder_path, revision=self.revision)
             self._encoder = encoder.to(self.device).eval().requires_grad_(False)
@@ -156,7 +155,7 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
             images, like = images.to(self.device), images
         if self.latent != "z_v":
             streams, unbatched = _batched_streams(observation)
-            like = streams[F.STATE]
+            like = streams[kf.STATE]
         with torch.no_grad():
             z = latent_of(self.encoder, self.latent, images, streams, self.robot).float()
         z = z.to(like.device)
@@ -185,10 +184,10 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
 
 def _batched_streams(observation: dict) -> tuple[dict, bool]:
     """The state streams present in `observation` as tensors with a batch axis, and whether one was added."""
-    if F.STATE not in observation:
-        raise KeyError(f"kepler_latent: {F.STATE} not in the observation (keys: {sorted(observation)})")
-    unbatched = np.ndim(observation[F.STATE]) == 1
-    keys = [F.STATE, *F.PACKET_STREAM_SHAPES]
+    if kf.STATE not in observation:
+        raise KeyError(f"kepler_latent: {kf.STATE} not in the observation (keys: {sorted(observation)})")
+    unbatched = np.ndim(observation[kf.STATE]) == 1
+    keys = [kf.STATE, *kf.PACKET_STREAM_SHAPES]
     streams = {k: torch.as_tensor(observation[k]) for k in keys if k in observation}
     return ({k: v[None] for k, v in streams.items()} if unbatched else streams), unbatched
 

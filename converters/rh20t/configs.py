@@ -3,7 +3,7 @@
 RH20T-specific facts only (joint vector length, camera serials, sensor brand, gripper model), as
 listed in the official API's `configs/configs.json` (see /work/shared/rh20t-format.md). What the
 robot itself is (DOF, joint velocities, whether a F/T sensor exists) comes from the robot schema
-`lerobot_kepler.robots.get_robot(robot_type)`, so it is never stated twice.
+`lerobot_kepler.spec.robots.get_robot(robot_type)`, so it is never stated twice.
 """
 
 from __future__ import annotations
@@ -11,13 +11,13 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from lerobot_kepler.robots import RobotSchema, get_robot
+from lerobot_kepler.spec.robots import RobotSchema, get_robot
 
 
 @dataclass(frozen=True)
 class RH20TConfig:
     cfg: int
-    robot_type: str  # a name in lerobot_kepler/schemas/robots.json
+    robot_type: str  # a name in lerobot_kepler/spec/schemas/robots.json
     joint_vector_length: int  # length of each joint.npy entry: 6 UR5, 14 Flexiv/Franka, 21 KUKA
     ft_sensor: str | None  # "dahuan" | "ati" | None (no wrist sensor: robot_ft is an internal estimate)
     gripper: str

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from converters.rh20t.reader import Stream
-from lerobot_kepler.features import EE_WINDOW_ROWS, FT_DIM, MAX_JOINTS, STATE_DIM, TCP_DIM
+from lerobot_kepler.spec.features import EE_WINDOW_ROWS, FT_DIM, MAX_JOINTS, STATE_DIM, TCP_DIM
 
 GAP_MS = 500
 MIN_EPISODE_FRAMES = 10

@@ -27,7 +27,7 @@ import av
 import numpy as np
 
 from converters.rh20t.configs import RH20TConfig
-from lerobot_kepler.features import FT_DIM, MAX_JOINTS, TCP_DIM
+from lerobot_kepler.spec.features import FT_DIM, MAX_JOINTS, TCP_DIM
 
 
 class SceneFileError(Exception):

@@ -30,7 +30,7 @@ from converters.rh20t.reader import (
     read_metadata,
     usable_cameras,
 )
-from lerobot_kepler.features import FT_DIM, TCP_DIM
+from lerobot_kepler.spec.features import FT_DIM, TCP_DIM
 
 
 @dataclass

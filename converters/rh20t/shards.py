@@ -26,7 +26,7 @@ from converters.rh20t.configs import CONFIGS
 from converters.rh20t.reader import SceneFileError
 from converters.rh20t.scenes import LoadedScene, ScenePlan, load_scene
 from converters.rh20t.video import create_kwargs
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 
 # LeRobot (and through it torch) is imported where a dataset is written or merged, so planning,
 # argument checks and the CLI's errors do not wait for it.
@@ -58,16 +58,16 @@ def episode_frames(episode, frames: np.ndarray, task: str):
     """The `add_frame` dicts of one episode, in order (frames: the scene's decoded camera frames)."""
     for i, k in enumerate(episode.frame_index):
         yield {
-            F.IMAGE: frames[k],
-            F.STATE: episode.state[i],
-            F.JOINT_VELOCITY: episode.joint_velocity[i],
-            F.TCP_POSE: episode.tcp_pose[i],
-            F.FORCE_TORQUE: episode.force_torque[i],
-            F.EE_WINDOW: episode.ee_window[i],
-            F.EE_WINDOW_MASK: episode.ee_window_mask[i],
-            F.EE_WINDOW_DT_MS: episode.ee_window_dt_ms[i],
-            F.SOURCE_TIMESTAMP_MS: episode.source_timestamp_ms[i : i + 1],
-            F.ACTION: episode.action[i],
+            kf.IMAGE: frames[k],
+            kf.STATE: episode.state[i],
+            kf.JOINT_VELOCITY: episode.joint_velocity[i],
+            kf.TCP_POSE: episode.tcp_pose[i],
+            kf.FORCE_TORQUE: episode.force_torque[i],
+            kf.EE_WINDOW: episode.ee_window[i],
+            kf.EE_WINDOW_MASK: episode.ee_window_mask[i],
+            kf.EE_WINDOW_DT_MS: episode.ee_window_dt_ms[i],
+            kf.SOURCE_TIMESTAMP_MS: episode.source_timestamp_ms[i : i + 1],
+            kf.ACTION: episode.action[i],
             "task": task,
         }
 
@@ -136,7 +136,7 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
             continue
         if dataset is None:
             dataset = ConverterDataset.create(
-                repo_id_of(cfg), fps, F.converted_features(size[1], size[0]), root=root,
+                repo_id_of(cfg), fps, kf.converted_features(size[1], size[0]), root=root,
                 robot_type=CONFIGS[cfg].robot_type, video_backend="pyav", **create_kwargs(encoder),
             )
         task = task_string(plan)

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_kepler.robots import RobotSchema, get_robot, known_robots
+from lerobot_kepler.spec.robots import RobotSchema, get_robot, known_robots
 
 logger = logging.getLogger(__name__)
 

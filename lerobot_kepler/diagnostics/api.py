@@ -11,24 +11,22 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import torch
+from tqdm.auto import tqdm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from tqdm.auto import tqdm  # noqa: E402
-
-from lerobot_kepler.data.datasets import load_dataset  # noqa: E402
-from lerobot_kepler.data.frames import iter_frames  # noqa: E402
-from lerobot_kepler.diagnostics.decoder import DECODE_SIZE, decoder_probe, small_frames  # noqa: E402
-from lerobot_kepler.diagnostics.figures import attention_figure, patch_pca_figure  # noqa: E402
-from lerobot_kepler.evaluation.figures import pca_figure  # noqa: E402
-from lerobot_kepler.evaluation.scoring import RobotRows  # noqa: E402
-from lerobot_kepler.modeling_kepler import KeplerEncoder  # noqa: E402
-from lerobot_kepler.monitor.data import packets, state_columns  # noqa: E402
-from lerobot_kepler.monitor.run import video_key  # noqa: E402
-from lerobot_kepler.monitor.surprise import encoder_folder  # noqa: E402
+from lerobot_kepler.plotting import plt
+from lerobot_kepler.data.datasets import load_dataset
+from lerobot_kepler.data.frames import iter_frames
+from lerobot_kepler.diagnostics.decoder import DECODE_SIZE, decoder_probe, small_frames
+from lerobot_kepler.diagnostics.figures import attention_figure, patch_pca_figure
+from lerobot_kepler.evaluation.figures import pca_figure
+from lerobot_kepler.evaluation.scoring import RobotRows
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.monitor.data import packets, state_columns
+from lerobot_kepler.monitor.run import video_key
+from lerobot_kepler.monitor.surprise import encoder_folder
+from lerobot_kepler.spec.latents import Z_V
 
 OUTPUTS = ("attention.png", "patch_pca.png", "pca_gripper.png", "decodes.png", "decoder.json")
 ZV_FEATURE = "kepler.z_v"
@@ -54,7 +52,7 @@ def _collect(encoder: KeplerEncoder, data, columns, picks: np.ndarray, progress:
         for rows, images in frames:
             tokens = encoder.backbone(torch.as_tensor(images).to(encoder.device))
             if columns is None:
-                z_v[rows] = encoder.encode({"vision_tokens": tokens}, hide=("m", "e")).cpu().numpy()
+                z_v[rows] = encoder.encode({"vision_tokens": tokens}, hide=Z_V).cpu().numpy()
             else:
                 packet = packets(columns, rows, data.robot)
                 latents = encoder.latents({"vision_tokens": tokens, **packet})

@@ -15,7 +15,8 @@ import contextlib
 
 import torch
 
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.spec.latents import Z_V
 
 
 @torch.no_grad()
@@ -23,7 +24,7 @@ def fuser_attention(encoder: KeplerEncoder, images: torch.Tensor) -> torch.Tenso
     """Images [B, 3, H, W] or [B, H, W, 3] -> final-block attention on the vision patches [B, N_v]
     (mean over heads and queries; the remainder of each query's unit mass sits on the null token)."""
     ctx = encoder.context({"rgb": images})
-    attend = encoder.fuser.attend_mask(ctx, ("m", "e"))
+    attend = encoder.fuser.attend_mask(ctx, Z_V)
     _, weights = encoder.fuser.pool(ctx.tokens, attend, return_attention=True)
     return weights[-1][..., ctx.slices["v"]].mean(dim=(1, 2))  # [B, h, M, N+1] -> [B, N_v]
 

@@ -12,16 +12,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import torch
+import torch.nn.functional as F
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-import torch.nn.functional as F  # noqa: E402
-
-from lerobot_kepler.diagnostics.attention import cls_attention, fuser_attention, grid_shape  # noqa: E402
-from lerobot_kepler.diagnostics.patch_pca import PERCENTILES, feature_spaces, pca_rgb  # noqa: E402
+from lerobot_kepler.plotting import plt
+from lerobot_kepler.diagnostics.attention import cls_attention, fuser_attention, grid_shape
+from lerobot_kepler.diagnostics.patch_pca import PERCENTILES, feature_spaces, pca_rgb
 
 ATTENTION_CAPTION = ("Fuser: softmax(qk^T) of the final block's {m} queries over the {n} vision patches for z_v "
                      "(state hidden), mean over heads and queries. Backbone: last-block CLS-to-patch self-attention, "

@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file
 from sklearn.decomposition import PCA
 
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
 PERCENTILES = (2.0, 98.0)
 

@@ -7,7 +7,7 @@ import logging
 import sys
 
 from lerobot_kepler.encode_dataset.plan import DEFAULT_FEATURE, UsageError, make_plan
-from lerobot_kepler.processor_kepler import LATENT_HIDE
+from lerobot_kepler.spec.latents import EXPORTED
 
 PROG = "kepler-encode-dataset"
 
@@ -20,7 +20,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="new dataset folder to write")
     p.add_argument("--camera", default=None, help="video feature to encode (default: the only one)")
     p.add_argument("--as", dest="feature", default=DEFAULT_FEATURE, help=f"name of the new feature (default {DEFAULT_FEATURE})")
-    p.add_argument("--latent", default="z_v", choices=sorted(LATENT_HIDE), help="z_v: vision only (default); z: all modalities; z_state: vision hidden")
+    p.add_argument("--latent", default="z_v", choices=sorted(EXPORTED), help="z_v: vision only (default); z: all modalities; z_state: vision hidden")
     p.add_argument("--drop-cameras", action="store_true", help="leave the video features out, so training reads no video")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out, or an existing feature named by --as")
     p.add_argument("--batch-size", type=int, default=32, help="frames per encoder call (default 32)")

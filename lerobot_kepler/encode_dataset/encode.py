@@ -16,12 +16,12 @@ import torch
 from tqdm import tqdm
 
 import lerobot_kepler
-from lerobot_kepler import hub
+from lerobot_kepler.model import hub
 from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.encode_dataset.plan import EncodePlan
 from lerobot_kepler.encode_dataset.store import LatentStore
 from lerobot_kepler.processor_kepler import latent_of, needs_camera, required_streams
-from lerobot_kepler.robots import get_robot
+from lerobot_kepler.spec.robots import get_robot
 
 ROW_COLUMNS = ("index", "episode_index", "timestamp")
 
@@ -50,7 +50,7 @@ def _flat(array) -> np.ndarray:
 
 def load_encoder(plan: EncodePlan):
     """(frozen KeplerEncoder on plan.device, provenance dict for meta/kepler_encoding.json)."""
-    from lerobot_kepler.modeling_kepler import KeplerEncoder  # timm import only once the plan is good
+    from lerobot_kepler.model.modeling_kepler import KeplerEncoder  # timm import only once the plan is good
 
     folder = hub.resolve_checkpoint(plan.encoder, revision=plan.revision)
     encoder = KeplerEncoder.from_pretrained(folder).to(plan.device).eval().requires_grad_(False)

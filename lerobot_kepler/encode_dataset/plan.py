@@ -11,9 +11,10 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from lerobot_kepler import hub
-from lerobot_kepler.processor_kepler import LATENT_HIDE, needs_camera, required_streams
-from lerobot_kepler.robots import get_robot, known_robots
+from lerobot_kepler.model import hub
+from lerobot_kepler.processor_kepler import needs_camera, required_streams
+from lerobot_kepler.spec.latents import EXPORTED
+from lerobot_kepler.spec.robots import get_robot, known_robots
 
 CODEBASE_VERSION = "v3.0"
 DEFAULT_FEATURE = "observation.environment_state"
@@ -110,8 +111,8 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
               latent: str = "z_v", drop_cameras: bool = False, overwrite: bool = False, revision: str | None = None,
               batch_size: int = 32, device: str = "cpu") -> EncodePlan:
     dataset, out = Path(dataset).expanduser().resolve(), Path(out).expanduser().resolve()
-    if latent not in LATENT_HIDE:
-        raise UsageError(f"--latent {latent}: choose one of {sorted(LATENT_HIDE)}")
+    if latent not in EXPORTED:
+        raise UsageError(f"--latent {latent}: choose one of {sorted(EXPORTED)}")
     if batch_size < 1:
         raise UsageError(f"--batch-size {batch_size}: must be >= 1")
     info = _read_info(dataset)

@@ -19,7 +19,8 @@ from sklearn.decomposition import PCA
 from . import report
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from .experiments import Runner
-from .extractors import Extractor, by_seed, extract, feature_labels, parse_features
+from .extractor import Extractor
+from .extractors import by_seed, extract, feature_labels, parse_features
 from .scoring import RobotRows, assemble
 from .targets import TargetSpec
 
@@ -40,11 +41,11 @@ def pca_feature(arrays: list[np.ndarray], train_masks: list[np.ndarray], dim: in
 
 def _train_head(loaded, backbone, path: Path, name: str):
     """The "ViT + finetuned linear head" baseline, trained on the train rows of every dataset."""
-    from lerobot_kepler import features as F
+    from lerobot_kepler.spec import features as kf
 
     from .linear_head import LinearHeadFeature, crop_tokens, train_linear_head
 
-    views = torch.cat([crop_tokens(d, backbone, F.IMAGE if F.IMAGE in d.video_keys else d.video_keys[0]) for d in loaded])
+    views = torch.cat([crop_tokens(d, backbone, kf.IMAGE if kf.IMAGE in d.video_keys else d.video_keys[0]) for d in loaded])
     return LinearHeadFeature(backbone, train_linear_head(views, path), name)
 
 

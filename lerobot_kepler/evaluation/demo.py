@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_kepler.backbone import FrozenViTBackbone
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.backbone import FrozenViTBackbone
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 
 from . import report
@@ -30,7 +30,7 @@ RANDOM, PRETRAINED = "ptvit_random", "ptvit"
 SHUFFLED_PAIR = "kepler.z_v - kepler_shuffled.z_v"  # what training added over the same weights without their structure
 
 
-def _features(encoder_dir, control_dir, random_backbone: KeplerConfig):
+def _features(encoder_dir, control_dir, random_backbone: KeplerEncoderConfig):
     """(probe's feature list, the same extractors parsed here, derived names); the two lists share
     cache keys, so the second extraction reads probe's cache."""
     own = [RawPixels(), PTViT(FrozenViTBackbone(random_backbone), RANDOM, label="PT-ViT (random-init ViT)")]
@@ -39,7 +39,7 @@ def _features(encoder_dir, control_dir, random_backbone: KeplerConfig):
     return [*own, spec], [*own, *parsed], derived
 
 
-def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, random_backbone: KeplerConfig,
+def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, random_backbone: KeplerEncoderConfig,
                 out: str | Path, pretrained_label: str = "self-pretrained LeJEPA ViT", n_boot: int = 1000) -> dict:
     """Probe the demo's features on the held-out groups of `datasets`; writes <out>/report.md and
     results.json and returns {"table": main table (Markdown), "pair": the PT-ViT paired record,

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from . import bootstrap
+from lerobot_kepler import bootstrap
 from .scoring import (DCORR_BOOT, RobotRows, geometry_records, gripper_records, mean_over_robots, paired_mean_over_robots,
                       paired_r2_records, r2_records, rankme_record)
 

@@ -17,7 +17,7 @@ Named options (`parse_features` reads the CLI form, comma-separated):
 `DIR` is an encoder folder (config.json + model.safetensors) or a folder of them (training
 seeds); every feature is then a list with one [N, D] array per seed. Python callers may also pass
 a `CallableFeature` wrapping any function of images. Each extractor carries a report `label` saying
-where its backbone came from (`backbone_label`: "random-init ViT" when KeplerConfig.backbone_weights
+where its backbone came from (`backbone_label`: "random-init ViT" when KeplerEncoderConfig.backbone_weights
 is None, never "pretrained"). Extraction decodes each dataset once and runs
 each distinct backbone once per batch (features sharing a backbone share its patch tokens).
 """
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import weakref
 from pathlib import Path
 
 import numpy as np
@@ -34,17 +33,19 @@ import torch
 import torch.nn.functional as nnf
 from tqdm.auto import tqdm
 
-from lerobot_kepler import features as F
-from lerobot_kepler.backbone import FrozenViTBackbone
-from lerobot_kepler.configuration_kepler import CONFIG_NAME, KeplerConfig
-from lerobot_kepler.modeling_kepler import KeplerEncoder
-from lerobot_kepler.packet import build_packet
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.model.backbone import FrozenViTBackbone
+from lerobot_kepler.model.configuration_kepler import CONFIG_NAME, KeplerEncoderConfig
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.spec.packet import build_packet
 
 from lerobot_kepler.data.datasets import ProbeDataset
 from lerobot_kepler.data.frames import iter_frames
+from lerobot_kepler.spec.latents import Z_V
+from .extractor import Extractor, backbone_key
 from .targets import is_converted
 
-PACKET_COLUMNS = (F.STATE, F.JOINT_VELOCITY, F.EE_WINDOW, F.EE_WINDOW_MASK, F.SOURCE_TIMESTAMP_MS)
+PACKET_COLUMNS = (kf.STATE, kf.JOINT_VELOCITY, kf.EE_WINDOW, kf.EE_WINDOW_MASK, kf.SOURCE_TIMESTAMP_MS)
 SEED_SEP = "#"  # "kepler.z_v#2" = feature kepler.z_v of the encoder of training seed 2
 PIXELS_SIZE = 24
 PRETRAIN_TAG = "kepler_lejepa"  # pretrained_cfg.tag of a kepler-pretrain-backbone export (pretraining/export.py)
@@ -69,7 +70,7 @@ def encoder_dirs(path: str | Path) -> list[Path]:
     return seeds
 
 
-def backbone_label(config: KeplerConfig) -> str:
+def backbone_label(config: KeplerEncoderConfig) -> str:
     """Where a backbone's weights came from, for report labels: "random-init ViT" (no weights),
     "self-pretrained LeJEPA ViT (<folder>)" (a kepler-pretrain-backbone export), else the weights' name."""
     weights = config.backbone_weights
@@ -84,24 +85,13 @@ def backbone_label(config: KeplerConfig) -> str:
     return f"self-pretrained LeJEPA ViT ({folder.name})" if tag == PRETRAIN_TAG else f"ViT weights {weights}"
 
 
-def backbone_config(spec: str | None) -> KeplerConfig:
+def backbone_config(spec: str | None) -> KeplerEncoderConfig:
     """--backbone: a timm model name, or a .safetensors file / hub id of ViT-B/16 weights."""
     if spec is None:
-        return KeplerConfig()
+        return KeplerEncoderConfig()
     if spec.endswith(".safetensors") or Path(spec).exists() or "/" in spec:
-        return KeplerConfig(backbone_weights=spec)
-    return KeplerConfig(backbone=spec)
-
-
-class Extractor:
-    """One extractor: `outputs` feature names, a `backbone` whose patch tokens it reads (or None),
-    `cache_key`, and `__call__(tokens [B, Nv, Dv] | None, images [B, H, W, 3] uint8, packet | None)`
-    -> {output name: [B, D] float32}."""
-
-    backbone: FrozenViTBackbone | None = None
-    outputs: tuple[str, ...] = ()
-    cache_key: str = ""
-    label: str | None = None  # the report's name for the (first) output; None = the report's default
+        return KeplerEncoderConfig(backbone_weights=spec)
+    return KeplerEncoderConfig(backbone=spec)
 
 
 class RawPixels(Extractor):
@@ -122,9 +112,9 @@ class PTViT(Extractor):
     """Mean-pooled frozen patch tokens [B, Dv]; `label` defaults to "PT-ViT (<backbone_label>)"."""
 
     def __init__(self, backbone: FrozenViTBackbone, name: str = "ptvit", label: str | None = None,
-                 config: KeplerConfig | None = None):
+                 config: KeplerEncoderConfig | None = None):
         self.backbone, self.outputs = backbone, (name,)
-        self.cache_key = f"{name}-{_backbone_key(backbone)[:16]}"
+        self.cache_key = f"{name}-{backbone_key(backbone)[:16]}"
         self.label = label or (f"PT-ViT ({backbone_label(config)})" if config is not None else None)
 
     def __call__(self, tokens, images, packet):
@@ -162,7 +152,7 @@ class KeplerLatents(Extractor):
     @torch.no_grad()
     def __call__(self, tokens, images, packet):
         if packet is None:  # no state streams in this dataset: only z_v exists
-            z_v = self.encoder.encode({"vision_tokens": tokens}, hide=("m", "e"))
+            z_v = self.encoder.encode({"vision_tokens": tokens}, hide=Z_V)
             return {self.latent_names["z_v"] + self.suffix: z_v}
         latents = self.encoder.latents({**packet, "vision_tokens": tokens})
         return {name + self.suffix: latents[key] for key, name in self.latent_names.items()}
@@ -245,16 +235,6 @@ def _packet(data: ProbeDataset, rows: np.ndarray, device) -> dict | None:
     return {k: v.to(device) for k, v in packet.items()}
 
 
-_BACKBONE_KEYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _backbone_key(backbone: FrozenViTBackbone) -> str:
-    """Backbones with equal weights share one forward pass per batch (hash computed once each)."""
-    if backbone not in _BACKBONE_KEYS:
-        _BACKBONE_KEYS[backbone] = backbone.weights_hash()
-    return _BACKBONE_KEYS[backbone]
-
-
 def extract(data: ProbeDataset, extractors: list[Extractor], cache_dir: str | Path | None = None,
             batch_size: int = 32, device: str = "cpu") -> dict[str, np.ndarray]:
     """Every output of every extractor over all rows of `data` -> {name: [N, D] float32}.
@@ -274,7 +254,7 @@ def extract(data: ProbeDataset, extractors: list[Extractor], cache_dir: str | Pa
         return result
     if not data.video_keys:
         raise ValueError(f"{data.root}: dataset has no video feature to extract image features from")
-    video_key = F.IMAGE if F.IMAGE in data.video_keys else data.video_keys[0]
+    video_key = kf.IMAGE if kf.IMAGE in data.video_keys else data.video_keys[0]
     parts: dict[str, list] = {name: [] for ex, _ in todo for name in ex.outputs}
     order = []
     with tqdm(total=len(data), desc=f"features {data.name}", unit="frame") as bar:
@@ -286,7 +266,7 @@ def extract(data: ProbeDataset, extractors: list[Extractor], cache_dir: str | Pa
             for ex, _ in todo:
                 tokens = None
                 if ex.backbone is not None:
-                    key = _backbone_key(ex.backbone)
+                    key = backbone_key(ex.backbone)
                     if key not in tokens_by_backbone:
                         tokens_by_backbone[key] = ex.backbone.to(device)(images.to(device))
                     tokens = tokens_by_backbone[key]

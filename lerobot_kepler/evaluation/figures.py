@@ -12,17 +12,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from lerobot_kepler import metrics  # noqa: E402
-from .experiments import CONTROL, MAIN_ENCODER, main_features  # noqa: E402
-from lerobot_kepler.metrics import ridge_probe  # noqa: E402
-from .scoring import RobotRows  # noqa: E402
-from .targets import joint_angles  # noqa: E402
+from lerobot_kepler.plotting import plt
+from lerobot_kepler import metrics
+from .experiments import CONTROL, MAIN_ENCODER, main_features
+from lerobot_kepler.metrics import ridge_probe
+from .scoring import RobotRows
+from .targets import joint_angles
 
 MAX_POINTS = 300
 

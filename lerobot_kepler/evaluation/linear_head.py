@@ -20,12 +20,12 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm.auto import tqdm
 
-from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.views import GLOBAL_SCALE, GLOBAL_VIEWS, LOCAL_SCALE, LOCAL_VIEWS, lejepa_terms
 
 from lerobot_kepler.data.datasets import ProbeDataset
-from .extractors import Extractor, _backbone_key
+from .extractor import Extractor, backbone_key
 from lerobot_kepler.data.frames import iter_frames
 
 HEAD_DIM = 256
@@ -44,7 +44,7 @@ class LinearHeadFeature(Extractor):
             raise ValueError(f"{path}: expected weight [D, {backbone.vision_dim}] and bias [D], got {sorted(state)}")
         self.backbone, self.outputs = backbone, (name,)
         self.weight, self.bias = state["weight"].float(), state["bias"].float()
-        self.cache_key = f"linhead-{_backbone_key(backbone)[:12]}-{path.stat().st_size}-{path.stat().st_mtime_ns}"
+        self.cache_key = f"linhead-{backbone_key(backbone)[:12]}-{path.stat().st_size}-{path.stat().st_mtime_ns}"
 
     def __call__(self, tokens, images, packet):
         return {self.outputs[0]: tokens.mean(1) @ self.weight.T.to(tokens) + self.bias.to(tokens)}

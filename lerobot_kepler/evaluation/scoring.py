@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lerobot_kepler import metrics
-from . import bootstrap
+from lerobot_kepler import bootstrap
 from lerobot_kepler.data.datasets import ProbeDataset
 from lerobot_kepler.metrics import ridge_probe
 
@@ -215,7 +215,7 @@ def geometry_records(rows: RobotRows, feature: str, targets=("motor", "ee"), n_p
             if cluster_kind != "none" and n_boot:
                 z0 = rows.features[feature][0][held]
                 reps = bootstrap.statistic_replicates(
-                    clusters, lambda idx: metrics.distance_correlation(z0[idx], y[idx], n_pairs), n_boot)
+                    clusters, lambda idx: metrics.distance_correlation(z0[idx], y[idx], n_pairs), n_boot)  # noqa: B023 (called within this iteration)
                 extra.update(bootstrap.summarise(values[0], reps))
             out.append(_record(feature, target, rows.robot, "dcorr", values, **extra))
     arrays = [x[held] for x in rows.features[feature]]

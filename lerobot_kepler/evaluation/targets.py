@@ -1,7 +1,7 @@
 """Probe targets of a dataset's rows (paper, "Robot-state recovery" and "Force isolated from pose").
 
 Converted datasets (the Kepler data contract, a robot with a schema) get the paper's groups, in the
-packet's own encodings (`lerobot_kepler.packet`), so a probe target is exactly what the encoder saw:
+packet's own encodings (`lerobot_kepler.spec.packet`), so a probe target is exactly what the encoder saw:
 
 | target  | columns | contents |
 |---------|---------|----------|
@@ -23,16 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_kepler import features as F
-from lerobot_kepler.encodings import sincos_to_angle
-from lerobot_kepler.packet import ee_block, motor_grid
-from lerobot_kepler.robots import GRIPPER_ROW
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.spec.encodings import sincos_to_angle
+from lerobot_kepler.spec.packet import ee_block, motor_grid
+from lerobot_kepler.spec.robots import GRIPPER_ROW
 
 from lerobot_kepler.data.datasets import ProbeDataset
 
 FORCE_NAME = re.compile(r"force|torque|wrench|(^|[._])ft($|[._])")
-CONVERTED_COLUMNS = (F.STATE, F.JOINT_VELOCITY, F.TCP_POSE, F.FORCE_TORQUE)
-REGRESSION_TARGETS = ("motor", "ee", "force", "pose", "force_perp_pose")
+CONVERTED_COLUMNS = (kf.STATE, kf.JOINT_VELOCITY, kf.TCP_POSE, kf.FORCE_TORQUE)
 
 
 @dataclass(frozen=True)
@@ -59,7 +58,7 @@ def is_converted(data: ProbeDataset) -> bool:
 
 def motor_target(data: ProbeDataset) -> np.ndarray:
     """[N, 2*dof + 1]: sin/cos of each actuated joint, then the encoded gripper width."""
-    grid, _ = motor_grid(data.columns[F.STATE], data.columns[F.JOINT_VELOCITY], data.robot)
+    grid, _ = motor_grid(data.columns[kf.STATE], data.columns[kf.JOINT_VELOCITY], data.robot)
     joints = grid[:, : data.robot.dof, 0:2].reshape(len(grid), -1)
     return np.concatenate([joints, grid[:, GRIPPER_ROW, 0:1]], 1).astype(np.float64)
 
@@ -72,7 +71,7 @@ def joint_angles(motor: np.ndarray, dof: int) -> np.ndarray:
 
 def ee_target(data: ProbeDataset) -> np.ndarray:
     """[N, 15] the current frame's F/T and TCP pose, encoded as one ee-block row."""
-    row = np.concatenate([data.columns[F.FORCE_TORQUE], data.columns[F.TCP_POSE]], 1)[:, None, :]
+    row = np.concatenate([data.columns[kf.FORCE_TORQUE], data.columns[kf.TCP_POSE]], 1)[:, None, :]
     block, _ = ee_block(row.astype(np.float32), np.ones(row.shape[:2], np.float32), data.robot)
     return block[:, 0].astype(np.float64)
 
@@ -89,7 +88,7 @@ def gripper_labels(data: ProbeDataset) -> np.ndarray:
     """[N] bool, True = closed: width below the midpoint of this dataset's train width range
     (gripper models report widths on their own scales, so the threshold is per dataset; a dataset
     wholly held out uses its own range, which fixes only the threshold, not the probe)."""
-    width = data.columns[F.STATE][:, GRIPPER_ROW]
+    width = data.columns[kf.STATE][:, GRIPPER_ROW]
     reference = width[~data.held_out] if (~data.held_out).any() else width
     return width < (reference.min() + reference.max()) / 2.0
 
@@ -103,8 +102,8 @@ def _generic(data: ProbeDataset, specs) -> dict[str, np.ndarray]:
             values = data.columns[spec.feature].reshape(len(data), -1).astype(np.float64)
             out[spec.name] = values if spec.indices is None else values[:, list(spec.indices)]
         return out
-    if F.STATE in data.columns:
-        out["state"] = data.columns[F.STATE].reshape(len(data), -1).astype(np.float64)
+    if kf.STATE in data.columns:
+        out["state"] = data.columns[kf.STATE].reshape(len(data), -1).astype(np.float64)
     force = [k for k in sorted(data.columns) if FORCE_NAME.search(k.lower())]
     if force:
         out["force"] = np.concatenate([data.columns[k].reshape(len(data), -1) for k in force], 1).astype(np.float64)
@@ -120,7 +119,7 @@ def regression_targets(data: ProbeDataset, specs: list[TargetSpec] | None = None
     out = {"motor": motor_target(data)}
     if data.robot.force_sensor:
         ee = ee_target(data)
-        out.update(ee=ee, force=ee[:, : F.FT_DIM], pose=ee[:, F.FT_DIM :])
+        out.update(ee=ee, force=ee[:, : kf.FT_DIM], pose=ee[:, kf.FT_DIM :])
     return out
 
 

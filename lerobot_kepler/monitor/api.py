@@ -19,7 +19,7 @@ import pandas as pd
 from sklearn.metrics import roc_auc_score
 
 from lerobot_kepler.data.datasets import ProbeDataset, find_datasets, load_dataset
-from lerobot_kepler.evaluation.bootstrap import statistic_replicates, summarise
+from lerobot_kepler.bootstrap import statistic_replicates, summarise
 from lerobot_kepler.monitor.corrupt import observed_ranges, out_of_range, scene_swap
 from lerobot_kepler.monitor.data import state_columns
 from lerobot_kepler.monitor.figures import roc_figure

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from lerobot_kepler import features as F
-from lerobot_kepler.robots import RobotSchema
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.spec.robots import RobotSchema
 
 JOINT_MARGIN_RAD = (0.2, 0.8)
 GRIPPER_FACTOR = (1.3, 2.0)
@@ -34,7 +34,7 @@ def out_of_range(columns: dict[str, np.ndarray], rows: np.ndarray, robot: RobotS
                  rng: np.random.Generator) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Corrupted copies of `rows` of `columns` and the stream pushed per row ([len(rows)] str)."""
     out = {k: v[rows].copy() for k, v in columns.items()}
-    state, dof = out[F.STATE], robot.dof
+    state, dof = out[kf.STATE], robot.dof
     limits = np.array(robot.joint_limits_rad) if robot.joint_limits_rad else np.tile([-np.pi, np.pi], (dof, 1))
     lo = np.minimum(limits[:, 0], observed["joint_min"][:dof])
     hi = np.maximum(limits[:, 1], observed["joint_max"][:dof])
@@ -49,21 +49,21 @@ def out_of_range(columns: dict[str, np.ndarray], rows: np.ndarray, robot: RobotS
             up = rng.random(len(pick)) < 0.5
             state[i, pick] = np.where(up, hi[pick] + margin, lo[pick] - margin)
         elif kind == "gripper":
-            state[i, F.MAX_JOINTS] = stroke * rng.uniform(*GRIPPER_FACTOR)
+            state[i, kf.MAX_JOINTS] = stroke * rng.uniform(*GRIPPER_FACTOR)
         else:
-            filled = out[F.EE_WINDOW_MASK][i] > 0.5
-            sign = rng.choice([-1.0, 1.0], size=F.FT_DIM)
-            out[F.EE_WINDOW][i, filled, : F.FT_DIM] = sign * observed["ft_absmax"] * rng.uniform(*FT_FACTOR, size=F.FT_DIM)
+            filled = out[kf.EE_WINDOW_MASK][i] > 0.5
+            sign = rng.choice([-1.0, 1.0], size=kf.FT_DIM)
+            out[kf.EE_WINDOW][i, filled, : kf.FT_DIM] = sign * observed["ft_absmax"] * rng.uniform(*FT_FACTOR, size=kf.FT_DIM)
     return out, kinds
 
 
 def observed_ranges(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Per-channel extent of the valid data: joint min/max [7], gripper max, F/T max |value| [6]."""
-    state = columns[F.STATE]
-    filled = columns[F.EE_WINDOW_MASK] > 0.5
-    ft = np.abs(columns[F.EE_WINDOW][..., : F.FT_DIM][filled])
-    return {"joint_min": state[:, : F.MAX_JOINTS].min(0), "joint_max": state[:, : F.MAX_JOINTS].max(0),
-            "gripper_max": state[:, F.MAX_JOINTS].max(), "ft_absmax": ft.max(0) if len(ft) else np.ones(F.FT_DIM)}
+    state = columns[kf.STATE]
+    filled = columns[kf.EE_WINDOW_MASK] > 0.5
+    ft = np.abs(columns[kf.EE_WINDOW][..., : kf.FT_DIM][filled])
+    return {"joint_min": state[:, : kf.MAX_JOINTS].min(0), "joint_max": state[:, : kf.MAX_JOINTS].max(0),
+            "gripper_max": state[:, kf.MAX_JOINTS].max(), "ft_absmax": ft.max(0) if len(ft) else np.ones(kf.FT_DIM)}
 
 
 def scene_swap(columns: dict[str, np.ndarray], rows: np.ndarray, scenes: np.ndarray, donors: dict[str, np.ndarray],

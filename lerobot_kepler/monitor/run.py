@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import ProbeDataset
 from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.monitor.data import packets
@@ -20,7 +20,7 @@ from lerobot_kepler.monitor.surprise import SCORES, SurpriseMonitor
 def video_key(data: ProbeDataset) -> str:
     if not data.video_keys:
         raise ValueError(f"{data.root}: dataset has no camera (video feature) to score against")
-    return F.IMAGE if F.IMAGE in data.video_keys else data.video_keys[0]
+    return kf.IMAGE if kf.IMAGE in data.video_keys else data.video_keys[0]
 
 
 @torch.no_grad()

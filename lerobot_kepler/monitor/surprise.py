@@ -28,11 +28,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_kepler.fuser import MODALITIES, KeplerFuser
-from lerobot_kepler.modeling_kepler import LATENT_VARIANTS, KeplerEncoder
-from lerobot_kepler.predictors import Predictors, load_predictors, modality_targets
+from lerobot_kepler.model.fuser import KeplerFuser
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.predictors import Predictors, load_predictors, modality_targets
+from lerobot_kepler.spec.latents import MODALITIES, Z_V
 
-STATE = LATENT_VARIANTS["z_v"]  # the state modalities, which z_v hides (eq. (8))
+STATE = Z_V  # the state modalities, which z_v hides (eq. (8))
 CROSS = tuple(f"{k}_from_v" for k in STATE)
 SCORES = (*MODALITIES, *CROSS, "combined")
 STATE_KEYS = ("motor", "motor_mask", "ee", "ee_mask")
@@ -58,12 +59,12 @@ class SurpriseMonitor:
         self.name = name
 
     @classmethod
-    def from_pretrained(cls, path: str | Path, map_location: str = "cpu") -> "SurpriseMonitor":
+    def from_pretrained(cls, path: str | Path, map_location: str = "cpu") -> SurpriseMonitor:
         folder = encoder_folder(path)
         encoder = KeplerEncoder.from_pretrained(folder, map_location=map_location)
         return cls(encoder, load_predictors(folder, encoder.config), name=str(folder))
 
-    def untrained(self, seed: int = 0) -> "SurpriseMonitor":
+    def untrained(self, seed: int = 0) -> SurpriseMonitor:
         """The control: this monitor's backbone (the same module, so a frame's tokens serve both) and
         architecture, with the fuser and heads at their initialisation, the EMA target a copy of the
         fresh fuser (as training starts) and unit target moments (an untrained encoder has no statistics)."""
@@ -104,7 +105,7 @@ class SurpriseMonitor:
         out["combined"] = np.nanmean(parts, axis=0)  # v is always present, so never all-NaN
         return out
 
-    def stream(self) -> "StreamScorer":
+    def stream(self) -> StreamScorer:
         return StreamScorer(self)
 
 

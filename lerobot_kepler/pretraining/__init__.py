@@ -2,7 +2,7 @@
 
     from lerobot_kepler.pretraining import PretrainConfig, pretrain_backbone
     folder = pretrain_backbone(PretrainConfig.tiny(datasets=["out/rh20t"], out="runs/vit_lejepa"))
-    KeplerConfig(**PretrainConfig.tiny(...).kepler_config_fields())   # the encoder on that backbone
+    KeplerEncoderConfig(**PretrainConfig.tiny(...).kepler_config_fields())   # the encoder on that backbone
 
 CLI: `kepler-pretrain-backbone` (cli.py). A training-level package: it never imports evaluation/.
 """

@@ -6,7 +6,7 @@
         --backbone-weights ./dinov2_small --image-size 224                                 # continued from weights
 
 OUT gets model.safetensors + config.json (timm's hub layout) + README.md, usable as they are:
-`kepler-train --backbone NAME --backbone-weights OUT`, `KeplerConfig(backbone=NAME, backbone_weights=OUT)`,
+`kepler-train --backbone NAME --backbone-weights OUT`, `KeplerEncoderConfig(backbone=NAME, backbone_weights=OUT)`,
 `timm.create_model("local-dir:OUT", pretrained=True)`. A killed run resumes from OUT/checkpoint.
 Multi-process: `accelerate launch --num_processes N -m lerobot_kepler.pretraining.cli ...`.
 """

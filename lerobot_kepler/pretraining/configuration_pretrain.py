@@ -29,7 +29,7 @@ class PretrainConfig:
     backbone: str = "vit_base_patch16_224"  # any timm ViT name
     backbone_weights: str | None = None  # start from these weights (file, folder, hub repo); None = from scratch
     model_kwargs: dict = field(default_factory=dict)  # timm.create_model overrides (depth, embed_dim, patch_size, ...)
-    image_size: int = 224  # global views; the encoder's KeplerConfig(image_size=...) must match
+    image_size: int = 224  # global views; the encoder's KeplerEncoderConfig(image_size=...) must match
     local_size: int | None = None  # local views; None = LOCAL_SIZE_RATIO of image_size, a multiple of the patch
     epochs: int = 100
     batch_size: int = 256  # global batch (all processes together)
@@ -79,7 +79,7 @@ class PretrainConfig:
                 raise ValueError(f"{name} must be 0 < low <= high <= 1, got {(low, high)}")
 
     @classmethod
-    def tiny(cls, **overrides) -> "PretrainConfig":
+    def tiny(cls, **overrides) -> PretrainConfig:
         """A ViT small enough to pretrain in minutes on 2 CPU cores (tests, the demo): vit_tiny's width
         192, 4 blocks, 8 px patches at 64 px (64 tokens), projector 192 -> 512 -> 512 -> 16."""
         base = dict(backbone="vit_tiny_patch16_224", model_kwargs={"depth": 4, "patch_size": 8}, image_size=64,
@@ -91,7 +91,7 @@ class PretrainConfig:
         return self.lr if self.lr is not None else 2e-3 * self.batch_size / 256
 
     def kepler_config_fields(self) -> dict:
-        """KeplerConfig fields that put this run's backbone under a Kepler encoder."""
+        """KeplerEncoderConfig fields that put this run's backbone under a Kepler encoder."""
         return {"backbone": self.backbone, "backbone_kwargs": dict(self.model_kwargs), "image_size": self.image_size,
                 "backbone_weights": self.out}
 

@@ -6,7 +6,7 @@ model (num_classes=0, no projector) and timm's hub config (`architecture`, `num_
 img_size). So the folder loads as it is with
 `timm.create_model("local-dir:DIR", pretrained=True)`, with
 `timm.create_model(NAME, pretrained=True, pretrained_cfg_overlay=dict(file="DIR/model.safetensors"), num_classes=0, **model_args)`,
-through `--backbone-weights DIR` and `KeplerConfig(backbone=NAME, backbone_weights=DIR)`, and from a hub repo holding it.
+through `--backbone-weights DIR` and `KeplerEncoderConfig(backbone=NAME, backbone_weights=DIR)`, and from a hub repo holding it.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from timm.models import save_for_hf
 from timm.models._hub import generate_readme  # timm's model-card writer (not re-exported by timm.models)
 from torch import nn
 
-from lerobot_kepler.backbone import IMAGENET_MEAN, IMAGENET_STD
+from lerobot_kepler.model.backbone import IMAGENET_MEAN, IMAGENET_STD
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 
 WEIGHTS_FILE, CONFIG_FILE, CARD_FILE = "model.safetensors", "config.json", "README.md"
@@ -33,8 +33,8 @@ def _card(cfg: PretrainConfig, architecture: str, model_args: dict, summary: dic
         "import timm\n"
         f'vit = timm.create_model("local-dir:{cfg.out}", pretrained=True)  # or the hub repo holding this folder\n'
         "tokens = vit.forward_features(images)[:, vit.num_prefix_tokens:]  # patch tokens\n\n"
-        "from lerobot_kepler.configuration_kepler import KeplerConfig\n"
-        f"config = KeplerConfig(**{kepler!r}, backbone_weights={cfg.out!r})\n"
+        "from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig\n"
+        f"config = KeplerEncoderConfig(**{kepler!r}, backbone_weights={cfg.out!r})\n"
         "```\n"
         f"Command line: `kepler-train --backbone {architecture} --backbone-weights {cfg.out}` "
         f"(an encoder image size other than {cfg.image_size} resamples the position embedding).\n"

@@ -15,8 +15,8 @@ import torch
 from torch import nn
 from torchvision.ops import MLP
 
-from lerobot_kepler.backbone_weights import create_pretrained
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.backbone_weights import create_pretrained
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.pretraining.configuration_pretrain import LOCAL_SIZE_RATIO, PretrainConfig
 
 
@@ -27,7 +27,7 @@ def create_vit(cfg: PretrainConfig) -> tuple[nn.Module, str, dict]:
     `backbone_weights.create_pretrained`, i.e. timm's own pretrained path, which also reads a timm
     folder's `model_args`. The model trained here additionally has `dynamic_img_size`, so one network
     embeds the global and the smaller local views; export rebuilds it without (export.py)."""
-    source = KeplerConfig(backbone=cfg.backbone, backbone_kwargs=dict(cfg.model_kwargs), image_size=cfg.image_size,
+    source = KeplerEncoderConfig(backbone=cfg.backbone, backbone_kwargs=dict(cfg.model_kwargs), image_size=cfg.image_size,
                           backbone_weights=cfg.backbone_weights)
     loaded = create_pretrained(source)  # None without weights; normalises source's name and kwargs
     vit = timm.create_model(source.backbone, pretrained=False, num_classes=0, img_size=cfg.image_size,

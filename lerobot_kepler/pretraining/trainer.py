@@ -16,13 +16,11 @@ from __future__ import annotations
 import json
 import logging
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from accelerate import Accelerator
-from tqdm.auto import tqdm
 
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.views import lejepa_terms
@@ -32,8 +30,9 @@ from lerobot_kepler.pretraining.export import EXPORT_FILES, WEIGHTS_FILE, export
 from lerobot_kepler.pretraining.frames import FrameSet, load_frames
 from lerobot_kepler.pretraining.modeling_pretrain import LeJEPANet, create_vit, local_view_size
 from lerobot_kepler.pretraining.views import MultiCrop, frame_seeds
-from lerobot_kepler.backbone import IMAGENET_MEAN, IMAGENET_STD, resolve_precision
-from lerobot_kepler.training.checkpoint import load_checkpoint, save_checkpoint_synced
+from lerobot_kepler.model.backbone import IMAGENET_MEAN, IMAGENET_STD, resolve_precision
+from lerobot_kepler.training.checkpoint import load_checkpoint
+from lerobot_kepler.training.loop import EpochRunner, new_state
 
 logger = logging.getLogger(__name__)
 
@@ -105,8 +104,7 @@ def pretrain_backbone(cfg: PretrainConfig) -> Path:
     if state is None:
         start = {"epoch": 0, "rankme_heldout": rankme(embed_frames(net, frames.held_out, device).numpy())
                  if len(frames.held_out) > 1 else None}
-        state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "sums": {}, "history": [start],
-                 "fingerprint": _fingerprint(cfg)}
+        state = new_state(_fingerprint(cfg), history=[start])
     if accelerator.is_main_process:
         (out / CONFIG_FILE).write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
     model, optimizer = accelerator.prepare(net, optimizer)
@@ -122,49 +120,36 @@ def pretrain_backbone(cfg: PretrainConfig) -> Path:
                 cfg.backbone, n, len(frames.held_out), steps_per_epoch, batch_size, world, "bf16" if bf16 else "fp32")
     for source in frames.sources:
         logger.info("  %s", source)
-    bar = tqdm(total=total_steps, initial=state["global_step"], desc="kepler-pretrain-backbone", unit="step",
-               disable=not (cfg.progress and accelerator.is_main_process))
-    model.train()
-    while state["epoch"] < cfg.epochs:
-        order = np.random.default_rng([cfg.seed, state["epoch"]]).permutation(n)
-        seeds = frame_seeds(cfg.seed, state["epoch"], n)
-        tic = time.perf_counter()
-        while state["step_in_epoch"] < steps_per_epoch:
-            i = state["step_in_epoch"]
+
+    def batches(epoch: int, start: int):
+        """This process's share of each global batch of the epoch, as multi-crop views (seeded per frame)."""
+        order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
+        seeds = frame_seeds(cfg.seed, epoch, n)
+        for i in range(start, steps_per_epoch):
             rows = np.array_split(order[i * batch_size : (i + 1) * batch_size], world)[rank]
-            global_views, local_views = crops(frames.train[rows], seeds[rows])
-            lr = learning_rate(state["global_step"], total_steps, warmup, cfg.learning_rate)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-                _, proj = model(global_views.to(device), None if local_views is None else local_views.to(device))
-            terms = lejepa_terms(proj.float(), cfg.num_global, sigreg, state["global_step"], cfg.lam)
-            accelerator.backward(terms["loss"])
-            optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
-            state["global_step"] += 1
-            state["step_in_epoch"] += 1
-            names = sorted(terms)
-            values = accelerator.reduce(torch.stack([terms[k].detach() for k in names]), reduction="mean")
-            for k, v in zip(names, values.tolist()):
-                state["sums"][k] = state["sums"].get(k, 0.0) + v
-            bar.update(1)
-            bar.set_postfix(loss=f"{terms['loss'].item():.3f}")
-            if cfg.checkpoint_every and state["global_step"] % cfg.checkpoint_every == 0 and state["step_in_epoch"] < steps_per_epoch:
-                save_checkpoint_synced(accelerator, out, net, optimizer, state)
+            yield crops(frames.train[rows], seeds[rows])
+
+    def step(views: tuple, global_step: int) -> tuple[dict, dict]:
+        global_views, local_views = views
+        lr = learning_rate(global_step, total_steps, warmup, cfg.learning_rate)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            _, proj = model(global_views.to(device), None if local_views is None else local_views.to(device))
+        terms = lejepa_terms(proj.float(), cfg.num_global, sigreg, global_step, cfg.lam)
+        accelerator.backward(terms["loss"])
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        return terms, {"lr": lr}
+
+    def epoch_end() -> dict:
         held = embed_frames(net, frames.held_out, device)
-        entry = {"epoch": state["epoch"] + 1, "step": state["global_step"], "lr": lr,
-                 **{k: v / steps_per_epoch for k, v in state["sums"].items()},
-                 "rankme_heldout": rankme(held.numpy()) if len(held) > 1 else None,
-                 "samples_per_s": steps_per_epoch * batch_size / (time.perf_counter() - tic),
-                 "precision": "bf16" if bf16 else "fp32"}
-        state["history"].append(entry)
-        state.update(epoch=state["epoch"] + 1, step_in_epoch=0, sums={})
-        save_checkpoint_synced(accelerator, out, net, optimizer, state)
-        if accelerator.is_main_process:
-            (out / LOG_FILE).write_text("".join(json.dumps(e) + "\n" for e in state["history"]))
-            logger.info("epoch %d: %s", entry["epoch"], {k: round(v, 4) for k, v in entry.items() if isinstance(v, float)})
-    bar.close()
+        return {"rankme_heldout": rankme(held.numpy()) if len(held) > 1 else None, "precision": "bf16" if bf16 else "fp32"}
+
+    model.train()
+    runner = EpochRunner(accelerator, out, net, optimizer, cfg.epochs, steps_per_epoch, batch_size, LOG_FILE,
+                         "kepler-pretrain-backbone", cfg.checkpoint_every, cfg.progress)
+    state = runner.run(state, batches, step, epoch_end)
     if accelerator.is_main_process:
         for name in EXPORT_FILES:  # --overwrite: the old backbone goes only now that the new one is trained
             (out / name).unlink(missing_ok=True)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torchvision.transforms import v2
 
-from lerobot_kepler.backbone import IMAGENET_MEAN, IMAGENET_STD
+from lerobot_kepler.model.backbone import IMAGENET_MEAN, IMAGENET_STD
 
 
 def _view_transform(size: int, scale: tuple[float, float], hflip: float) -> v2.Compose:

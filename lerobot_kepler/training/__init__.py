@@ -1,7 +1,7 @@
 """Training of the Kepler encoder: feature cache, objective (eq. (2) + SIGReg), EMA target, trainer.
 
     from lerobot_kepler.training import TrainConfig, cache_features, train
-    cache_features(["out/rh20t"], "cache/vitb16", KeplerConfig())          # optional: train() caches too
+    cache_features(["out/rh20t"], "cache/vitb16", KeplerEncoderConfig())          # optional: train() caches too
     pretrained = train(TrainConfig(datasets=["out/rh20t"], out="runs/kev01", cache="cache/vitb16"))
     encoder = KeplerEncoder.from_pretrained(pretrained)
 

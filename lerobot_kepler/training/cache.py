@@ -30,13 +30,13 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from lerobot_kepler import features as F
-from lerobot_kepler.backbone import FrozenViTBackbone
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.model.backbone import FrozenViTBackbone
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from lerobot_kepler.data.frames import iter_frames
-from lerobot_kepler.packet import build_packet
+from lerobot_kepler.spec.packet import build_packet
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ ROWS_FILE = "rows.npz"
 TOKEN_DTYPE = np.float16
 DEFAULT_SHARD_ROWS = 16384  # 16384 x 196 x 768 x 2 B ~ 4.9 GB per ViT-B/16 shard
 PACKET_KEYS = ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts")
-TARGET_COLUMNS = (F.STATE, F.TCP_POSE, F.FORCE_TORQUE)
+TARGET_COLUMNS = (kf.STATE, kf.TCP_POSE, kf.FORCE_TORQUE)
 
 
 def backbone_identity(backbone) -> dict:
@@ -99,7 +99,7 @@ def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
     columns = probe_dataset.columns
     if probe_dataset.robot is None:
         raise ValueError(f"{probe_dataset.root}: robot_type {probe_dataset.robot_type!r} has no Kepler robot schema")
-    missing = [k for k in (F.STATE, F.JOINT_VELOCITY, F.EE_WINDOW, F.EE_WINDOW_MASK, F.SOURCE_TIMESTAMP_MS) if k not in columns]
+    missing = [k for k in (kf.STATE, kf.JOINT_VELOCITY, kf.EE_WINDOW, kf.EE_WINDOW_MASK, kf.SOURCE_TIMESTAMP_MS) if k not in columns]
     if missing:
         raise ValueError(f"{probe_dataset.root}: not a converted dataset, lacks features {missing}")
     frame = {k: columns[k] for k in columns if k.startswith("observation.")}
@@ -172,7 +172,7 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
     todo = len(probe_dataset) - sum(int(d.sum()) for d in done)
     bar = tqdm(total=len(probe_dataset), initial=len(probe_dataset) - todo, desc=f"cache {name}", unit="frame",
                disable=not progress)
-    video_key = F.IMAGE if F.IMAGE in probe_dataset.video_keys else probe_dataset.video_keys[0]
+    video_key = kf.IMAGE if kf.IMAGE in probe_dataset.video_keys else probe_dataset.video_keys[0]
     columns = probe_dataset.columns
     for rows, frames in iter_frames(root, video_key, columns["episode_index"], columns["timestamp"],
                                     batch_size=batch_size, fps=probe_dataset.fps):
@@ -204,11 +204,11 @@ def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_si
     """Compute `backbone`'s patch tokens for every frame of the converted datasets at `dataset_paths`
     (dataset folders or folders of them) into `cache_dir`; resumable. Returns `cache_dir`.
 
-    `backbone`: a `KeplerConfig` (its backbone fields are used; None = the paper's ViT-B/16), or an
+    `backbone`: a `KeplerEncoderConfig` (its backbone fields are used; None = the paper's ViT-B/16), or an
     object with `forward(images [B,3,H,W] uint8) -> [B, N_v, D_v]`, `.name`, `.image_size`,
-    `.weights_hash()` such as `lerobot_kepler.backbone.FrozenViTBackbone`."""
-    if backbone is None or isinstance(backbone, KeplerConfig):
-        backbone = FrozenViTBackbone(backbone or KeplerConfig())
+    `.weights_hash()` such as `lerobot_kepler.model.backbone.FrozenViTBackbone`."""
+    if backbone is None or isinstance(backbone, KeplerEncoderConfig):
+        backbone = FrozenViTBackbone(backbone or KeplerEncoderConfig())
     cache_dir = Path(cache_dir)
     roots = find_datasets([Path(p) for p in dataset_paths])
     names = [r.name for r in roots]

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 import logging
 
-from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.cli_args import json_object, positive_int, run_cli
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.training.cache import DEFAULT_SHARD_ROWS, bytes_per_frame, cache_features
 from lerobot_kepler.training.cli import backbone_fields
@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     p.add_argument("--backbone-arch", default="vit_base_patch16_224")
     p.add_argument("--backbone-weights")
     p.add_argument("--backbone-kwargs", type=json_object)
-    p.add_argument("--tiny", action="store_true", help="the KeplerConfig.tiny() backbone")
+    p.add_argument("--tiny", action="store_true", help="the KeplerEncoderConfig.tiny() backbone")
     p.add_argument("--batch-size", type=positive_int, default=32, help="frames per backbone forward")
     p.add_argument("--shard-rows", type=positive_int, default=DEFAULT_SHARD_ROWS)
     a = p.parse_args(argv)
@@ -36,7 +36,7 @@ def main(argv=None) -> int:
         fields = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
         if a.backbone_kwargs is not None:
             fields["backbone_kwargs"] = a.backbone_kwargs
-        config = KeplerConfig.tiny(**fields) if a.tiny else KeplerConfig(**fields)
+        config = KeplerEncoderConfig.tiny(**fields) if a.tiny else KeplerEncoderConfig(**fields)
         find_datasets(a.dataset)  # before the backbone loads
         cache_features(a.dataset, a.cache, FrozenViTBackbone(config), batch_size=a.batch_size, shard_rows=a.shard_rows)
         print(f"{a.cache}: {bytes_per_frame(a.cache):.0f} bytes per frame")

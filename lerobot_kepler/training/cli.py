@@ -22,8 +22,8 @@ from pathlib import Path
 
 from lerobot_kepler.cli_args import json_object, positive_float, positive_int, run_cli
 from lerobot_kepler.data.datasets import find_datasets
-from lerobot_kepler.hub import local_or_hub
-from lerobot_kepler.robots import get_robot
+from lerobot_kepler.model.hub import local_or_hub
+from lerobot_kepler.spec.robots import get_robot
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, OBJECTIVES, ObjectiveConfig
 from lerobot_kepler.training.trainer import VARIANTS, TrainConfig, train
 
@@ -31,7 +31,7 @@ logger = logging.getLogger("kepler-train")
 
 
 def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dict:
-    """--backbone / --backbone-arch / --backbone-weights -> KeplerConfig fields."""
+    """--backbone / --backbone-arch / --backbone-weights -> KeplerEncoderConfig fields."""
     if backbone is None:
         return {"backbone_weights": weights} if weights else {}
     is_weights = backbone.endswith(".safetensors") or "/" in backbone or Path(backbone).exists()
@@ -62,7 +62,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--backbone-kwargs", type=json_object, help='timm create_model overrides as JSON, e.g. \'{"depth": 2}\'')
     p.add_argument("--backbone-seed", type=int, help="seed of a randomly initialised backbone")
     p.add_argument("--image-size", type=positive_int, help="frame size the backbone sees (default 224; the demo's backbone: 64)")
-    p.add_argument("--tiny", action="store_true", help="start from KeplerConfig.tiny() (small random ViT, d=64)")
+    p.add_argument("--tiny", action="store_true", help="start from KeplerEncoderConfig.tiny() (small random ViT, d=64)")
     p.add_argument("--dim", type=positive_int, help="latent width d (paper: 256)")
     p.add_argument("--queries", type=positive_int, help="learned queries M (paper: 8)")
     p.add_argument("--depth", type=positive_int, help="cross-attention blocks L (paper: 2)")

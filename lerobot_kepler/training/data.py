@@ -12,12 +12,13 @@ import itertools
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, TypeVar
+from typing import TypeVar
+from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 import torch
 
-from lerobot_kepler.robots import get_robot
+from lerobot_kepler.spec.robots import get_robot
 from lerobot_kepler.training.cache import PACKET_KEYS, open_dataset, read_manifest
 
 

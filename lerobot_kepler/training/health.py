@@ -24,11 +24,11 @@ import numpy as np
 import torch
 from sklearn.metrics import r2_score
 
-from lerobot_kepler.fuser import MODALITIES
+from lerobot_kepler.spec.latents import MODALITIES, Z_V
 from lerobot_kepler.metrics import rankme, ridge_probe
-from lerobot_kepler.predictors import pooled_modality
+from lerobot_kepler.model.predictors import pooled_modality
 from lerobot_kepler.training.data import CachedRows
-from lerobot_kepler.training.objective import EXPORT_HIDE, batch_streams
+from lerobot_kepler.training.objective import batch_streams
 
 logger = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ def latents(objective, rows: CachedRows, index: np.ndarray, device, state_masked
     for chunk in np.array_split(index, max(1, len(index) // 256)):
         batch = rows.batch(chunk, device, state_masked)
         ctx = fuser.embed(*batch_streams(batch))
-        found = {"z": fuser(ctx), "z_v": fuser(ctx, hide=EXPORT_HIDE), "backbone": batch["vision_tokens"].mean(1)}
+        found = {"z": fuser(ctx), "z_v": fuser(ctx, hide=Z_V), "backbone": batch["vision_tokens"].mean(1)}
         if with_targets:
             for k, target in objective.targets(batch).items():
                 found[f"target_{k}"] = target

@@ -10,7 +10,7 @@
   copy of k's projection T_k (eq. (4)).
 - u_k: modality k's embedding before fusion, the mean of its valid projected tokens T_k [B, d].
 - The ee terms use only samples with a valid ee row: robots without a force sensor (Franka) have an
-  all-False ee mask (lerobot_kepler.packet), as do frames whose high-rate window is empty. The ee
+  all-False ee mask (lerobot_kepler.spec.packet), as do frames whose high-rate window is empty. The ee
   (and motor) SIGReg runs only when the global batch holds at least `min_sigreg_samples` of them.
 - The squared error is averaged over the d channels (MSE, as the Figure caption writes it).
 
@@ -41,16 +41,13 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from lerobot_kepler.fuser import MODALITIES, Context, KeplerFuser
-from lerobot_kepler.modeling_kepler import LATENT_VARIANTS
-from lerobot_kepler.predictors import (Predictors, TargetMoments, make_heads, modality_targets, pooled_modality, prediction_error,
+from lerobot_kepler.model.fuser import Context, KeplerFuser
+from lerobot_kepler.model.predictors import (Predictors, TargetMoments, make_heads, modality_targets, pooled_modality, prediction_error,
                                        standardise)
 from lerobot_kepler.training.ema import ema_update, make_target, momentum_at
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley, global_count
+from lerobot_kepler.spec.latents import MODALITIES, ONLINE, Z_V
 
-# Online latents computed per step, with the modalities each hides (eq. (8)).
-ONLINE_VARIANTS = {"z": (), "v": ("v",), "m": ("m",), "e": ("e",)}
-EXPORT_HIDE = LATENT_VARIANTS["z_v"]  # z_v hides motor and ee, eq. (8)
 # The non-empty proper subsets of {v, m, e} (the `subsets` hidden sets), as [6, 3] membership.
 SUBSETS = [s for n in (1, 2) for s in itertools.combinations(MODALITIES, n)]
 SUBSET_HIDES = torch.tensor([[k in s for k in MODALITIES] for s in SUBSETS])
@@ -132,7 +129,7 @@ class ObjectiveConfig:
             raise ValueError(f"ObjectiveConfig.subset_draws must be in 1..{len(SUBSETS)}, got {self.subset_draws}")
 
     @classmethod
-    def named(cls, name: str, **overrides) -> "ObjectiveConfig":
+    def named(cls, name: str, **overrides) -> ObjectiveConfig:
         """The named objective `name` (a key of OBJECTIVES) with field overrides."""
         if name not in OBJECTIVES:
             raise ValueError(f"unknown objective {name!r}; choose from {sorted(OBJECTIVES)}")
@@ -203,7 +200,7 @@ class KeplerObjective(nn.Module):
         self.config = config
         self.fuser = fuser
         dim = fuser.config.dim
-        self.heads = make_heads(dim, config.head_hidden_mult)  # h_k live in lerobot_kepler.predictors (they travel with the encoder)
+        self.heads = make_heads(dim, config.head_hidden_mult)  # h_k live in lerobot_kepler.model.predictors (they travel with the encoder)
         self.target_fuser = make_target(fuser)
         self.moments = TargetMoments(dim)  # running target moments: they travel with the heads (predictors.py)
         self.sigreg = SlicedEppsPulley(config.num_slices)
@@ -229,9 +226,9 @@ class KeplerObjective(nn.Module):
         """All online latents of one step from one batched attention: {z, v, m, e[, z_v]} each [B, d]
         (v = z^(\\v), ...), and for `subsets` the drawn latents [D, B, d] with their hidden sets."""
         cfg = self.config
-        hides = dict(ONLINE_VARIANTS) if cfg.hidden_sets == "single" else {"z": ()}
+        hides = dict(ONLINE) if cfg.hidden_sets == "single" else {"z": ()}
         if cfg.online_export:
-            hides["z_v"] = EXPORT_HIDE
+            hides["z_v"] = Z_V
         attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in hides.values()])
         drawn = {}
         if cfg.hidden_sets == "subsets":

@@ -14,9 +14,11 @@ import copy
 import torch
 from torch import nn
 
-from lerobot_kepler.fuser import MODALITIES, FuserBlock, KeplerFuser
-from lerobot_kepler.predictors import TARGET_HIDES, pooled_modality
-from lerobot_kepler.training.objective import ONLINE_VARIANTS, KeplerObjective, batch_streams
+from lerobot_kepler.model.fuser import FuserBlock, KeplerFuser
+from lerobot_kepler.spec.latents import MODALITIES
+from lerobot_kepler.model.predictors import TARGET_HIDES, pooled_modality
+from lerobot_kepler.spec.latents import ONLINE
+from lerobot_kepler.training.objective import KeplerObjective, batch_streams
 
 
 class MHABlock(nn.Module):
@@ -84,6 +86,6 @@ class ReferenceObjective(KeplerObjective):
 
     def forward(self, batch: dict, step: int) -> dict[str, torch.Tensor]:
         latents = {}
-        for name, hide in ONLINE_VARIANTS.items():  # one full online forward per hide-variant
+        for name, hide in ONLINE.items():  # one full online forward per hide-variant
             latents[name], ctx = reference_encode(self.fuser, batch, hide)
         return self.combine(ctx, latents, self.targets(batch), step)

@@ -10,7 +10,8 @@ batch size is the global batch and every loss term is its global-batch value (ob
 Speed (bench/training.py): each step is `training.step.train_step` (bf16 autocast where native, fused
 AdamW); batches are gathered from the memory-mapped cache on a background thread (`data.prefetch`,
 pinned memory and non-blocking copies on a GPU); the loss terms stay on the device and are read
-(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only.
+(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`training.loop`, the epoch runner
+both trainers share).
 
 Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; plus monitor.safetensors/.json, the
 predictor heads and EMA target for lerobot_kepler.monitor), train_log.jsonl (one line per
@@ -26,24 +27,23 @@ import dataclasses
 import functools
 import json
 import logging
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from accelerate import Accelerator
-from tqdm.auto import tqdm
 
-from lerobot_kepler.backbone import PRECISIONS, resolve_precision
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.backbone import PRECISIONS, resolve_precision
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets
-from lerobot_kepler.modeling_kepler import KeplerEncoder
-from lerobot_kepler.predictors import save_predictors
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.predictors import save_predictors
 from lerobot_kepler.training.cache import cache_features
-from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint, save_checkpoint_synced
+from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
 from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
 from lerobot_kepler.training.health import heldout_health, sample_rows
+from lerobot_kepler.training.loop import EpochRunner, new_state
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.step import make_optimizer, token_dtype, train_step
 from lerobot_kepler.training.views import ViewsObjective
@@ -55,7 +55,6 @@ logger = logging.getLogger(__name__)
 VARIANTS = ("fused", "vision_only", "vision_only_views")
 # Fields that do not change the trained weights: a resumed run may differ in these.
 NON_RESULT_FIELDS = ("out", "cache", "progress", "resume", "checkpoint_every", "overwrite")
-LOG_EVERY = 10  # steps between reads of the loss terms (the training loop's one host sync)
 
 
 @dataclass
@@ -72,8 +71,8 @@ class TrainConfig:
     robots: list[str] | None = None  # specialists: train on these robot types only
     budget_frames: int | None = None  # data-budget-matched control: a random subset of this many train rows
     budget_like_robots: list[str] | None = None  # ... sized like the train rows of these robots
-    encoder: dict = field(default_factory=dict)  # KeplerConfig fields (backbone, backbone_weights, dim, ...)
-    tiny: bool = False  # start from KeplerConfig.tiny() (tests, demo) instead of the paper's sizes
+    encoder: dict = field(default_factory=dict)  # KeplerEncoderConfig fields (backbone, backbone_weights, dim, ...)
+    tiny: bool = False  # start from KeplerEncoderConfig.tiny() (tests, demo) instead of the paper's sizes
     objective: ObjectiveConfig = field(default_factory=lambda: ObjectiveConfig.named(DEFAULT_OBJECTIVE))
     rankme_rows: int = 4096  # held-out (and train, for the ridge fit) rows of the per-epoch health monitor
     precision: str = "auto"  # the training step's: "auto" = bf16 where native (backbone.resolve_precision), "bf16", "fp32"
@@ -109,8 +108,8 @@ class TrainConfig:
             return "fp32"
         return resolve_precision(self.precision)
 
-    def encoder_config(self) -> KeplerConfig:
-        return KeplerConfig.tiny(**self.encoder) if self.tiny else KeplerConfig(**self.encoder)
+    def encoder_config(self) -> KeplerEncoderConfig:
+        return KeplerEncoderConfig.tiny(**self.encoder) if self.tiny else KeplerEncoderConfig(**self.encoder)
 
     def to_dict(self) -> dict:
         return {**dataclasses.asdict(self), "objective": self.objective.to_dict()}
@@ -126,31 +125,6 @@ def _train_rows(cfg: TrainConfig, rows: CachedRows) -> np.ndarray:
     if len(train_rows) == 0:
         raise ValueError(f"no train rows in {cfg.datasets} for robots={cfg.robots}")
     return train_rows
-
-
-class DeviceSums:
-    """Sums of the steps' loss terms, kept on the device between reads so that a step needs no host sync."""
-
-    def __init__(self):
-        self.names, self.total, self.steps = [], None, 0
-
-    def add(self, terms: dict[str, torch.Tensor]) -> None:
-        self.names = sorted(terms)
-        values = torch.stack([terms[k].detach().float() for k in self.names])
-        self.total = values if self.total is None else self.total + values
-        self.steps += 1
-
-    def read(self, accelerator: Accelerator, into: dict) -> dict[str, float]:
-        """Adds the sums (mean over processes) into `into` and restarts; returns the mean terms since the
-        last read. The one host sync of the loop; every process must call it at the same steps."""
-        if not self.steps:
-            return {}
-        values = dict(zip(self.names, accelerator.reduce(self.total, reduction="mean").tolist()))
-        for k, v in values.items():
-            into[k] = into.get(k, 0.0) + v
-        means = {k: v / self.steps for k, v in values.items()}
-        self.total, self.steps = None, 0
-        return means
 
 
 def _fingerprint(cfg: TrainConfig) -> dict:
@@ -186,7 +160,7 @@ def train(cfg: TrainConfig) -> Path:
     state = load_checkpoint(out, objective, optimizer) if cfg.resume else None
     if state is not None and state["fingerprint"] != _fingerprint(cfg):
         raise ValueError(f"{out / 'checkpoint'}: made by another training config; use another --out or --no-resume")
-    state = state or {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "sums": {}, "history": [], "fingerprint": _fingerprint(cfg)}
+    state = state or new_state(_fingerprint(cfg))
     if accelerator.is_main_process:
         (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
     model, optimizer = accelerator.prepare(objective, optimizer)
@@ -205,39 +179,17 @@ def train(cfg: TrainConfig) -> Path:
         rank_rows = np.array_split(order[i * batch_size : (i + 1) * batch_size], world)[rank]
         return rows.batch(rank_rows, accelerator.device, state_masked, dtype=token_dtype(precision), pin=on_gpu)
 
-    running = DeviceSums()
-    bar = tqdm(total=total_steps, initial=state["global_step"], desc="kepler-train", unit="step",
-               disable=not (cfg.progress and accelerator.is_main_process))
+    def batches(epoch: int, start: int):
+        return prefetch(functools.partial(gather, epoch_order(train_rows, cfg.seed, epoch)), range(start, steps_per_epoch))
+
+    def step(batch: dict, global_step: int) -> tuple[dict, dict]:
+        terms = train_step(model, optimizer, batch, global_step, precision, accelerator.backward)
+        return terms, {"momentum": objective.update_target(global_step + 1, total_steps)}
+
     model.train()
-    while state["epoch"] < cfg.epochs:
-        order = epoch_order(train_rows, cfg.seed, state["epoch"])
-        tic = time.perf_counter()
-        for batch in prefetch(functools.partial(gather, order), range(state["step_in_epoch"], steps_per_epoch)):
-            terms = train_step(model, optimizer, batch, state["global_step"], precision, accelerator.backward)
-            state["global_step"] += 1
-            state["step_in_epoch"] += 1
-            state["sums"]["momentum"] = objective.update_target(state["global_step"], total_steps)
-            running.add(terms)
-            bar.update(1)
-            checkpoint = cfg.checkpoint_every and state["global_step"] % cfg.checkpoint_every == 0 and state["step_in_epoch"] < steps_per_epoch
-            if checkpoint or state["global_step"] % LOG_EVERY == 0:
-                bar.set_postfix(loss=f"{running.read(accelerator, state['sums'])['loss']:.3f}")
-            if checkpoint:
-                save_checkpoint_synced(accelerator, out, objective, optimizer, state)
-        running.read(accelerator, state["sums"])
-        sums = state["sums"]
-        samples_per_s = steps_per_epoch * batch_size / (time.perf_counter() - tic)  # before the health pass
-        entry = {"epoch": state["epoch"] + 1, "step": state["global_step"], "momentum": sums.pop("momentum", None),
-                 **{k: v / steps_per_epoch for k, v in sums.items()},
-                 **heldout_health(objective, rows, health_fit, heldout, accelerator.device, state_masked),
-                 "samples_per_s": samples_per_s}
-        state["history"].append(entry)
-        state.update(epoch=state["epoch"] + 1, step_in_epoch=0, sums={})
-        save_checkpoint_synced(accelerator, out, objective, optimizer, state)
-        if accelerator.is_main_process:
-            (out / LOG_FILE).write_text("".join(json.dumps(e) + "\n" for e in state["history"]))
-            logger.info("epoch %d: %s", entry["epoch"], {k: round(v, 4) for k, v in entry.items() if isinstance(v, float)})
-    bar.close()
+    runner = EpochRunner(accelerator, out, objective, optimizer, cfg.epochs, steps_per_epoch, batch_size, LOG_FILE,
+                         "kepler-train", cfg.checkpoint_every, cfg.progress)
+    runner.run(state, batches, step, lambda: heldout_health(objective, rows, health_fit, heldout, accelerator.device, state_masked))
     pretrained = out / PRETRAINED_DIR
     if accelerator.is_main_process:
         encoder.save_pretrained(pretrained)

@@ -24,7 +24,7 @@ import math
 import torch
 from torch import nn
 
-from lerobot_kepler.fuser import KeplerFuser
+from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.views import GLOBAL_SCALE, LEJEPA_LAMBDA, LOCAL_SCALE, lejepa_terms
 from lerobot_kepler.training.objective import ObjectiveConfig, batch_streams

@@ -1,9 +1,8 @@
 """Policy config `KeplerConfig`, registered as LeRobot policy type "kepler".
 
-Not to be confused with `lerobot_kepler.configuration_kepler.KeplerConfig`, the *encoder* config: LeRobot's
-factory needs this class to be `<Name>Config` next to `modeling_kepler.<Name>Policy`, so the policy
-config is `KeplerConfig` -> `KeplerPolicy`; inside this package the encoder config is imported as
-`KeplerEncoderConfig`.
+The encoder's own config is `lerobot_kepler.KeplerEncoderConfig`. LeRobot's factory needs this class to be
+`<Name>Config` next to `modeling_kepler.<Name>Policy`, so the policy config keeps the name `KeplerConfig`
+(-> `KeplerPolicy`).
 """
 
 from __future__ import annotations
@@ -15,8 +14,8 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_kepler.features import IMAGE
-from lerobot_kepler.hub import local_or_hub
+from lerobot_kepler.spec.features import IMAGE
+from lerobot_kepler.model.hub import local_or_hub
 
 
 @PreTrainedConfig.register_subclass("kepler")

@@ -16,19 +16,18 @@ from collections import deque
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F  # noqa: N812
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_kepler import hub
-from lerobot_kepler.configuration_kepler import KeplerConfig as KeplerEncoderConfig
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model import hub
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
 from .configuration_kepler import KeplerConfig
 
-ENCODER_PREFIX = "encoder."
 
 
 class KeplerPolicy(PreTrainedPolicy):
@@ -63,7 +62,7 @@ class KeplerPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque([], maxlen=self.config.n_action_steps)
 
-    def train(self, mode: bool = True) -> "KeplerPolicy":
+    def train(self, mode: bool = True) -> KeplerPolicy:
         """The encoder stays in eval mode (frozen features), whatever the head does."""
         super().train(mode)
         self.encoder.eval()
@@ -107,12 +106,12 @@ class KeplerPolicy(PreTrainedPolicy):
 
     # ---- checkpoints ----------------------------------------------------------------------------
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs) -> "KeplerPolicy":
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs) -> KeplerPolicy:
         """LeRobot's loader, with the encoder rebuilt from the saved config instead of `encoder_path`."""
         return super().from_pretrained(pretrained_name_or_path, encoder_from_checkpoint=True, **kwargs)
 
     @classmethod
-    def _load_as_safetensor(cls, model: "KeplerPolicy", model_file: str, map_location: str, strict: bool) -> "KeplerPolicy":
+    def _load_as_safetensor(cls, model: KeplerPolicy, model_file: str, map_location: str, strict: bool) -> KeplerPolicy:
         """Strict whatever LeRobot passes: a missing encoder or head weight would silently leave random
         values (LeRobot only logs missing keys); the error names the file and the keys."""
         hub.load_weights_strict(model, Path(model_file))

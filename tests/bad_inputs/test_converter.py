@@ -94,7 +94,7 @@ def test_skipped_scenes_are_named_on_the_console_with_reason_and_file(cli, rh20t
     skipped = [s for s in report["scenes"] if s["cfg"] == 3 and s["status"] != "converted"]
     assert skipped
     for scene in skipped:
-        line = next(l for l in proc.stderr.splitlines() if l.startswith(f"skipped {scene['scene']}:"))
+        line = next(ln for ln in proc.stderr.splitlines() if ln.startswith(f"skipped {scene['scene']}:"))
         assert scene["reason"] in line and scene["detail"] in line and str(rh20t_root) in line
     assert tree(out / "rh20t_cfg3") == before
 

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
 H, W = 40, 56
 
 
 @pytest.fixture(scope="module")
 def encoder():
-    return KeplerEncoder(KeplerConfig.tiny()).eval()
+    return KeplerEncoder(KeplerEncoderConfig.tiny()).eval()
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_a_bad_config_file_is_an_error_naming_it(saved, tmp_path, tree, field, v
 @pytest.mark.parametrize("field, value", [("heads", 0), ("dim", "64"), ("num_queries", -1), ("image_size", 22.5)])
 def test_a_bad_config_is_refused_when_built(field, value):
     with pytest.raises((TypeError, ValueError), match=field):
-        KeplerConfig(**{field: value})
+        KeplerEncoderConfig(**{field: value})
 
 
 def test_a_truncated_weights_file_is_named(saved, tmp_path):

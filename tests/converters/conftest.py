@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from lerobot_kepler.features import IMAGE
+from lerobot_kepler.spec.features import IMAGE
 
 
 def _to_numpy(column: pa.ChunkedArray) -> np.ndarray:

@@ -12,7 +12,7 @@ import pytest
 
 from converters.rh20t.reader import decode_frames, load_pickled_npy
 from converters.rh20t.video import ENCODERS, psnr_db
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 
 CODEC = {"fast": "h264", "baseline": "av1", "av1": "av1"}
 
@@ -40,8 +40,8 @@ def test_encoder_settings(scene, tmp_path, columns_of, frames_of):
         cam = next(scene.rglob(f"cam_{report['camera']}"))
         ticks = np.asarray(load_pickled_npy(cam / "timestamps.npy")["color"])
         columns[encoder] = columns_of(root)
-        image_stats[encoder] = json.loads((root / "meta/stats.json").read_text())[F.IMAGE]
-        k = np.searchsorted(ticks, columns[encoder][F.SOURCE_TIMESTAMP_MS].reshape(-1))
+        image_stats[encoder] = json.loads((root / "meta/stats.json").read_text())[kf.IMAGE]
+        k = np.searchsorted(ticks, columns[encoder][kf.SOURCE_TIMESTAMP_MS].reshape(-1))
         assert psnr_db(frames_of(root, step=3), decode_frames(cam / "color.mp4", (96, 64))[0][k][::3]) > 30.0, encoder
     for encoder in ENCODERS[1:]:
         for name, values in columns[ENCODERS[0]].items():

@@ -7,7 +7,7 @@ import numpy as np
 
 from converters.rh20t.episodes import GAP_MS, even_subsample, match_samples, segment_bounds
 from converters.rh20t.reader import Stream, load_pickled_npy
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 
 
 def test_match_is_exact_else_nearest_within_half_an_interval():
@@ -50,7 +50,7 @@ def test_a_stream_without_the_cameras_serial_pools_the_others(tmp_path, columns_
     cols = columns_of(tmp_path / "out/rh20t_cfg3")
     pooled = Stream(np.array([e["timestamp"] for s in sorted(tcp) for e in tcp[s]]),
                     np.stack([e["tcp"] for s in sorted(tcp) for e in tcp[s]]))
-    for ts, pose in zip(cols[F.SOURCE_TIMESTAMP_MS].reshape(-1), cols[F.TCP_POSE], strict=True):
+    for ts, pose in zip(cols[kf.SOURCE_TIMESTAMP_MS].reshape(-1), cols[kf.TCP_POSE], strict=True):
         near = np.abs(pooled.ts - ts)
         assert near.min() < 100  # a native sample of another serial, close in time
         assert any(np.array_equal(pose, v.astype(np.float32)) for v in pooled.values[near == near.min()])

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from converters.rh20t.convert import summary
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 
 
 @pytest.mark.parametrize("cfg", range(1, 8))
@@ -31,10 +31,10 @@ def test_loads_and_iterates(converted_root, cfg):
     loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, ends), batch_size=4, num_workers=0)
     seen = []
     for batch in loader:
-        assert batch[F.IMAGE].shape[1:] == (3, 96, 128)
-        assert batch[F.EE_WINDOW].shape[1:] == (13, 13)
-        assert batch[F.SOURCE_TIMESTAMP_MS].dtype == torch.int64
-        assert torch.isfinite(batch[F.STATE]).all()
+        assert batch[kf.IMAGE].shape[1:] == (3, 96, 128)
+        assert batch[kf.EE_WINDOW].shape[1:] == (13, 13)
+        assert batch[kf.SOURCE_TIMESTAMP_MS].dtype == torch.int64
+        assert torch.isfinite(batch[kf.STATE]).all()
         seen.extend(batch["index"].tolist())
     assert seen == ends
 

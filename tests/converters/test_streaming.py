@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from lerobot_kepler.features import IMAGE
+from lerobot_kepler.spec.features import IMAGE
 
 H, W = 16, 304  # W >= 300: the default path downsamples (by 2)
 FEATURE = {"dtype": "video", "shape": (H, W, 3), "names": ["height", "width", "channels"]}

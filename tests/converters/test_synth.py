@@ -22,10 +22,10 @@ from converters.rh20t.synth import (
     main,
     render_state,
 )
-from converters.rh20t.synth_physics import SYNERGIES, forward_kinematics, pose_matrix, synergy_matrix
-from converters.rh20t.synth_traps import TRAPS, check_traps
-from converters.rh20t.synth_write import render_camera_frames
-from lerobot_kepler.robots import get_robot
+from converters.rh20t.synth.physics import SYNERGIES, forward_kinematics, pose_matrix, synergy_matrix
+from converters.rh20t.synth.traps import TRAPS, check_traps
+from converters.rh20t.synth.write import render_camera_frames
+from lerobot_kepler.spec.robots import get_robot
 
 
 def load(path: Path):
@@ -346,8 +346,8 @@ def test_cli_rejects_unknown_traps_and_configs(tmp_path, capsys):
 
 
 def test_matrix_to_quat_round_trips_every_rotation():
-    from converters.rh20t.synth_physics import matrix_to_quat
-    from lerobot_kepler.encodings import quat_to_matrix
+    from converters.rh20t.synth.physics import matrix_to_quat
+    from lerobot_kepler.spec.encodings import quat_to_matrix
 
     rng = np.random.default_rng(0)
     quat = rng.normal(size=(500, 4))

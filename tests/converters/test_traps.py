@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from converters.rh20t.configs import CONFIGS
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 
 MIN_FRAMES, DAMAGED_VIDEO = 10, {"missing_camera_file", "truncated_mp4"}
 
@@ -104,8 +104,8 @@ def test_trap_contents(rh20t_root, converted_root, columns_of):
             continue
         traps, cfg = set(entry["traps"]), entry["cfg"]
         episodes = by_scene[entry["name"]]
-        ts = np.concatenate([c[F.SOURCE_TIMESTAMP_MS].reshape(-1) for _, c in episodes])
-        masks = np.concatenate([c[F.EE_WINDOW_MASK] for _, c in episodes])
+        ts = np.concatenate([c[kf.SOURCE_TIMESTAMP_MS].reshape(-1) for _, c in episodes])
+        masks = np.concatenate([c[kf.EE_WINDOW_MASK] for _, c in episodes])
         assert (ts <= entry["finish_time"]).all()  # past_finish: nothing after finish_time
         assert (np.diff(ts) > 0).all()
         if "hf_empty" in traps or "hf_absent" in traps or not CONFIGS[cfg].has_force_sensor:
@@ -114,7 +114,7 @@ def test_trap_contents(rh20t_root, converted_root, columns_of):
             assert masks.any()
         if "gap" in traps and len(episodes) == 2:
             (first, a), (second, b) = episodes
-            assert a[F.SOURCE_TIMESTAMP_MS].max() <= entry["gap"][0] < entry["gap"][1] <= b[F.SOURCE_TIMESTAMP_MS].min()
+            assert a[kf.SOURCE_TIMESTAMP_MS].max() <= entry["gap"][0] < entry["gap"][1] <= b[kf.SOURCE_TIMESTAMP_MS].min()
             assert (first["segment"], second["segment"]) == (0, 1)
         for row, _ in episodes:
             if "rating_missing" in traps:
@@ -163,7 +163,7 @@ def test_franka_ignores_force_files(tmp_path, columns_of, form):
     generate_scene(tmp_path / "src", SceneSpec(cfg=5, n_frames=12, image_size=(64, 48), ft_files_without_sensor=form))
     convert(tmp_path / "src", tmp_path / "out")
     cols = columns_of(tmp_path / "out" / "rh20t_cfg5")
-    assert len(cols[F.FORCE_TORQUE]) == 12 and not cols[F.FORCE_TORQUE].any()
+    assert len(cols[kf.FORCE_TORQUE]) == 12 and not cols[kf.FORCE_TORQUE].any()
     shutil.rmtree(tmp_path / "src")
 
 
@@ -182,11 +182,11 @@ def test_action_reads_the_next_native_tick_across_a_dropped_frame(tmp_path, colu
     i_tcp, i_ft, i_joint = entry["nan_frames"][camera]
     states = data.camera_states[camera]
     cols = columns_of(tmp_path / "out/rh20t_cfg3")
-    kept = np.searchsorted(states.wall_ms, cols[F.SOURCE_TIMESTAMP_MS].reshape(-1))
+    kept = np.searchsorted(states.wall_ms, cols[kf.SOURCE_TIMESTAMP_MS].reshape(-1))
     assert set(range(len(states.wall_ms))) - set(kept.tolist()) == {i_tcp, i_ft, i_joint}
     source = [k + 1 if k + 1 < len(states.wall_ms) and k + 1 != i_joint else kept[min(i + 1, len(kept) - 1)]
               for i, k in enumerate(kept)]
     assert {i_tcp, i_ft} & set(source), "a dropped frame's tick must serve as an action"
     dof = CONFIGS[3].dof
-    np.testing.assert_array_equal(cols[F.ACTION][:, :dof], states.joints[source].astype(np.float32))
-    np.testing.assert_array_equal(cols[F.ACTION][:, 7], (states.gripper_target_mm[source] / 1000.0).astype(np.float32))
+    np.testing.assert_array_equal(cols[kf.ACTION][:, :dof], states.joints[source].astype(np.float32))
+    np.testing.assert_array_equal(cols[kf.ACTION][:, 7], (states.gripper_target_mm[source] / 1000.0).astype(np.float32))

@@ -48,11 +48,11 @@ def plain_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_encoder_dir(tmp_path_factory) -> Path:
     """An untrained tiny encoder saved as kepler-train exports one (model + predictor heads + EMA target)."""
-    from lerobot_kepler import KeplerConfig, KeplerEncoder
-    from lerobot_kepler.predictors import Predictors, save_predictors
+    from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
+    from lerobot_kepler.model.predictors import Predictors, save_predictors
 
     torch.manual_seed(0)
-    encoder = KeplerEncoder(KeplerConfig.tiny())
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny())
     folder = encoder.save_pretrained(tmp_path_factory.mktemp("enc") / "pretrained_model")
     predictors = Predictors(encoder.config)
     predictors.target_fuser = copy.deepcopy(encoder.fuser)  # the EMA target starts as the online fuser

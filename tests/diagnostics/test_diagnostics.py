@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 from lerobot_kepler.diagnostics.api import diagnose
 from lerobot_kepler.diagnostics.attention import cls_attention, fuser_attention
 from lerobot_kepler.diagnostics.patch_pca import pca_rgb
@@ -16,14 +16,14 @@ from lerobot_kepler.monitor import SurpriseMonitor, load_datasets, score_dataset
 
 def test_attention_maps_are_distributions_over_patches():
     torch.manual_seed(0)
-    encoder = KeplerEncoder(KeplerConfig.tiny()).eval()
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny()).eval()
     images = torch.randint(0, 255, (2, 3, 64, 64), dtype=torch.uint8)
     fuser = fuser_attention(encoder, images)  # the remainder of each query's mass is on the null key
     cls = cls_attention(encoder, images)
     assert fuser.shape == cls.shape == (2, 196)
     assert (fuser >= 0).all() and (fuser.sum(1) <= 1 + 1e-5).all() and (fuser.sum(1) > 0.1).all()
     assert (cls >= 0).all() and (cls.sum(1) < 1).all()  # CLS also attends to itself
-    assert encoder.backbone.vit.blocks[-1].attn.fused_attn == KeplerEncoder(KeplerConfig.tiny()).backbone.vit.blocks[-1].attn.fused_attn
+    assert encoder.backbone.vit.blocks[-1].attn.fused_attn == KeplerEncoder(KeplerEncoderConfig.tiny()).backbone.vit.blocks[-1].attn.fused_attn
 
 
 def test_patch_pca_recipe_normalises_to_unit_range_on_the_image_grid():

@@ -17,7 +17,7 @@ import pytest
 import torch
 from lerobot.datasets import LeRobotDataset
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 from lerobot_kepler.encode_dataset.cli import main
 
 FRANKA_CAMERA = "observation.images.wrist"
@@ -28,7 +28,7 @@ SHARD = "rh20t_cfg1"
 @pytest.fixture(scope="session")
 def encoder_dir(tmp_path_factory) -> Path:
     torch.manual_seed(0)
-    return KeplerEncoder(KeplerConfig.tiny(image_size=64)).save_pretrained(tmp_path_factory.mktemp("encoder"))
+    return KeplerEncoder(KeplerEncoderConfig.tiny(image_size=64)).save_pretrained(tmp_path_factory.mktemp("encoder"))
 
 
 @pytest.fixture(scope="session")

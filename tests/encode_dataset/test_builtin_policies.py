@@ -20,7 +20,7 @@ from lerobot.policies.factory import make_pre_post_processors
 from lerobot.processor import PolicyProcessorPipeline, TransitionKey
 from safetensors.torch import load_file
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
 
 ENV = "observation.environment_state"
@@ -91,7 +91,7 @@ def test_builtin_policy_trains_reloads_and_acts_on_the_live_latent(policy, varia
     loaded.reset()
     torch.manual_seed(0)
     action = postprocessor(loaded.select_action(batch))
-    assert action.shape == (1, F.STATE_DIM) and torch.isfinite(action).all()
+    assert action.shape == (1, kf.STATE_DIM) and torch.isfinite(action).all()
     # The policy reads the latent: another vector gives another action (same noise for diffusion).
     loaded.reset()
     torch.manual_seed(0)

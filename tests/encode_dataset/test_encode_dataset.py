@@ -9,14 +9,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import pytest
 import torch
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.encode_dataset.write import ENCODING_FILE
-from lerobot_kepler.packet import motor_grid
+from lerobot_kepler.spec.packet import motor_grid
 from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
-from lerobot_kepler.robots import get_robot
+from lerobot_kepler.spec.robots import get_robot
 
 ENV = "observation.environment_state"
 SHARD = "rh20t_cfg1"
@@ -69,23 +68,23 @@ def test_converted_shard_gains_z_v_beside_everything_it_had(converted_root, cfg1
     assert out.features[ENV]["dtype"] == "float32" and tuple(out.features[ENV]["shape"]) == (encoder.config.dim,)
     column = _column(cfg1_encoded, ENV)
     with torch.no_grad():
-        expected = encoder.encode_images(_frames(source, F.IMAGE))
+        expected = encoder.encode_images(_frames(source, kf.IMAGE))
     torch.testing.assert_close(column, expected, atol=1e-5, rtol=0)  # the reader's frames and the tool's decode agree
     assert (column.std(0) > 0).all()  # one latent per frame, not a constant
     torch.testing.assert_close(out[5][ENV], column[5])  # LeRobot's reader serves the column
     _assert_rest_unchanged(converted_root / SHARD, cfg1_encoded)
     _assert_stats_describe(cfg1_encoded, column)
     record = json.loads((cfg1_encoded / ENCODING_FILE).read_text())
-    assert record["encoder"] == str(encoder_dir) and record["latent"] == "z_v" and record["camera"] == F.IMAGE
+    assert record["encoder"] == str(encoder_dir) and record["latent"] == "z_v" and record["camera"] == kf.IMAGE
     assert record["weights_sha256"] == hashlib.sha256((encoder_dir / "model.safetensors").read_bytes()).hexdigest()
 
 
 def test_drop_cameras_leaves_no_video_to_read(converted_root, cfg1_latent_only, cfg1_encoded, open_dataset):
     out = open_dataset(cfg1_latent_only)
     assert out.meta.video_keys == [] and not (cfg1_latent_only / "videos").exists()
-    assert F.IMAGE not in out[0]
+    assert kf.IMAGE not in out[0]
     torch.testing.assert_close(_column(cfg1_latent_only, ENV), _column(cfg1_encoded, ENV), atol=0, rtol=0)
-    _assert_rest_unchanged(converted_root / SHARD, cfg1_latent_only, dropped=(F.IMAGE,))
+    _assert_rest_unchanged(converted_root / SHARD, cfg1_latent_only, dropped=(kf.IMAGE,))
 
 
 def test_plain_lerobot_dataset_with_a_named_camera(franka_root, encoder, encoder_dir, encode, open_dataset, tmp_path):
@@ -105,7 +104,7 @@ def test_z_and_z_state_read_the_state_streams_through_the_robot_schema(franka_ro
         encode("--dataset", franka_root, "--encoder", encoder_dir, "--out", tmp_path / latent, "--latent", latent,
                "--camera", FRANKA_CAMERA, "--as", "observation.kepler_z", "--drop-cameras")
     source = open_dataset(franka_root)
-    state, velocity = _column(franka_root, F.STATE), _column(franka_root, F.JOINT_VELOCITY)
+    state, velocity = _column(franka_root, kf.STATE), _column(franka_root, kf.JOINT_VELOCITY)
     motor, motor_mask = motor_grid(state, velocity, get_robot("franka"))
     packet = {"rgb": _frames(source, FRANKA_CAMERA), "motor": motor[:, None], "motor_mask": motor_mask}  # no ee stream
     with torch.no_grad():
@@ -129,11 +128,11 @@ def test_run_time_step_gives_the_dataset_column(converted_root, cfg1_encoded, en
 def test_existing_feature_is_replaced_only_with_overwrite(cfg1_encoded, encode, tmp_path, open_dataset):
     """cfg1_encoded already has observation.environment_state: re-encoding it with another encoder needs --overwrite,
     which also replaces an existing --out."""
-    from lerobot_kepler import KeplerConfig, KeplerEncoder
+    from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
     from lerobot_kepler.encode_dataset.cli import main
 
     torch.manual_seed(1)
-    other = KeplerEncoder(KeplerConfig.tiny(image_size=64)).eval()
+    other = KeplerEncoder(KeplerEncoderConfig.tiny(image_size=64)).eval()
     other_dir = other.save_pretrained(tmp_path / "other_encoder")
     out = tmp_path / "reencoded"
     (out / "stale").mkdir(parents=True)
@@ -141,6 +140,6 @@ def test_existing_feature_is_replaced_only_with_overwrite(cfg1_encoded, encode, 
     encode("--dataset", cfg1_encoded, "--encoder", other_dir, "--out", out, "--overwrite")
     assert not (out / "stale").exists()
     with torch.no_grad():
-        expected = other.encode_images(_frames(open_dataset(cfg1_encoded), F.IMAGE))
+        expected = other.encode_images(_frames(open_dataset(cfg1_encoded), kf.IMAGE))
     torch.testing.assert_close(_column(out, ENV), expected, atol=1e-5, rtol=0)
     assert _column(out, ENV).shape == _column(cfg1_encoded, ENV).shape

@@ -7,7 +7,7 @@ import pytest
 import torch
 from lerobot.processor import PolicyProcessorPipeline
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
 
 ENV = "observation.environment_state"
@@ -17,8 +17,8 @@ CAMERA = "observation.images.wrist"
 def _robot_observation(seed=0) -> dict:
     """What a franka driver hands over: channels-last uint8 frame, float64 state, no F/T window."""
     rng = np.random.default_rng(seed)
-    return {CAMERA: rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), F.STATE: rng.standard_normal(8),
-            F.JOINT_VELOCITY: rng.standard_normal(7)}
+    return {CAMERA: rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), kf.STATE: rng.standard_normal(8),
+            kf.JOINT_VELOCITY: rng.standard_normal(7)}
 
 
 def _step(encoder_dir, **kwargs) -> KeplerLatentProcessorStep:
@@ -32,7 +32,7 @@ def test_z_state_needs_no_camera_and_z_depends_on_both(encoder_dir):
     z_v = _step(encoder_dir).observation(dict(observation))[ENV]
     assert z_state.shape == z.shape == z_v.shape == (64,)
     other_frame = {**observation, CAMERA: _robot_observation(seed=1)[CAMERA]}
-    other_state = {**observation, F.STATE: observation[F.STATE] + 0.5}
+    other_state = {**observation, kf.STATE: observation[kf.STATE] + 0.5}
     assert not torch.allclose(_step(encoder_dir, latent="z", robot_type="franka").observation(other_frame)[ENV], z)
     assert not torch.allclose(_step(encoder_dir, latent="z", robot_type="franka").observation(other_state)[ENV], z)
     # z_state ignores the frame entirely; z_v ignores the state.
@@ -45,8 +45,8 @@ def test_batched_tensors_give_the_unbatched_latents(encoder_dir):
     observations = [_robot_observation(seed) for seed in (0, 1)]
     single = torch.stack([step.observation(dict(o))[ENV] for o in observations])
     batch = {CAMERA: torch.stack([torch.from_numpy(o[CAMERA]).permute(2, 0, 1) for o in observations]),
-             F.STATE: torch.tensor(np.stack([o[F.STATE] for o in observations]), dtype=torch.float32),
-             F.JOINT_VELOCITY: torch.tensor(np.stack([o[F.JOINT_VELOCITY] for o in observations]), dtype=torch.float32)}
+             kf.STATE: torch.tensor(np.stack([o[kf.STATE] for o in observations]), dtype=torch.float32),
+             kf.JOINT_VELOCITY: torch.tensor(np.stack([o[kf.JOINT_VELOCITY] for o in observations]), dtype=torch.float32)}
     torch.testing.assert_close(step.observation(batch)[ENV], single, atol=1e-5, rtol=0)
 
 
@@ -64,7 +64,7 @@ def test_bad_latent_options_are_reported(encoder_dir):
         _step(encoder_dir, latent="z")
     with pytest.raises(KeyError, match="koch"):
         _step(encoder_dir, latent="z", robot_type="koch")
-    with pytest.raises(KeyError, match=F.JOINT_VELOCITY):  # franka's schema has joint velocities
-        _step(encoder_dir, latent="z_state", robot_type="franka").observation({F.STATE: np.zeros(8)})
+    with pytest.raises(KeyError, match=kf.JOINT_VELOCITY):  # franka's schema has joint velocities
+        _step(encoder_dir, latent="z_state", robot_type="franka").observation({kf.STATE: np.zeros(8)})
     with pytest.raises(ValueError, match=r"\[\.\.\., 8\]"):
-        _step(encoder_dir, latent="z_state", robot_type="franka").observation({F.STATE: np.zeros(6), F.JOINT_VELOCITY: np.zeros(7)})
+        _step(encoder_dir, latent="z_state", robot_type="franka").observation({kf.STATE: np.zeros(6), kf.JOINT_VELOCITY: np.zeros(7)})

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 
 IMAGE_SIZE = 64
 
@@ -36,7 +36,7 @@ def make_converted_dataset(root: Path, robot_type: str, cfg: int, groups: list[t
     """Write one converted dataset; groups = [(task, user), ...], each with `episodes_per_group` scenes."""
     rng = np.random.default_rng(seed)
     ds = LeRobotDataset.create(
-        repo_id=f"local/rh20t_cfg{cfg}", fps=10, features=F.converted_features(IMAGE_SIZE, IMAGE_SIZE),
+        repo_id=f"local/rh20t_cfg{cfg}", fps=10, features=kf.converted_features(IMAGE_SIZE, IMAGE_SIZE),
         root=root, robot_type=robot_type, use_videos=True, video_backend="pyav",
     )
     dof = 6 if robot_type == "ur5" else 7
@@ -46,28 +46,28 @@ def make_converted_dataset(root: Path, robot_type: str, cfg: int, groups: list[t
             background = rng.uniform(20, 90, 3)
             phase, speed = rng.uniform(-np.pi, np.pi, 2), rng.uniform(0.2, 0.5)
             for t in range(frames):
-                q = np.zeros(F.MAX_JOINTS, np.float32)
+                q = np.zeros(kf.MAX_JOINTS, np.float32)
                 q[:dof] = phase[0] + speed * t + 0.3 * np.arange(dof)
                 gripper = 0.1 * (np.sin(phase[1] + 0.6 * t) > 0)
                 state = np.concatenate([q, [gripper]]).astype(np.float32)
-                ft = np.zeros(F.FT_DIM, np.float32) if robot_type == "franka" else (
+                ft = np.zeros(kf.FT_DIM, np.float32) if robot_type == "franka" else (
                     np.array([5 * np.sin(q[0]), 2 * np.cos(q[0]), 10 + gripper * 50, 0.1, 0.2, 0.0], np.float32))
                 tcp = np.array([0.4 + 0.1 * np.sin(q[0]), 0.1 * np.cos(q[1]), 0.3, 1, 0, 0, 0], np.float32)
-                window = np.zeros((F.EE_WINDOW_ROWS, F.EE_SAMPLE_DIM), np.float32)
+                window = np.zeros((kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM), np.float32)
                 window[:3] = np.concatenate([ft, tcp])
-                mask = np.zeros(F.EE_WINDOW_ROWS, np.float32)
+                mask = np.zeros(kf.EE_WINDOW_ROWS, np.float32)
                 mask[:3] = 0.0 if robot_type == "franka" else 1.0
                 ds.add_frame({
-                    F.IMAGE: _frame_image(q[0], gripper, background, rng),
-                    F.STATE: state,
-                    F.JOINT_VELOCITY: np.full(F.MAX_JOINTS, speed, np.float32),
-                    F.TCP_POSE: tcp,
-                    F.FORCE_TORQUE: ft,
-                    F.EE_WINDOW: window,
-                    F.EE_WINDOW_MASK: mask,
-                    F.EE_WINDOW_DT_MS: np.zeros(F.EE_WINDOW_ROWS, np.float32),
-                    F.SOURCE_TIMESTAMP_MS: np.array([1_600_000_000_000 + 100 * t], np.int64),
-                    F.ACTION: state,
+                    kf.IMAGE: _frame_image(q[0], gripper, background, rng),
+                    kf.STATE: state,
+                    kf.JOINT_VELOCITY: np.full(kf.MAX_JOINTS, speed, np.float32),
+                    kf.TCP_POSE: tcp,
+                    kf.FORCE_TORQUE: ft,
+                    kf.EE_WINDOW: window,
+                    kf.EE_WINDOW_MASK: mask,
+                    kf.EE_WINDOW_DT_MS: np.zeros(kf.EE_WINDOW_ROWS, np.float32),
+                    kf.SOURCE_TIMESTAMP_MS: np.array([1_600_000_000_000 + 100 * t], np.int64),
+                    kf.ACTION: state,
                     "task": f"task {task}",
                 })
             ds.save_episode()

@@ -6,7 +6,7 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data import datasets as D
 from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.evaluation.targets import (TargetSpec, add_force_perp_pose, joint_angles, partial_out,
@@ -47,12 +47,12 @@ def test_sequential_decode_matches_lerobot_random_access(tiny_converted_root):
     root = tiny_converted_root / "rh20t_cfg6"
     ds = D.load_dataset(root)
     frames = {}
-    for rows, batch in iter_frames(root, F.IMAGE, ds.episode_index, ds.columns["timestamp"], batch_size=7, fps=ds.fps):
+    for rows, batch in iter_frames(root, kf.IMAGE, ds.episode_index, ds.columns["timestamp"], batch_size=7, fps=ds.fps):
         frames.update(zip(rows.tolist(), batch))
     assert sorted(frames) == list(range(len(ds)))
     reference = LeRobotDataset("local/x", root=root, video_backend="pyav")
     for i in (0, 11, 12, len(ds) - 1):
-        expected = (reference[i][F.IMAGE] * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+        expected = (reference[i][kf.IMAGE] * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
         np.testing.assert_array_equal(frames[i], expected)
 
 
@@ -60,14 +60,14 @@ def test_targets_follow_the_packet_encodings(tiny_converted_root):
     ds = D.load_dataset(tiny_converted_root / "rh20t_cfg3")  # ur5: 6 joints, F/T sensor
     targets = regression_targets(ds)
     assert targets["motor"].shape[1] == 2 * 6 + 1 and targets["ee"].shape[1] == 15
-    q = ds.columns[F.STATE][:, :6]
+    q = ds.columns[kf.STATE][:, :6]
     np.testing.assert_allclose(joint_angles(targets["motor"], 6), np.arctan2(np.sin(q), np.cos(q)), atol=1e-5)
     add_force_perp_pose(targets, ~ds.held_out)
     residual = targets["force_perp_pose"][~ds.held_out]
     design = np.concatenate([targets["pose"][~ds.held_out], np.ones((len(residual), 1))], 1)
     np.testing.assert_allclose(design.T @ residual, 0, atol=1e-3)  # orthogonal to pose on train rows
     custom = regression_targets(ds, [TargetSpec.parse("fz=observation.force_torque:2")])
-    np.testing.assert_array_equal(custom["fz"][:, 0], ds.columns[F.FORCE_TORQUE][:, 2])
+    np.testing.assert_array_equal(custom["fz"][:, 0], ds.columns[kf.FORCE_TORQUE][:, 2])
 
 
 def test_partial_out_removes_a_linear_pose_component():

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.evaluation import probe
 from lerobot_kepler.evaluation.cli import main as cli_main
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.evaluation.extractors import CallableFeature, PTViT, extract
 from lerobot_kepler.evaluation.linear_head import LinearHeadFeature, crop_tokens, train_linear_head
-from lerobot_kepler.modeling_kepler import KeplerEncoder
-from lerobot_kepler import features as F
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.spec import features as kf
 
 NUMBER = re.compile(r"-?\d+\.\d+")
 
@@ -24,7 +24,7 @@ NUMBER = re.compile(r"-?\d+\.\d+")
 @pytest.fixture(scope="module")
 def untrained_encoder(tmp_path_factory):
     torch.manual_seed(0)
-    return KeplerEncoder(KeplerConfig.tiny()).save_pretrained(tmp_path_factory.mktemp("enc") / "untrained")
+    return KeplerEncoder(KeplerEncoderConfig.tiny()).save_pretrained(tmp_path_factory.mktemp("enc") / "untrained")
 
 
 @pytest.mark.slow
@@ -62,7 +62,7 @@ def test_cli_names_a_bad_dataset(tmp_path, capsys):
 def test_linear_head_baseline_trains_and_extracts(tiny_converted_root, untrained_encoder, tmp_path):
     data = load_dataset(tiny_converted_root / "rh20t_cfg3")
     backbone = KeplerEncoder.from_pretrained(untrained_encoder).backbone
-    views = crop_tokens(data, backbone, F.IMAGE, max_frames=12)
+    views = crop_tokens(data, backbone, kf.IMAGE, max_frames=12)
     assert views.shape == (12, 6, backbone.vision_dim)
     head = train_linear_head(views, tmp_path / "head.safetensors", epochs=3)
     feats = extract(data, [LinearHeadFeature(backbone, head), PTViT(backbone)])

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.evaluation.extractors import (CallableFeature, KeplerLatents, PTViT, by_seed, extract,
                                                   parse_features)
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +16,7 @@ def seed_dirs(tmp_path_factory):
     root = tmp_path_factory.mktemp("seeds")
     for seed in (0, 1):
         torch.manual_seed(seed)
-        KeplerEncoder(KeplerConfig.tiny()).save_pretrained(root / f"seed{seed}")
+        KeplerEncoder(KeplerEncoderConfig.tiny()).save_pretrained(root / f"seed{seed}")
     return root
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lerobot_kepler import metrics
-from lerobot_kepler.evaluation import bootstrap
+from lerobot_kepler import bootstrap
 from lerobot_kepler.evaluation.probes import MLPProbe, logistic_probe
 from lerobot_kepler.metrics import ridge_probe
 

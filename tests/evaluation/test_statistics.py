@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 from lerobot_kepler import metrics
-from lerobot_kepler.evaluation import bootstrap
+from lerobot_kepler import bootstrap
 from lerobot_kepler.evaluation.experiments import Runner
 from lerobot_kepler.evaluation.report import objective_table_markdown
 from lerobot_kepler.evaluation.scoring import paired_mean_over_robots

@@ -8,14 +8,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 
 REPO_ID = "kepler-tests/tiny-encoder"
 
 
 def _saved_encoder(folder: Path, seed: int) -> Path:
     torch.manual_seed(seed)  # the fuser's init; the backbone follows backbone_seed (64 px: 16 tokens, cheap)
-    KeplerEncoder(KeplerConfig.tiny(backbone_seed=seed, image_size=64)).save_pretrained(folder)
+    KeplerEncoder(KeplerEncoderConfig.tiny(backbone_seed=seed, image_size=64)).save_pretrained(folder)
     return folder
 
 
@@ -60,7 +60,7 @@ def test_download_by_branch_tag_and_commit_matches_local_folders(local_hub, two_
 
 
 def test_unknown_repo_is_one_error_naming_the_repo_id(local_hub):
-    from lerobot_kepler.hub import HubError
+    from lerobot_kepler.model.hub import HubError
 
     with pytest.raises(HubError, match="kepler-tests/no-such-encoder") as info:
         KeplerEncoder.from_pretrained("kepler-tests/no-such-encoder")
@@ -73,7 +73,7 @@ def test_policy_encoder_path_may_be_a_repo_id_and_its_checkpoint_needs_no_hub(lo
     from lerobot.configs import FeatureType, PolicyFeature
     from lerobot_policy_kepler import KeplerConfig, KeplerPolicy
 
-    from lerobot_kepler import features as F
+    from lerobot_kepler.spec import features as kf
 
     v1, v2 = two_versions
     repo_id = "kepler-tests/policy-encoder"
@@ -81,8 +81,8 @@ def test_policy_encoder_path_may_be_a_repo_id_and_its_checkpoint_needs_no_hub(lo
     local_hub.publish(v2, repo_id)
     config = KeplerConfig(
         encoder_path=repo_id, encoder_revision="v1", device="cpu", use_state=False,
-        input_features={F.IMAGE: PolicyFeature(type=FeatureType.VISUAL, shape=(3, 96, 128))},
-        output_features={F.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(F.STATE_DIM,))},
+        input_features={kf.IMAGE: PolicyFeature(type=FeatureType.VISUAL, shape=(3, 96, 128))},
+        output_features={kf.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(kf.STATE_DIM,))},
     )
     policy = KeplerPolicy(config)
     assert torch.equal(_z_v(policy.encoder, images), _z_v(KeplerEncoder.from_pretrained(v1), images))
@@ -90,6 +90,6 @@ def test_policy_encoder_path_may_be_a_repo_id_and_its_checkpoint_needs_no_hub(lo
     policy.save_pretrained(tmp_path / "policy")
     monkeypatch.setattr("huggingface_hub.constants.HF_HUB_OFFLINE", True)
     reloaded = KeplerPolicy.from_pretrained(tmp_path / "policy")
-    batch = {F.IMAGE: images.float() / 255}
+    batch = {kf.IMAGE: images.float() / 255}
     policy.eval()
     assert torch.equal(reloaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))

@@ -13,8 +13,8 @@ import timm.models._hub
 import torch
 from timm.models._hub import save_for_hf
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
-from lerobot_kepler.backbone import FrozenViTBackbone
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
+from lerobot_kepler.model.backbone import FrozenViTBackbone
 
 SMALL = {"depth": 1, "embed_dim": 48, "num_heads": 2}
 # (timm name with its pretrained tag, patch tokens at 224 px, prefix tokens): a ViT-B/16 ImageNet
@@ -48,14 +48,14 @@ def test_timm_hub_checkpoint_loads_by_repo_id_and_as_a_file(local_hub, tmp_path,
     local_hub.publish(tmp_path / "export", "kepler-tests/timm-vit")
     architecture = name.split(".")[0]
 
-    by_repo = KeplerConfig(backbone=architecture, backbone_weights="kepler-tests/timm-vit", backbone_precision="fp32")
+    by_repo = KeplerEncoderConfig(backbone=architecture, backbone_weights="kepler-tests/timm-vit", backbone_precision="fp32")
     backbone = FrozenViTBackbone(by_repo)
     assert by_repo.backbone_kwargs == {**SMALL, "in_chans": 3, "global_pool": "token"}  # read from config.json
     tokens = backbone(images)
     assert tokens.shape == (2, num_tokens, SMALL["embed_dim"]) and backbone.num_tokens == num_tokens
     torch.testing.assert_close(tokens, _timm_tokens(model, backbone, images), rtol=0, atol=0)
 
-    as_file = FrozenViTBackbone(KeplerConfig(backbone=name, backbone_kwargs=SMALL, backbone_precision="fp32",
+    as_file = FrozenViTBackbone(KeplerEncoderConfig(backbone=name, backbone_kwargs=SMALL, backbone_precision="fp32",
                                              backbone_weights=str(tmp_path / "export" / "model.safetensors")))
     assert torch.equal(as_file(images), tokens)
     assert as_file.weights_hash() == backbone.weights_hash()
@@ -66,11 +66,11 @@ def test_pretrained_tag_and_hf_hub_name_download_their_repo(local_hub, tmp_path,
     """The tag's weights live at timm's hub id (timm/<name>); an hf-hub: name carries its architecture."""
     model = _timm_checkpoint(tmp_path / "export", name, num_classes=0)
     local_hub.publish(tmp_path / "export", f"timm/{name}")
-    by_tag = FrozenViTBackbone(KeplerConfig(backbone=name, backbone_kwargs=SMALL, backbone_precision="fp32"))
+    by_tag = FrozenViTBackbone(KeplerEncoderConfig(backbone=name, backbone_kwargs=SMALL, backbone_precision="fp32"))
     expected = _timm_tokens(model, by_tag, images)
     assert torch.equal(by_tag(images), expected)
 
-    config = KeplerConfig(backbone=f"hf-hub:timm/{name}", backbone_precision="fp32")
+    config = KeplerEncoderConfig(backbone=f"hf-hub:timm/{name}", backbone_precision="fp32")
     by_name = FrozenViTBackbone(config)
     assert torch.equal(by_name(images), expected)
     # Normalised so the config alone rebuilds the architecture: no hf-hub: lookup is needed again.
@@ -81,7 +81,7 @@ def test_self_contained_encoder_with_a_tagged_backbone_loads_offline(local_hub, 
     name = MODELS[1][0]
     _timm_checkpoint(tmp_path / "export", name, num_classes=0, seed=1)  # another commit than the test above
     local_hub.publish(tmp_path / "export", f"timm/{name}")
-    encoder = KeplerEncoder(KeplerConfig.tiny(backbone=name, backbone_kwargs=SMALL))
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny(backbone=name, backbone_kwargs=SMALL))
     saved = encoder.save_pretrained(tmp_path / "encoder")
 
     def no_network(*args, **kwargs):
@@ -97,10 +97,10 @@ def test_self_contained_encoder_with_a_tagged_backbone_loads_offline(local_hub, 
 def test_weights_of_another_architecture_are_one_error_naming_file_and_keys(local_hub, tmp_path):
     _timm_checkpoint(tmp_path / "export", MODELS[0][0])
     local_hub.publish(tmp_path / "export", "kepler-tests/timm-vit-b")
-    deeper = KeplerConfig(backbone="vit_base_patch16_224", backbone_weights="kepler-tests/timm-vit-b",
+    deeper = KeplerEncoderConfig(backbone="vit_base_patch16_224", backbone_weights="kepler-tests/timm-vit-b",
                           backbone_kwargs={"depth": 2})
     with pytest.raises(ValueError, match=r"model\.safetensors \(kepler-tests/timm-vit-b\): backbone weights do not fit.*missing \['blocks\.1\.") as err:
         FrozenViTBackbone(deeper)
     assert "\n" not in str(err.value)
     with pytest.raises(ValueError, match="holds a vit_base_patch16_224 backbone, but backbone is vit_small"):
-        FrozenViTBackbone(KeplerConfig(backbone="vit_small_patch16_224", backbone_weights=str(tmp_path / "export")))
+        FrozenViTBackbone(KeplerEncoderConfig(backbone="vit_small_patch16_224", backbone_weights=str(tmp_path / "export")))

@@ -1,13 +1,13 @@
 import pytest
 import torch
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 
 
 @pytest.fixture(scope="module")
 def tiny_encoder():
     torch.manual_seed(0)
-    return KeplerEncoder(KeplerConfig.tiny()).eval()
+    return KeplerEncoder(KeplerEncoderConfig.tiny()).eval()
 
 
 def _random_packet(batch=4, vision_tokens=196, vision_dim=192, seed=0):

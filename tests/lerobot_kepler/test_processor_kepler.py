@@ -14,7 +14,7 @@ from lerobot.policies.factory import make_pre_post_processors
 from lerobot.processor import PolicyProcessorPipeline, ProcessorStepRegistry
 from lerobot.utils.feature_utils import dataset_to_policy_features
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.processor_kepler import KEPLER_LATENT, KeplerLatentProcessorStep
 
 
@@ -38,13 +38,13 @@ def test_registered_under_its_name():
 
 def test_step_in_a_pipeline_adds_z_v_and_keeps_the_rest(encoder_dir, tiny_encoder):
     pipeline = PolicyProcessorPipeline(steps=[KeplerLatentProcessorStep(encoder_path=str(encoder_dir))], name="pre")
-    images, state = _images(), torch.randn(2, F.STATE_DIM)
-    out = pipeline({F.IMAGE: images, F.STATE: state, "action": torch.zeros(2, F.STATE_DIM)})
+    images, state = _images(), torch.randn(2, kf.STATE_DIM)
+    out = pipeline({kf.IMAGE: images, kf.STATE: state, "action": torch.zeros(2, kf.STATE_DIM)})
     z_v = out[KEPLER_LATENT]
     assert z_v.shape == (2, tiny_encoder.config.dim) and z_v.dtype == torch.float32
     torch.testing.assert_close(z_v, _z_v(tiny_encoder, images))
     assert not torch.allclose(z_v[0], z_v[1])  # depends on the frame
-    assert torch.equal(out[F.IMAGE], images) and torch.equal(out[F.STATE], state)
+    assert torch.equal(out[kf.IMAGE], images) and torch.equal(out[kf.STATE], state)
 
 
 def test_custom_keys_unbatched_and_robot_numpy_frames(encoder_dir, tiny_encoder):
@@ -63,30 +63,30 @@ def test_custom_keys_unbatched_and_robot_numpy_frames(encoder_dir, tiny_encoder)
 def test_transform_features_declares_the_latent(encoder_dir, tiny_encoder):
     step = KeplerLatentProcessorStep(encoder_path=str(encoder_dir))
     camera = PolicyFeature(type=FeatureType.VISUAL, shape=(3, 48, 64))
-    out = step.transform_features({PipelineFeatureType.OBSERVATION: {F.IMAGE: camera}, PipelineFeatureType.ACTION: {}})
+    out = step.transform_features({PipelineFeatureType.OBSERVATION: {kf.IMAGE: camera}, PipelineFeatureType.ACTION: {}})
     obs = out[PipelineFeatureType.OBSERVATION]
-    assert obs[F.IMAGE] == camera
+    assert obs[kf.IMAGE] == camera
     assert obs[KEPLER_LATENT] == PolicyFeature(type=FeatureType.STATE, shape=(tiny_encoder.config.dim,))
 
 
 def test_pipeline_saves_and_reloads_by_registry_name(encoder_dir, tmp_path):
     pipeline = PolicyProcessorPipeline(steps=[KeplerLatentProcessorStep(encoder_path=str(encoder_dir))], name="pre")
     images = _images(seed=1)
-    before = pipeline({F.IMAGE: images})[KEPLER_LATENT]
+    before = pipeline({kf.IMAGE: images})[KEPLER_LATENT]
     pipeline.save_pretrained(tmp_path)
     saved = json.loads((tmp_path / "pre.json").read_text())["steps"][0]
     assert saved["registry_name"] == "kepler_latent"
     assert saved["config"]["encoder_path"] == str(encoder_dir)
     assert "state_file" not in saved  # weights are named by encoder_path, not copied
     reloaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="pre.json")
-    assert torch.equal(reloaded({F.IMAGE: images})[KEPLER_LATENT], before)
+    assert torch.equal(reloaded({kf.IMAGE: images})[KEPLER_LATENT], before)
 
 
 def test_encoder_loads_lazily_and_a_bad_path_is_reported_on_use(tmp_path):
     missing = tmp_path / "no-encoder-here"
     step = KeplerLatentProcessorStep(encoder_path=str(missing))  # building (or deserialising) reads nothing
     with pytest.raises(FileNotFoundError, match="no-encoder-here"):
-        step.observation({F.IMAGE: _images()})
+        step.observation({kf.IMAGE: _images()})
 
 
 def test_bad_inputs_are_reported(encoder_dir):
@@ -96,20 +96,20 @@ def test_bad_inputs_are_reported(encoder_dir):
     with pytest.raises(KeyError, match="observation.images.primary"):
         step.observation({"observation.images.wrist": _images()})
     with pytest.raises(ValueError, match=r"\[B, 3, H, W\]"):
-        step.observation({F.IMAGE: torch.rand(2, 48, 64, 3)})
+        step.observation({kf.IMAGE: torch.rand(2, 48, 64, 3)})
 
 
 def test_in_a_built_in_policy_preprocessor_on_dataset_batches(encoder_dir, tiny_encoder, tmp_path):
     """Real LeRobotDataset (mp4 decoded with PyAV) -> DataLoader -> ACT's own preprocessor with the step
     inserted before its normaliser (the encoder wants raw frames; ACT's normaliser standardises them)."""
-    features = F.converted_features(48, 64)
+    features = kf.converted_features(48, 64)
     dataset = LeRobotDataset.create("local/kepler_latent", fps=10, features=features, root=tmp_path / "ds",
                                     robot_type="flexiv", use_videos=True, video_backend="pyav")
     rng = np.random.default_rng(0)
     for _ in range(4):
         frame = {k: rng.standard_normal(spec["shape"]).astype(np.float32) for k, spec in features.items() if spec["dtype"] == "float32"}
-        frame[F.IMAGE] = rng.integers(0, 256, features[F.IMAGE]["shape"], dtype=np.uint8)
-        frame[F.SOURCE_TIMESTAMP_MS] = np.zeros(1, np.int64)
+        frame[kf.IMAGE] = rng.integers(0, 256, features[kf.IMAGE]["shape"], dtype=np.uint8)
+        frame[kf.SOURCE_TIMESTAMP_MS] = np.zeros(1, np.int64)
         dataset.add_frame({**frame, "task": "t"})
     dataset.save_episode()
     dataset.finalize()
@@ -124,5 +124,5 @@ def test_in_a_built_in_policy_preprocessor_on_dataset_batches(encoder_dir, tiny_
     batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=4)))
     out = preprocessor(batch)
     assert out[KEPLER_LATENT].shape == (4, tiny_encoder.config.dim)
-    torch.testing.assert_close(out[KEPLER_LATENT], _z_v(tiny_encoder, batch[F.IMAGE]))
-    assert not torch.allclose(out[F.IMAGE], batch[F.IMAGE])  # ACT's normaliser still ran after the step
+    torch.testing.assert_close(out[KEPLER_LATENT], _z_v(tiny_encoder, batch[kf.IMAGE]))
+    assert not torch.allclose(out[kf.IMAGE], batch[kf.IMAGE])  # ACT's normaliser still ran after the step

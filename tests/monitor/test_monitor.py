@@ -8,12 +8,12 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.monitor import SurpriseMonitor, calibrate
 from lerobot_kepler.monitor.api import calibration_rows
 from lerobot_kepler.monitor.cli import main
-from lerobot_kepler.predictors import PREDICTORS_WEIGHTS
+from lerobot_kepler.model.predictors import PREDICTORS_WEIGHTS
 
 
 def test_trainer_exports_the_predictors_and_they_load_strictly(trained_run, tmp_path):
@@ -62,10 +62,10 @@ def test_calibration_reads_held_out_valid_rows_only(trained_run, converted_root)
     stats = base["robots"]["ur5"]["combined"]
     assert stats["n"] == len(calibration_rows(data)) == int(data.held_out.sum())
     assert stats["q50"] <= stats["threshold"] <= stats["q99"] or stats["threshold"] <= stats["q99"]
-    state = data.columns[F.STATE]
-    state[~data.held_out, F.MAX_JOINTS] = 5.0  # absurd gripper widths on train rows: must not matter
+    state = data.columns[kf.STATE]
+    state[~data.held_out, kf.MAX_JOINTS] = 5.0  # absurd gripper widths on train rows: must not matter
     assert calibrate(monitor, [data], false_alarm_rate=0.1, progress=False)["robots"] == base["robots"]
-    state[data.held_out, F.MAX_JOINTS] = 5.0  # ... while the held-out rows are what it reads
+    state[data.held_out, kf.MAX_JOINTS] = 5.0  # ... while the held-out rows are what it reads
     assert calibrate(monitor, [data], false_alarm_rate=0.1, progress=False)["robots"] != base["robots"]
 
 

@@ -11,8 +11,8 @@ import pytest
 import torch
 from lerobot.datasets import LeRobotDataset
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
-from lerobot_kepler import features as F
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
+from lerobot_kepler.spec import features as kf
 
 DATASET_REPO_ID = "local/kepler_policy_tiny"
 FPS = 10
@@ -23,23 +23,23 @@ def encoder_dir(tmp_path_factory):
     """The tiny test encoder at 64 px (16 patch tokens): the plugin does not depend on the token count,
     and the 2-core test budget does."""
     torch.manual_seed(0)
-    return KeplerEncoder(KeplerConfig.tiny(image_size=64)).save_pretrained(tmp_path_factory.mktemp("encoder"))
+    return KeplerEncoder(KeplerEncoderConfig.tiny(image_size=64)).save_pretrained(tmp_path_factory.mktemp("encoder"))
 
 
 @pytest.fixture(scope="session")
 def dataset_root(tmp_path_factory):
     """2 episodes x 10 frames of 48x64 video; actions follow the state."""
     root = tmp_path_factory.mktemp("datasets") / "kepler_policy_tiny"
-    features = F.converted_features(48, 64)
+    features = kf.converted_features(48, 64)
     dataset = LeRobotDataset.create(DATASET_REPO_ID, fps=FPS, features=features, root=root,
                                     robot_type="flexiv", use_videos=True, video_backend="pyav")
     rng = np.random.default_rng(0)
     for _ in range(2):
         for t in range(10):
             frame = {k: rng.standard_normal(spec["shape"]).astype(np.float32) for k, spec in features.items() if spec["dtype"] == "float32"}
-            frame[F.ACTION] = frame[F.STATE] + 0.1
-            frame[F.IMAGE] = rng.integers(0, 256, features[F.IMAGE]["shape"], dtype=np.uint8)
-            frame[F.SOURCE_TIMESTAMP_MS] = np.array([100 * t], np.int64)
+            frame[kf.ACTION] = frame[kf.STATE] + 0.1
+            frame[kf.IMAGE] = rng.integers(0, 256, features[kf.IMAGE]["shape"], dtype=np.uint8)
+            frame[kf.SOURCE_TIMESTAMP_MS] = np.array([100 * t], np.int64)
             dataset.add_frame({**frame, "task": "reach"})
         dataset.save_episode()
     dataset.finalize()
@@ -51,7 +51,7 @@ def open_dataset(dataset_root):
     """open_dataset(action_steps=None) -> the dataset read back (PyAV), with `action_steps` future actions."""
 
     def open_(action_steps: list[int] | None = None) -> LeRobotDataset:
-        deltas = {F.ACTION: [i / FPS for i in action_steps]} if action_steps else None
+        deltas = {kf.ACTION: [i / FPS for i in action_steps]} if action_steps else None
         return LeRobotDataset(DATASET_REPO_ID, root=dataset_root, video_backend="pyav", delta_timestamps=deltas)
 
     return open_

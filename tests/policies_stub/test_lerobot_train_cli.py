@@ -15,7 +15,7 @@ from lerobot.datasets import LeRobotDataset
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from safetensors.torch import load_file
 
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_policy_kepler import KeplerConfig, KeplerPolicy
 
 STEPS = 4
@@ -73,4 +73,4 @@ def test_lerobot_train_then_reload_and_act(encoder_dir, converted_root, tmp_path
     observation = {k: v for k, v in dataset[7].items() if k.startswith("observation")}
     policy.reset()
     action = post(policy.select_action(pre(observation)))
-    assert action.shape == (1, F.STATE_DIM) and torch.isfinite(action).all()
+    assert action.shape == (1, kf.STATE_DIM) and torch.isfinite(action).all()

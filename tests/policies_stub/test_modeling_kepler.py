@@ -10,7 +10,7 @@ from lerobot.policies.factory import make_policy, make_pre_post_processors
 from safetensors.torch import load_file, save_file
 
 from lerobot_kepler import KeplerEncoder
-from lerobot_kepler import features as F
+from lerobot_kepler.spec import features as kf
 from lerobot_policy_kepler import KeplerConfig, KeplerPolicy
 
 CHUNK = 4
@@ -34,7 +34,7 @@ def policy_and_meta(encoder_dir, open_dataset):
 
 def test_reads_only_camera_and_state_and_records_the_encoder_config(policy_and_meta, encoder_dir):
     policy, _ = policy_and_meta
-    assert set(policy.config.input_features) == {F.IMAGE, F.STATE}  # not ee_window, force_torque, ...
+    assert set(policy.config.input_features) == {kf.IMAGE, kf.STATE}  # not ee_window, force_torque, ...
     assert policy.config.encoder_config == KeplerEncoder.from_pretrained(encoder_dir).config.to_dict()
 
 
@@ -61,12 +61,12 @@ def test_head_learns_from_z_v_against_an_identical_frames_control(encoder_dir, o
     same four targets behind one repeated frame can at best reach their mean (L1 floor > 0)."""
     gen = torch.Generator().manual_seed(0)
     distinct = torch.rand(4, 3, 48, 64, generator=gen)
-    targets = torch.randn(4, CHUNK, F.STATE_DIM, generator=gen)
+    targets = torch.randn(4, CHUNK, kf.STATE_DIM, generator=gen)
 
     def final_loss(images):
         torch.manual_seed(0)
         policy, _ = _make(encoder_dir, open_dataset, use_state=False, dropout=0.0)
-        batch = {F.IMAGE: images, F.ACTION: targets, "action_is_pad": torch.zeros(4, CHUNK, dtype=torch.bool)}
+        batch = {kf.IMAGE: images, kf.ACTION: targets, "action_is_pad": torch.zeros(4, CHUNK, dtype=torch.bool)}
         optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-2)
         policy.train()
         for _ in range(60):
@@ -85,7 +85,7 @@ def test_select_action_serves_the_chunk_then_replans(policy_and_meta, open_datas
     pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
     obs = pre({k: v for k, v in _batch(open_dataset, policy.config, indices=(5,)).items() if k.startswith("observation")})
     chunk = policy.predict_action_chunk(obs)
-    assert chunk.shape == (1, CHUNK, F.STATE_DIM)
+    assert chunk.shape == (1, CHUNK, kf.STATE_DIM)
     policy.reset()
     first, second = policy.select_action(obs), policy.select_action(obs)
     torch.testing.assert_close(first, chunk[:, 0])

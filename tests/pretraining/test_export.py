@@ -8,8 +8,8 @@ import timm
 import torch
 from safetensors.torch import load_file
 
-from lerobot_kepler.backbone import IMAGENET_MEAN, FrozenViTBackbone
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.backbone import IMAGENET_MEAN, FrozenViTBackbone
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
 from .conftest import TEST_RUN
 
@@ -48,7 +48,7 @@ def test_timm_loads_the_file_and_the_folder(pretrained_dir):
 
 def test_kepler_config_takes_the_folder_and_its_tokens_are_timms(pretrained_dir):
     fields = json.loads((pretrained_dir / "pretrain_config.json").read_text())
-    config = KeplerConfig(backbone=fields["backbone"], backbone_kwargs=fields["model_kwargs"], image_size=fields["image_size"],
+    config = KeplerEncoderConfig(backbone=fields["backbone"], backbone_kwargs=fields["model_kwargs"], image_size=fields["image_size"],
                           backbone_weights=str(pretrained_dir), backbone_precision="fp32")
     backbone = FrozenViTBackbone(config)
     vit = timm.create_model(f"local-dir:{pretrained_dir}", pretrained=True).eval()

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from lerobot_kepler.backbone import FrozenViTBackbone
-from lerobot_kepler.configuration_kepler import KeplerConfig
+from lerobot_kepler.model.backbone import FrozenViTBackbone
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from lerobot_kepler.evaluation.extractors import PTViT, extract
 from lerobot_kepler.evaluation.targets import motor_target
@@ -19,7 +19,7 @@ from lerobot_kepler.metrics import r2_score, ridge_probe
 def heldout_motor_r2(folder, converted_root) -> float:
     """Mean over datasets of the held-out motor R^2 of a ridge probe on PT-ViT, fit on train groups."""
     fields = json.loads((folder / "pretrain_config.json").read_text())
-    backbone = FrozenViTBackbone(KeplerConfig(backbone=fields["backbone"], image_size=fields["image_size"],
+    backbone = FrozenViTBackbone(KeplerEncoderConfig(backbone=fields["backbone"], image_size=fields["image_size"],
                                               backbone_weights=str(folder)))
     scores = []
     for root in find_datasets([converted_root]):

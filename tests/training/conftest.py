@@ -14,11 +14,11 @@ TRAIN_BATCH = 64
 @pytest.fixture(scope="session")
 def tiny_cache(converted_root, tmp_path_factory) -> Path:
     """Feature cache of all seven converted configurations, made by the tiny random ViT."""
-    from lerobot_kepler.backbone import FrozenViTBackbone
-    from lerobot_kepler.configuration_kepler import KeplerConfig
+    from lerobot_kepler.model.backbone import FrozenViTBackbone
+    from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
     from lerobot_kepler.training.cache import cache_features
 
-    return cache_features([converted_root], tmp_path_factory.mktemp("cache"), FrozenViTBackbone(KeplerConfig.tiny()), progress=False)
+    return cache_features([converted_root], tmp_path_factory.mktemp("cache"), FrozenViTBackbone(KeplerEncoderConfig.tiny()), progress=False)
 
 
 @pytest.fixture(scope="session")

@@ -9,17 +9,17 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_kepler import features as F
-from lerobot_kepler.backbone import FrozenViTBackbone, native_bf16
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.packet import build_packet
-from lerobot_kepler.robots import get_robot
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.model.backbone import FrozenViTBackbone, native_bf16
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.spec.packet import build_packet
+from lerobot_kepler.spec.robots import get_robot
 from lerobot_kepler.training.cache import bytes_per_frame, cache_features, open_dataset, read_manifest
 
 
 def test_cache_records_backbone_and_every_dataset(tiny_cache, converted_root):
     manifest = read_manifest(tiny_cache)
-    backbone = FrozenViTBackbone(KeplerConfig.tiny())
+    backbone = FrozenViTBackbone(KeplerEncoderConfig.tiny())
     assert manifest["backbone"]["weights_hash"] == backbone.weights_hash()
     assert manifest["token_shape"] == [196, 192] and manifest["token_dtype"] == "float16"
     assert sorted(manifest["datasets"]) == [f"rh20t_cfg{i}" for i in range(1, 8)]
@@ -31,15 +31,15 @@ def test_tokens_and_packet_fields_match_the_dataset_frames(tiny_cache, converted
     name = "rh20t_cfg3"
     fields, tokens = open_dataset(tiny_cache, name)
     ds = LeRobotDataset(f"local/{name}", root=converted_root / name, video_backend="pyav")
-    backbone = FrozenViTBackbone(KeplerConfig.tiny())
+    backbone = FrozenViTBackbone(KeplerEncoderConfig.tiny())
     rows = [0, len(ds) // 2, len(ds) - 1]
     frames = [ds[i] for i in rows]
-    images = torch.stack([f[F.IMAGE] for f in frames])  # float [0, 1] from LeRobot's own decoder
+    images = torch.stack([f[kf.IMAGE] for f in frames])  # float [0, 1] from LeRobot's own decoder
     expected = backbone((images * 255).round().to(torch.uint8)).numpy()
     assert np.allclose(tokens[0][rows].astype(np.float32), expected, atol=2e-2, rtol=1e-2)
     robot = get_robot(read_manifest(tiny_cache)["datasets"][name]["robot_type"])
     for i, frame in zip(rows, frames):
-        state = {k: v.numpy() for k, v in frame.items() if k.startswith("observation.") and k != F.IMAGE}
+        state = {k: v.numpy() for k, v in frame.items() if k.startswith("observation.") and k != kf.IMAGE}
         packet = build_packet(state, robot)
         for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
             assert np.allclose(fields[key][i], packet[key]), key
@@ -47,14 +47,14 @@ def test_tokens_and_packet_fields_match_the_dataset_frames(tiny_cache, converted
 
 
 def test_another_backbone_is_refused(tiny_cache, converted_root):
-    other = FrozenViTBackbone(KeplerConfig.tiny(backbone_seed=1))
+    other = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_seed=1))
     with pytest.raises(ValueError, match="refusing"):
         cache_features([converted_root / "rh20t_cfg1"], tiny_cache, other, progress=False)
 
 
 @pytest.mark.skipif(not native_bf16(), reason="bf16 is not native here (tests/lerobot_kepler/test_backbone.py checks its refusal)")
 def test_fp32_and_bf16_tokens_of_the_same_weights_never_mix(converted_root, tmp_path):
-    bf16, fp32 = (FrozenViTBackbone(KeplerConfig.tiny(backbone_precision=p)) for p in ("bf16", "fp32"))
+    bf16, fp32 = (FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision=p)) for p in ("bf16", "fp32"))
     cache = cache_features([converted_root / "rh20t_cfg6"], tmp_path / "cache", bf16, progress=False)
     assert read_manifest(cache)["backbone"]["precision"] == "bf16"
     with pytest.raises(ValueError, match=r"precision bf16\), refusing to add tokens .* precision fp32"):
@@ -62,7 +62,7 @@ def test_fp32_and_bf16_tokens_of_the_same_weights_never_mix(converted_root, tmp_
 
 
 def test_resume_recomputes_only_rows_not_flagged_done(tiny_cache, converted_root, tmp_path):
-    backbone = FrozenViTBackbone(KeplerConfig.tiny())
+    backbone = FrozenViTBackbone(KeplerEncoderConfig.tiny())
     cache = cache_features([converted_root / "rh20t_cfg6"], tmp_path / "cache", backbone, progress=False)
     _, tokens = open_dataset(cache, "rh20t_cfg6")
     complete = np.array(tokens[0])

@@ -52,7 +52,7 @@ def test_prefetching_yields_the_synchronous_batches_in_order(tiny_cache):
     chunks = [order[i : i + 24] for i in range(0, 120, 24)]
     for dtype in (torch.float32, torch.bfloat16):
         expected = [rows.batch(chunk, dtype=dtype) for chunk in chunks]
-        got = list(prefetch(lambda chunk: rows.batch(chunk, dtype=dtype), chunks, depth=2))
+        got = list(prefetch(lambda chunk: rows.batch(chunk, dtype=dtype), chunks, depth=2))  # noqa: B023 (consumed within this iteration)
         assert len(got) == len(expected)
         for a, b in zip(expected, got):
             assert a.keys() == b.keys() and b["vision_tokens"].dtype == dtype

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.fuser import KeplerFuser
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.reference import ReferenceObjective
 
@@ -23,7 +23,7 @@ def _batch(b=48, seed=0, ee_rows=None):
 
 def _objective(target="encoder", **kw):
     torch.manual_seed(0)
-    objective = KeplerObjective(KeplerFuser(KeplerConfig(vision_dim=32, dim=32, heads=4)), ObjectiveConfig(target=target, num_slices=64, **kw))
+    objective = KeplerObjective(KeplerFuser(KeplerEncoderConfig(vision_dim=32, dim=32, heads=4)), ObjectiveConfig(target=target, num_slices=64, **kw))
     with torch.no_grad():  # an EMA target that has drifted from the online weights
         for p in objective.target_fuser.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -82,10 +82,10 @@ def test_paper_objective_is_eq2_exactly_as_before():
 
 def test_online_z_v_equals_the_encoders_exported_latent():
     """export_terms' extra mask variant is z_v: it equals KeplerEncoder.encode(hide=("m", "e"))."""
-    from lerobot_kepler.modeling_kepler import KeplerEncoder
+    from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
     torch.manual_seed(0)
-    encoder = KeplerEncoder(KeplerConfig.tiny(backbone_kwargs={"depth": 1}))
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny(backbone_kwargs={"depth": 1}))
     objective = KeplerObjective(encoder.fuser, ObjectiveConfig.named("export_terms", num_slices=16))
     batch = _batch(b=6, ee_rows=3)
     batch["vision_tokens"] = torch.randn(6, 196, encoder.config.vision_dim)
@@ -121,7 +121,7 @@ def test_subsets_hide_distinct_nonempty_proper_subsets_per_sample():
 
 def test_batch_standardised_targets_make_prediction_terms_scale_free():
     """target_norm="batch": a constant offset or a rescaling of the target changes no prediction term."""
-    from lerobot_kepler.predictors import standardise
+    from lerobot_kepler.model.predictors import standardise
     from lerobot_kepler.training.objective import _moments
 
     t = torch.randn(40, 8)
@@ -142,7 +142,7 @@ def test_views_control_never_sees_state_and_crops_follow_the_scales():
         area = crop_masks(196, 500, scales, 2, gen).float().mean(-1)
         assert area.min() >= scales[0] * 0.6 and area.max() <= min(1.0, scales[1] * 1.4)
     torch.manual_seed(0)
-    objective = ViewsObjective(KeplerFuser(KeplerConfig(vision_dim=32, dim=32, heads=4)), ObjectiveConfig(num_slices=16))
+    objective = ViewsObjective(KeplerFuser(KeplerEncoderConfig(vision_dim=32, dim=32, heads=4)), ObjectiveConfig(num_slices=16))
     batch = _batch(b=16)
     other = {**batch, "motor": 100 * torch.randn_like(batch["motor"]), "ee": -batch["ee"]}
     a, b = objective(batch, step=1), objective(other, step=1)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.fuser import KeplerFuser
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
 
@@ -22,7 +22,7 @@ def _batch(b: int, n_v: int = 196, d_v: int = 768) -> dict:
 
 def _objective(**config) -> KeplerObjective:
     torch.manual_seed(0)
-    return KeplerObjective(KeplerFuser(KeplerConfig(**{"vision_dim": 768, **config})), ObjectiveConfig())  # default: paper sizes
+    return KeplerObjective(KeplerFuser(KeplerEncoderConfig(**{"vision_dim": 768, **config})), ObjectiveConfig())  # default: paper sizes
 
 
 @torch.no_grad()

@@ -15,7 +15,7 @@ import torch
 from safetensors.torch import load_file
 
 from lerobot_kepler.metrics import r2_score, ridge_probe
-from lerobot_kepler.modeling_kepler import KeplerEncoder
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.training.checkpoint import CHECKPOINT_DIR, MODEL_FILE, STATE_FILE
 from lerobot_kepler.training.data import CachedRows
 from lerobot_kepler.training.trainer import train
@@ -98,7 +98,7 @@ train(TrainConfig(datasets=[{str(converted_root)!r}], out={str(out)!r}, cache={s
 
 def test_auto_precision_is_fp32_for_tiny_runs_and_the_hardware_rule_otherwise():
     """bf16 autocast is slower than fp32 for the tiny fuser on CPU, so "auto" leaves tiny runs in fp32."""
-    from lerobot_kepler.backbone import native_bf16, resolve_precision
+    from lerobot_kepler.model.backbone import native_bf16, resolve_precision
     from lerobot_kepler.training.trainer import TrainConfig
 
     assert TrainConfig(datasets=["d"], out="o", tiny=True).step_precision() == "fp32"

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_kepler import encodings as E
+from lerobot_kepler.spec import encodings as E
 
 
 @pytest.mark.parametrize("to", [np.asarray, torch.as_tensor])

@@ -2,8 +2,8 @@
 
 import torch
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.predictors import Predictors, TargetMoments, load_predictors, save_predictors
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.predictors import Predictors, TargetMoments, load_predictors, save_predictors
 
 
 def test_running_moments_average_the_batches_then_follow_them():
@@ -21,7 +21,7 @@ def test_running_moments_average_the_batches_then_follow_them():
 
 def test_error_is_in_units_of_the_target_variance_for_both_head_kinds():
     """A raw-target head and a standardised-target head that make the same mistake score the same."""
-    config = KeplerConfig(vision_dim=8, dim=16, heads=2)
+    config = KeplerEncoderConfig(vision_dim=8, dim=16, heads=2)
     raw, std = Predictors(config, target_norm="none"), Predictors(config, target_norm="batch")
     for p in (raw, std):
         p.moments.mean[1], p.moments.var[1] = 5.0, 9.0
@@ -36,7 +36,7 @@ def test_error_is_in_units_of_the_target_variance_for_both_head_kinds():
 
 
 def test_moments_and_target_norm_round_trip(tmp_path):
-    config = KeplerConfig(vision_dim=8, dim=16, heads=2)
+    config = KeplerEncoderConfig(vision_dim=8, dim=16, heads=2)
     p = Predictors(config, target_norm="batch")
     p.moments.update("e", torch.arange(16.0), torch.full((16,), 4.0), torch.tensor([10.0]))
     save_predictors(tmp_path, p)

@@ -1,22 +1,22 @@
 import numpy as np
 import torch
 
-from lerobot_kepler import features as F
-from lerobot_kepler.encodings import quat_to_rot6d, sincos_to_angle, symexp
-from lerobot_kepler.packet import build_packet
-from lerobot_kepler.robots import get_robot
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.spec.encodings import quat_to_rot6d, sincos_to_angle, symexp
+from lerobot_kepler.spec.packet import build_packet
+from lerobot_kepler.spec.robots import get_robot
 
 
 def _frame(batch=3, seed=0):
     rng = np.random.default_rng(seed)
-    window_mask = np.zeros((batch, F.EE_WINDOW_ROWS), np.float32)
+    window_mask = np.zeros((batch, kf.EE_WINDOW_ROWS), np.float32)
     window_mask[:, :9] = 1
     return {
-        F.STATE: rng.uniform(-3, 3, (batch, F.STATE_DIM)).astype(np.float32),
-        F.JOINT_VELOCITY: rng.normal(size=(batch, F.MAX_JOINTS)).astype(np.float32),
-        F.EE_WINDOW: rng.normal(size=(batch, F.EE_WINDOW_ROWS, F.EE_SAMPLE_DIM)).astype(np.float32) * 20,
-        F.EE_WINDOW_MASK: window_mask,
-        F.SOURCE_TIMESTAMP_MS: np.arange(batch, dtype=np.int64)[:, None] + 1631270670081,
+        kf.STATE: rng.uniform(-3, 3, (batch, kf.STATE_DIM)).astype(np.float32),
+        kf.JOINT_VELOCITY: rng.normal(size=(batch, kf.MAX_JOINTS)).astype(np.float32),
+        kf.EE_WINDOW: rng.normal(size=(batch, kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM)).astype(np.float32) * 20,
+        kf.EE_WINDOW_MASK: window_mask,
+        kf.SOURCE_TIMESTAMP_MS: np.arange(batch, dtype=np.int64)[:, None] + 1631270670081,
     }
 
 
@@ -30,10 +30,10 @@ def test_packet_shapes_match_the_paper_table():
 def test_motor_grid_decodes_back_to_the_state():
     frame = _frame()
     motor = build_packet(frame, get_robot("kuka"))["motor"][:, 0]
-    q = frame[F.STATE][:, :7]
+    q = frame[kf.STATE][:, :7]
     np.testing.assert_allclose(sincos_to_angle(motor[:, :7, :2]), np.angle(np.exp(1j * q)), atol=1e-5)
-    np.testing.assert_allclose(symexp(motor[:, :7, 2]), frame[F.JOINT_VELOCITY], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(symexp(motor[:, 7, 0]), frame[F.STATE][:, 7] * 1000, rtol=1e-5)
+    np.testing.assert_allclose(symexp(motor[:, :7, 2]), frame[kf.JOINT_VELOCITY], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(symexp(motor[:, 7, 0]), frame[kf.STATE][:, 7] * 1000, rtol=1e-5)
 
 
 def test_invalid_entries_are_zero():
@@ -52,7 +52,7 @@ def test_robot_without_force_sensor_gets_no_ee_tokens():
 def test_ee_row_layout():
     frame = _frame(batch=1)
     ee = build_packet(frame, get_robot("flexiv"))["ee"][0, 0]
-    row = frame[F.EE_WINDOW][0, 0]
+    row = frame[kf.EE_WINDOW][0, 0]
     np.testing.assert_allclose(symexp(ee[:9]), row[:9], rtol=1e-4)
     np.testing.assert_allclose(ee[9:], quat_to_rot6d(row[9:13]), atol=1e-6)
 
@@ -67,7 +67,7 @@ def test_torch_batch_equals_numpy():
 
 def test_single_reader_frame_with_squeezed_timestamp():
     frame = {k: v[0] for k, v in _frame(batch=1).items()}
-    frame[F.SOURCE_TIMESTAMP_MS] = frame[F.SOURCE_TIMESTAMP_MS][0]  # LeRobotDataset[i] gives a 0-d value
+    frame[kf.SOURCE_TIMESTAMP_MS] = frame[kf.SOURCE_TIMESTAMP_MS][0]  # LeRobotDataset[i] gives a 0-d value
     packet = build_packet({k: torch.as_tensor(v) for k, v in frame.items()}, get_robot("kuka"))
     assert packet["ts"].shape == () and int(packet["ts"]) == 1631270670081
     assert packet["motor"].shape == (1, 8, 3) and packet["robot_id"].shape == ()

@@ -107,7 +107,7 @@ class Backdrop:
     on_table: np.ndarray  # [H, W] bool
 
     @classmethod
-    def compute(cls, k: np.ndarray, view: np.ndarray, size: tuple[int, int], table_z: float) -> "Backdrop":
+    def compute(cls, k: np.ndarray, view: np.ndarray, size: tuple[int, int], table_z: float) -> Backdrop:
         rays = _pixel_rays(k, size) @ view[:3, :3]  # camera -> base rotation is view's transpose
         origin = -view[:3, :3].T @ view[:3, 3]
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from lerobot_kepler import robots
+from lerobot_kepler.spec import robots
 
 
 def test_builtin_robot_ids_follow_the_paper():

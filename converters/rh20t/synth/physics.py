@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_kepler.encodings import quat_to_matrix
+from lerobot_kepler.spec.encodings import quat_to_matrix
 
 # Joint axes in the local link frame and link lengths (m) along local z after each joint.
 _AXES = {7: "zyzyzyz", 6: "zyyzyz"}
@@ -30,7 +30,6 @@ SYNERGIES = 2
 SENSOR_TO_TCP_M = 0.10  # wrist F/T sensor sits this far behind the TCP along the tool axis
 FRICTION = 0.3
 CONTACT_FRACTION = 0.3  # the table height is this quantile of the scene's TCP height
-GRIPPER_MAX_MM = 110.0
 
 
 def _axis_rotation(axis: str, angle: np.ndarray) -> np.ndarray:
@@ -79,13 +78,13 @@ def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
             vec = [(r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s]
             quat[sel] = np.stack([0.25 * s, *vec], axis=1)
         else:
-            i, j, l = (k - 1), k % 3, (k + 1) % 3
-            s = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, l, l]) * 2
+            i, j, n = (k - 1), k % 3, (k + 1) % 3
+            s = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, n, n]) * 2
             q = np.empty((len(r), 4))
-            q[:, 0] = (r[:, l, j] - r[:, j, l]) / s
+            q[:, 0] = (r[:, n, j] - r[:, j, n]) / s
             q[:, 1 + i] = 0.25 * s
             q[:, 1 + j] = (r[:, j, i] + r[:, i, j]) / s
-            q[:, 1 + l] = (r[:, l, i] + r[:, i, l]) / s
+            q[:, 1 + n] = (r[:, n, i] + r[:, i, n]) / s
             quat[sel] = q
     quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
     return quat.reshape(rot.shape[:-2] + (4,))
@@ -118,7 +117,7 @@ class Motion:
     grip_phase: float
 
     @classmethod
-    def random(cls, dof: int, rng: np.random.Generator) -> "Motion":
+    def random(cls, dof: int, rng: np.random.Generator) -> Motion:
         """A scene's motion: SYNERGIES sinusoids (amplitude, frequency and phase drawn per scene) mixed
         into the joints by the arm's fixed synergy matrix; the gripper opens and closes on its own."""
         mixing = synergy_matrix(dof)

@@ -1,6 +1,6 @@
-"""`KeplerConfig`: the dataclass that fully determines a Kepler encoder.
+"""`KeplerEncoderConfig`: the dataclass that fully determines a Kepler encoder.
 
-A checkpoint's `config.json` is `KeplerConfig.to_dict()`; `from_dict` refuses unknown versions and
+A checkpoint's `config.json` is `KeplerEncoderConfig.to_dict()`; `from_dict` refuses unknown versions and
 unknown fields rather than guessing. Paper defaults (Experiments, "Training results"): d=256, M=8
 queries, L=2 blocks, 8 heads, over 196 vision + 8 motor + 13 ee tokens.
 """
@@ -11,13 +11,14 @@ import dataclasses
 import json
 import types
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lerobot_kepler.features import EE_WINDOW_ROWS
-from lerobot_kepler.packet import EE_CHANNELS
-from lerobot_kepler.robots import MOTOR_CHANNELS, MOTOR_ROWS
+from lerobot_kepler.spec.features import EE_WINDOW_ROWS
+from lerobot_kepler.spec.packet import EE_CHANNELS
+from lerobot_kepler.spec.robots import MOTOR_CHANNELS, MOTOR_ROWS
 
 CONFIG_VERSION = 1
 CONFIG_NAME = "config.json"
@@ -63,7 +64,7 @@ def _int_fields(obj):
 
 
 @dataclass
-class KeplerConfig:
+class KeplerEncoderConfig:
     # Frozen vision backbone (timm). `backbone_weights`: None = random init seeded by `backbone_seed`,
     # else a hub repo id or a local .safetensors file / folder holding model.safetensors.
     backbone: str = "vit_base_patch16_224"
@@ -96,12 +97,12 @@ class KeplerConfig:
         bad = [f"{name}={getattr(self, name)}" for name, value in _int_fields(self)
                if name not in NON_COUNT_FIELDS and value is not None and value < 1]
         if bad:
-            raise ValueError(f"KeplerConfig: sizes and counts must be >= 1, got {', '.join(bad)}")
+            raise ValueError(f"KeplerEncoderConfig: sizes and counts must be >= 1, got {', '.join(bad)}")
         if self.dim % self.heads:
-            raise ValueError(f"KeplerConfig: dim={self.dim} must be divisible by heads={self.heads}")
+            raise ValueError(f"KeplerEncoderConfig: dim={self.dim} must be divisible by heads={self.heads}")
 
     @classmethod
-    def tiny(cls, **overrides) -> "KeplerConfig":
+    def tiny(cls, **overrides) -> KeplerEncoderConfig:
         """A small randomly initialised ViT (196 tokens of width 192, 2 blocks) and d=64: tests and the demo."""
         base = dict(backbone="vit_tiny_patch16_224", backbone_kwargs={"depth": 2}, dim=64, heads=8)
         return cls(**{**base, **overrides})
@@ -110,7 +111,7 @@ class KeplerConfig:
         return {"model_type": MODEL_TYPE, **dataclasses.asdict(self)}
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "config") -> "KeplerConfig":
+    def from_dict(cls, data: dict, source: str = "config") -> KeplerEncoderConfig:
         data = dict(data)
         if data.pop("model_type", MODEL_TYPE) != MODEL_TYPE:
             raise ValueError(f"{source}: not a Kepler encoder config (model_type={data.get('model_type')!r})")
@@ -131,10 +132,20 @@ class KeplerConfig:
         return path
 
     @classmethod
-    def load(cls, directory: str | Path) -> "KeplerConfig":
+    def load(cls, directory: str | Path) -> KeplerEncoderConfig:
         path = Path(directory) / CONFIG_NAME
         try:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise ValueError(f"{path}: cannot read encoder config ({err})") from err
         return cls.from_dict(data, source=str(path))
+
+
+def __getattr__(name: str):
+    """`KeplerConfig`, the encoder config's name before 0.1.1, still resolves for one release, with a warning:
+    it read as the policy plugin's `KeplerConfig`. Checkpoints are unaffected (config.json records no class name)."""
+    if name == "KeplerConfig":
+        warnings.warn("KeplerConfig is deprecated: the encoder's config is now KeplerEncoderConfig "
+                      "(lerobot_kepler.KeplerEncoderConfig); the alias goes in the next release", FutureWarning, stacklevel=2)
+        return KeplerEncoderConfig
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -5,9 +5,9 @@ and register tokens dropped, so N_v follows the backbone (196 for patch 16 at 22
 Resizing and ImageNet normalisation happen inside, so callers pass raw frames. The backbone never
 trains: parameters carry no grad and it stays in eval mode even when the outer module is put in train mode.
 
-Weights (`lerobot_kepler.backbone_weights`) load through timm's own pretrained path, so timm's checkpoint
+Weights (`lerobot_kepler.model.backbone_weights`) load through timm's own pretrained path, so timm's checkpoint
 filters handle classifier heads, DINOv2 / I-JEPA / SigLIP layouts, register tokens and position-embedding
-resampling. Precision (`KeplerConfig.backbone_precision`): "auto" runs weights and activations in bf16
+resampling. Precision (`KeplerEncoderConfig.backbone_precision`): "auto" runs weights and activations in bf16
 where the hardware multiplies bf16 natively, else fp32; tokens leave the backbone as fp32 either way.
 """
 
@@ -25,9 +25,9 @@ import torch.nn.functional as F
 from timm.models._registry import split_model_name_tag
 from torch import nn
 
-from lerobot_kepler.backbone_weights import create_pretrained, resolve_weights_file  # noqa: F401 (re-export)
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.images import as_image_batch
+from lerobot_kepler.model.backbone_weights import create_pretrained, resolve_weights_file  # noqa: F401 (re-export)
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.spec.images import as_image_batch
 
 logger = logging.getLogger(__name__)
 
@@ -154,7 +154,7 @@ class FrozenViTBackbone(nn.Module):
     `load_weights=False` builds the architecture only (no file read, no download): the caller fills the
     weights, e.g. `KeplerEncoder.from_pretrained` from its self-contained model.safetensors."""
 
-    def __init__(self, config: KeplerConfig, load_weights: bool = True):
+    def __init__(self, config: KeplerEncoderConfig, load_weights: bool = True):
         super().__init__()
         self.precision = resolve_precision(config.backbone_precision)
         with torch.random.fork_rng(devices=[]):
@@ -198,7 +198,7 @@ class FrozenViTBackbone(nn.Module):
         return super().train(False)
 
     def preprocess(self, images: torch.Tensor) -> torch.Tensor:
-        """Images under `lerobot_kepler.images`' contract (uint8 0..255 or float in [0, 1]) -> normalised [B, 3, S, S] float."""
+        """Images under `lerobot_kepler.spec.images`' contract (uint8 0..255 or float in [0, 1]) -> normalised [B, 3, S, S] float."""
         pixels = as_image_batch(images)  # the one input contract (badinput)
         pixels = pixels.to(self.mean.device)
         if pixels.shape[-2:] != (self.image_size, self.image_size):

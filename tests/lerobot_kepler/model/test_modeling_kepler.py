@@ -5,7 +5,7 @@ import timm
 import torch
 from safetensors.torch import load_file, save_file
 
-from lerobot_kepler import KeplerConfig, KeplerEncoder
+from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 
 
 @pytest.fixture(scope="module")
@@ -93,14 +93,14 @@ def test_missing_folder_is_reported(tmp_path):
 
 
 def test_checkpoint_without_backbone_reloads_it_from_backbone_weights(tmp_path):
-    config = KeplerConfig.tiny()
+    config = KeplerEncoderConfig.tiny()
     donor = timm.create_model(config.backbone, pretrained=False, num_classes=0, **config.backbone_kwargs)
     weights = tmp_path / "vit.safetensors"
     save_file({k: v.contiguous() for k, v in donor.state_dict().items()}, str(weights))
-    encoder = KeplerEncoder(KeplerConfig.tiny(backbone_weights=str(weights)))
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny(backbone_weights=str(weights)))
     encoder.save_pretrained(tmp_path / "slim", include_backbone=False)
     assert not any(k.startswith("backbone.") for k in load_file(str(tmp_path / "slim" / "model.safetensors")))
     images = torch.rand(2, 3, 224, 224)
     assert torch.equal(KeplerEncoder.from_pretrained(tmp_path / "slim").encode_images(images), encoder.encode_images(images))
     with pytest.raises(ValueError, match="random backbone must travel"):
-        KeplerEncoder(KeplerConfig.tiny()).save_pretrained(tmp_path / "x", include_backbone=False)
+        KeplerEncoder(KeplerEncoderConfig.tiny()).save_pretrained(tmp_path / "x", include_backbone=False)

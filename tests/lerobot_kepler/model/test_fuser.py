@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch import nn
 
-from lerobot_kepler.fuser import CrossAttention
+from lerobot_kepler.model.fuser import CrossAttention
 
 
 def _perturbed(packet, key, rows=None):
@@ -80,10 +80,10 @@ def test_cross_attention_matches_torch_multihead_attention_convention():
 
 
 def test_paper_size_has_about_two_million_trainable_parameters():
-    from lerobot_kepler import KeplerConfig
-    from lerobot_kepler.fuser import KeplerFuser
+    from lerobot_kepler import KeplerEncoderConfig
+    from lerobot_kepler.model.fuser import KeplerFuser
 
-    fuser = KeplerFuser(KeplerConfig(vision_dim=768))
+    fuser = KeplerFuser(KeplerEncoderConfig(vision_dim=768))
     count = sum(p.numel() for p in fuser.parameters())
     assert 1.5e6 < count < 2.5e6
 

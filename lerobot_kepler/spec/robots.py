@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_kepler.features import EE_WINDOW_ROWS, MAX_JOINTS
+from lerobot_kepler.spec.features import EE_WINDOW_ROWS, MAX_JOINTS
 
 MOTOR_ROWS = MAX_JOINTS + 1  # rows 0..6 joints, row 7 gripper
 MOTOR_CHANNELS = 3  # joint row: [sin q, cos q, symlog dq]; gripper row: [symlog width, -, -]
@@ -99,8 +99,8 @@ def _ensure_loaded() -> None:
 
 
 def _load_builtin() -> None:
-    text = resources.files("lerobot_kepler").joinpath("schemas/robots.json").read_text()
-    _register(_parse(json.loads(text), "lerobot_kepler/schemas/robots.json"), "built-in")
+    text = resources.files("lerobot_kepler.spec").joinpath("schemas/robots.json").read_text()
+    _register(_parse(json.loads(text), "lerobot_kepler/spec/schemas/robots.json"), "built-in")
     if extra := os.environ.get("KEPLER_ROBOTS"):
         register_robots_file(extra)
 
@@ -112,7 +112,7 @@ def get_robot(robot_type: str) -> RobotSchema:
     except KeyError:
         raise KeyError(
             f"unknown robot_type {robot_type!r}; known: {sorted(_REGISTRY)}. "
-            "Declare it in a robot schema file (see lerobot_kepler/schemas/robots.json)."
+            "Declare it in a robot schema file (see lerobot_kepler/spec/schemas/robots.json)."
         ) from None
 
 

@@ -36,11 +36,11 @@ import numpy as np
 from tqdm import tqdm
 
 from converters.rh20t.configs import CONFIGS
-from converters.rh20t.synth_physics import forward_kinematics, matrix_to_quat, pose_matrix
-from converters.rh20t.synth_render import FIXED_CAMERA_GRIPPER_SCALE, in_hand_view, render_frame
-from converters.rh20t.synth_scene import EXTERNAL_SERIALS, SceneData, SceneSpec, calibration, simulate
-from converters.rh20t.synth_traps import TRAPS, check_traps, traps_for
-from converters.rh20t.synth_write import write_scene
+from converters.rh20t.synth.physics import forward_kinematics, matrix_to_quat, pose_matrix
+from converters.rh20t.synth.render import FIXED_CAMERA_GRIPPER_SCALE, in_hand_view, render_frame
+from converters.rh20t.synth.scene import EXTERNAL_SERIALS, SceneData, SceneSpec, calibration, simulate
+from converters.rh20t.synth.traps import TRAPS, check_traps, traps_for
+from converters.rh20t.synth.write import write_scene
 
 __all__ = [
     "SceneSpec", "TRAPS", "corpus_specs", "generate_scene", "generate_scene_with_truth", "generate_corpus", "load_manifest",

@@ -18,11 +18,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from lerobot_kepler import features as F
-from lerobot_kepler.encodings import angle_to_sincos, quat_to_rot6d, symlog
-from lerobot_kepler.robots import GRIPPER_ROW, RobotSchema
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.spec.encodings import angle_to_sincos, quat_to_rot6d, symlog
+from lerobot_kepler.spec.robots import GRIPPER_ROW, RobotSchema
 
-EE_CHANNELS = F.FT_DIM + 3 + 6  # 15
+EE_CHANNELS = kf.FT_DIM + 3 + 6  # 15
 GRIPPER_MM_PER_M = 1000.0  # the grid encodes the width in mm, the unit RH20T ships
 
 
@@ -39,7 +39,7 @@ def motor_grid(state, joint_velocity, robot: RobotSchema):
 
     Invalid entries are zero in the grid, so eq. (3)'s x ⊙ v is already applied."""
     lib = _lib(state)
-    q, width_m = state[..., : F.MAX_JOINTS], state[..., GRIPPER_ROW]
+    q, width_m = state[..., : kf.MAX_JOINTS], state[..., GRIPPER_ROW]
     joint_rows = lib.concatenate if lib is np else torch.cat
     joints = joint_rows([angle_to_sincos(q), symlog(joint_velocity)[..., None]], -1)  # [..., 7, 3]
     gripper = lib.stack([symlog(width_m * GRIPPER_MM_PER_M), lib.zeros_like(width_m), lib.zeros_like(width_m)], -1)
@@ -53,7 +53,7 @@ def ee_block(ee_window, ee_window_mask, robot: RobotSchema):
     """`observation.ee_window` [..., 13, 13] (F/T 6 + TCP 7) + its mask [..., 13] -> (ee [..., 13, 15], ee_mask [..., 13])."""
     lib = _lib(ee_window)
     cat = lib.concatenate if lib is np else torch.cat
-    ft, xyz, quat = ee_window[..., : F.FT_DIM], ee_window[..., F.FT_DIM : F.FT_DIM + 3], ee_window[..., F.FT_DIM + 3 :]
+    ft, xyz, quat = ee_window[..., : kf.FT_DIM], ee_window[..., kf.FT_DIM : kf.FT_DIM + 3], ee_window[..., kf.FT_DIM + 3 :]
     filled = ee_window_mask > 0.5
     rot = quat_to_rot6d(quat)
     block = cat([symlog(ft), symlog(xyz), rot], -1)
@@ -66,10 +66,10 @@ def build_packet(frame: dict, robot: RobotSchema) -> dict:
     """A converted frame (feature name -> array, with optional leading batch dims) -> chunk packet.
 
     `rgb` passes the image through unchanged; the encoder's frozen backbone turns it into patch tokens."""
-    motor, motor_mask = motor_grid(frame[F.STATE], frame[F.JOINT_VELOCITY], robot)
-    ee, ee_mask = ee_block(frame[F.EE_WINDOW], frame[F.EE_WINDOW_MASK], robot)
+    motor, motor_mask = motor_grid(frame[kf.STATE], frame[kf.JOINT_VELOCITY], robot)
+    ee, ee_mask = ee_block(frame[kf.EE_WINDOW], frame[kf.EE_WINDOW_MASK], robot)
     # LeRobot's reader squeezes (1,)-shaped features, so the timestamp arrives as [..., 1] or [...].
-    ts = frame[F.SOURCE_TIMESTAMP_MS].reshape(frame[F.STATE].shape[:-1])
+    ts = frame[kf.SOURCE_TIMESTAMP_MS].reshape(frame[kf.STATE].shape[:-1])
     lib = _lib(motor)
     robot_id = lib.full(ts.shape, robot.robot_id) if lib is np else torch.full(ts.shape, robot.robot_id, device=ts.device)
     packet = {
@@ -80,6 +80,6 @@ def build_packet(frame: dict, robot: RobotSchema) -> dict:
         "robot_id": robot_id,
         "ts": ts,
     }
-    if F.IMAGE in frame:
-        packet["rgb"] = frame[F.IMAGE]
+    if kf.IMAGE in frame:
+        packet["rgb"] = frame[kf.IMAGE]
     return packet

@@ -1,6 +1,6 @@
 """Where a backbone's weights come from, and loading them through timm's own pretrained path.
 
-Sources (`KeplerConfig.backbone_weights`, resolved by `hub.local_or_hub`): a local .safetensors file; a
+Sources (`KeplerEncoderConfig.backbone_weights`, resolved by `hub.local_or_hub`): a local .safetensors file; a
 folder holding model.safetensors (a timm hub folder's config.json, as `timm.models.save_for_hf` writes
 it, also gives the architecture and its `model_args`); or a hub repo id holding the same. Without
 `backbone_weights`, a timm pretrained tag (`vit_base_patch16_224.augreg2_in21k_ft_in1k`) means the
@@ -24,7 +24,7 @@ from timm.models import get_pretrained_cfg
 from timm.models._registry import split_model_name_tag
 from torch import nn
 
-from lerobot_kepler import hub
+from lerobot_kepler.model import hub
 
 WEIGHTS_NAME = "model.safetensors"
 TIMM_CONFIG = "config.json"

@@ -28,9 +28,10 @@ import torch
 from safetensors.torch import save_file
 from torch import nn
 
-from lerobot_kepler import hub
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.fuser import MODALITIES, Context, KeplerFuser
+from lerobot_kepler.model import hub
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.fuser import Context, KeplerFuser
+from lerobot_kepler.spec.latents import MODALITIES
 
 PREDICTORS_WEIGHTS = "monitor.safetensors"
 PREDICTORS_CONFIG = "monitor.json"
@@ -113,7 +114,7 @@ class Predictors(nn.Module):
     """The heads h_k, the EMA target fuser and the target moments of one trained encoder (what
     `monitor.safetensors` holds). `target_norm`: "batch" if the heads predict standardised targets."""
 
-    def __init__(self, config: KeplerConfig, mode: str = "encoder", hidden_mult: int = 1, target_norm: str = "none"):
+    def __init__(self, config: KeplerEncoderConfig, mode: str = "encoder", hidden_mult: int = 1, target_norm: str = "none"):
         super().__init__()
         if mode not in TARGET_MODES:
             raise ValueError(f"predictor target mode must be one of {TARGET_MODES}, got {mode!r}")
@@ -145,7 +146,7 @@ def save_predictors(folder: str | Path, predictors: Predictors) -> Path:
     return folder / PREDICTORS_WEIGHTS
 
 
-def load_predictors(folder: str | Path, config: KeplerConfig) -> Predictors:
+def load_predictors(folder: str | Path, config: KeplerEncoderConfig) -> Predictors:
     """Strictly load monitor.safetensors + monitor.json of an encoder folder (any mismatch names the file)."""
     folder = Path(folder)
     meta_path, weights = folder / PREDICTORS_CONFIG, folder / PREDICTORS_WEIGHTS

@@ -5,7 +5,7 @@
     z = encoder.encode(packet)                                        # all modalities
     encoder.save_pretrained("out/")                                   # config.json, model.safetensors, README.md
 
-A packet (see `lerobot_kepler.packet`) holds `rgb` images or `vision_tokens` [B, N_v, D_v] (precomputed
+A packet (see `lerobot_kepler.spec.packet`) holds `rgb` images or `vision_tokens` [B, N_v, D_v] (precomputed
 patch tokens, e.g. from a feature cache) and optionally motor / motor_mask / ee / ee_mask; an absent
 state stream must be hidden.
 """
@@ -14,24 +14,23 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Iterable
+from collections.abc import Iterable
 
 import torch
 from torch import nn
 
-from lerobot_kepler import hub
-from lerobot_kepler.backbone import FrozenViTBackbone
-from lerobot_kepler.configuration_kepler import KeplerConfig
-from lerobot_kepler.fuser import Context, KeplerFuser
-from lerobot_kepler.images import as_image_batch
+from lerobot_kepler.model import hub
+from lerobot_kepler.model.backbone import FrozenViTBackbone
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.model.fuser import Context, KeplerFuser
+from lerobot_kepler.spec.images import as_image_batch
+from lerobot_kepler.spec.latents import HIDDEN, Z_V
 
 BACKBONE_PREFIX = "backbone."
-# Latents of eq. (8) that `latents()` returns in one pass, with the modalities each hides.
-LATENT_VARIANTS = {"z": (), "z_hide_v": ("v",), "z_hide_m": ("m",), "z_hide_e": ("e",), "z_v": ("m", "e")}
 
 
 class KeplerEncoder(nn.Module):
-    def __init__(self, config: KeplerConfig, load_backbone_weights: bool = True):
+    def __init__(self, config: KeplerEncoderConfig, load_backbone_weights: bool = True):
         super().__init__()
         self.backbone = FrozenViTBackbone(config, load_weights=load_backbone_weights)
         if config.vision_dim is None:
@@ -62,7 +61,7 @@ class KeplerEncoder(nn.Module):
 
     # ---- latents --------------------------------------------------------------------------------
     def encode(self, packet: dict, hide: Iterable[str] = ()) -> torch.Tensor:
-        """z = Fuse(C, M_hide(S)) [B, d] for S = `hide` (eq. (8)); hide=("m", "e") gives z_v."""
+        """z = Fuse(C, M_hide(S)) [B, d] for S = `hide` (eq. (8)); hide=Z_V gives z_v."""
         return self.fuser(self.context(packet), hide=set(hide))
 
     forward = encode
@@ -74,18 +73,18 @@ class KeplerEncoder(nn.Module):
           (a stack of grayscale frames must be made RGB first);
         - uint8 is 0..255; float must lie in [0, 1], anything else is an error (pass uint8 or divide
           by 255); non-finite pixels are an error; an empty batch gives [0, d].
-        The contract lives in `lerobot_kepler.images.as_image_batch`."""
+        The contract lives in `lerobot_kepler.spec.images.as_image_batch`."""
         pixels = as_image_batch(images)
         if len(pixels) == 0:
             return torch.zeros(0, self.config.dim, device=self.device)
-        return self.encode({"rgb": pixels}, hide=("m", "e"))
+        return self.encode({"rgb": pixels}, hide=Z_V)
 
     def latents(self, packet: dict) -> dict[str, torch.Tensor]:
         """z, z^(\\k) for k in v, m, e, and z_v (eq. (8)), each [B, d], from one shared context."""
         ctx = self.context(packet)
-        attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in LATENT_VARIANTS.values()])
+        attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in HIDDEN.values()])
         fused = self.fuser.pool(ctx.tokens, attend)
-        return dict(zip(LATENT_VARIANTS, fused.unbind(0)))
+        return dict(zip(HIDDEN, fused.unbind(0)))
 
     # ---- bookkeeping ----------------------------------------------------------------------------
     @property
@@ -110,10 +109,10 @@ class KeplerEncoder(nn.Module):
         return folder
 
     @classmethod
-    def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None, map_location: str = "cpu", **hub_kwargs) -> "KeplerEncoder":
+    def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None, map_location: str = "cpu", **hub_kwargs) -> KeplerEncoder:
         """Load from a local folder or a hub repo id (optionally at `revision`); strict about keys and shapes."""
         folder = hub.resolve_checkpoint(name_or_path, revision=revision, **hub_kwargs)
-        config = KeplerConfig.load(folder)
+        config = KeplerEncoderConfig.load(folder)
         weights = folder / hub.WEIGHTS_NAME
         self_contained = hub.has_prefix(weights, BACKBONE_PREFIX)
         if not self_contained and not config.backbone_weights:

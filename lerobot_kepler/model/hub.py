@@ -16,7 +16,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from lerobot_kepler.configuration_kepler import CONFIG_NAME
+from lerobot_kepler.model.configuration_kepler import CONFIG_NAME
 
 WEIGHTS_NAME = "model.safetensors"
 CARD_NAME = "README.md"

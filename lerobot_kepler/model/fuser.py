@@ -14,16 +14,15 @@ mask, or -inf logits on the explicit path that also returns the attention weight
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable
+from collections.abc import Iterable
 
 import torch
 import torch.nn.functional as F
 from einops import rearrange, repeat
 from torch import nn
 
-from lerobot_kepler.configuration_kepler import KeplerConfig
-
-MODALITIES = ("v", "m", "e")
+from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+from lerobot_kepler.spec.latents import MODALITIES
 
 
 @dataclass
@@ -96,7 +95,7 @@ class FuserBlock(nn.Module):
 class KeplerFuser(nn.Module):
     """Tokenizer projections (eqs. (3)-(5)) + M queries through L blocks + mean pool (eqs. (6)-(7))."""
 
-    def __init__(self, config: KeplerConfig):
+    def __init__(self, config: KeplerEncoderConfig):
         super().__init__()
         if config.vision_dim is None:
             raise ValueError("KeplerFuser needs config.vision_dim (KeplerEncoder fills it from the backbone)")

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from converters.rh20t.configs import CONFIGS, RH20TConfig
-from converters.rh20t.synth_physics import Motion, Table, contact_wrench, forward_kinematics, matrix_to_quat, place_table
-from converters.rh20t.synth_render import TOOL_TO_IN_HAND, Camera, external_camera_pose, in_hand_view, intrinsics_matrix
+from converters.rh20t.synth.physics import Motion, Table, contact_wrench, forward_kinematics, matrix_to_quat, place_table
+from converters.rh20t.synth.render import TOOL_TO_IN_HAND, Camera, external_camera_pose, in_hand_view, intrinsics_matrix
 
 # Fixed (external) camera serials per config. cfg1's are the documented examples; the others are
 # plausible stand-ins, with L515-style serials (starting with "f") among them.

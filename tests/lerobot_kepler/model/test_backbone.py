@@ -9,16 +9,16 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 from torch import nn
 
-from lerobot_kepler import KeplerConfig
-from lerobot_kepler import backbone as backbone_module
-from lerobot_kepler.backbone import Bf16Linear, FrozenViTBackbone, native_bf16, resolve_precision
+from lerobot_kepler import KeplerEncoderConfig
+from lerobot_kepler.model import backbone as backbone_module
+from lerobot_kepler.model.backbone import Bf16Linear, FrozenViTBackbone, native_bf16, resolve_precision
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
 
 
 @pytest.fixture(scope="module")
 def backbone():
-    return FrozenViTBackbone(KeplerConfig.tiny())
+    return FrozenViTBackbone(KeplerEncoderConfig.tiny())
 
 
 def test_patch_tokens_drop_prefix_and_follow_final_norm(backbone):
@@ -48,26 +48,26 @@ def test_stays_frozen_in_train_mode(backbone):
 
 
 def test_random_backbone_is_reproducible_from_its_seed():
-    a, b = FrozenViTBackbone(KeplerConfig.tiny()), FrozenViTBackbone(KeplerConfig.tiny())
-    c = FrozenViTBackbone(KeplerConfig.tiny(backbone_seed=1))
+    a, b = FrozenViTBackbone(KeplerEncoderConfig.tiny()), FrozenViTBackbone(KeplerEncoderConfig.tiny())
+    c = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_seed=1))
     assert a.weights_hash() == b.weights_hash() != c.weights_hash()
 
 
 def test_loads_local_safetensors_and_rejects_a_mismatch(tmp_path):
-    config = KeplerConfig.tiny()
+    config = KeplerEncoderConfig.tiny()
     donor = timm.create_model(config.backbone, pretrained=False, num_classes=0, **config.backbone_kwargs)
     path = tmp_path / "vit.safetensors"
     save_file({k: v.contiguous() for k, v in donor.state_dict().items()}, str(path))
-    loaded = FrozenViTBackbone(KeplerConfig.tiny(backbone_weights=str(path), backbone_seed=7, backbone_precision="fp32"))
+    loaded = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_weights=str(path), backbone_seed=7, backbone_precision="fp32"))
     assert torch.equal(loaded.vit.pos_embed, donor.pos_embed)
     (tmp_path / "model.safetensors").write_bytes(path.read_bytes())
-    from_folder = FrozenViTBackbone(KeplerConfig.tiny(backbone_weights=str(tmp_path), backbone_seed=7, backbone_precision="fp32"))
+    from_folder = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_weights=str(tmp_path), backbone_seed=7, backbone_precision="fp32"))
     assert from_folder.weights_hash() == loaded.weights_hash()
-    wrong = KeplerConfig.tiny(backbone_weights=str(path), backbone_kwargs={"depth": 3})
+    wrong = KeplerEncoderConfig.tiny(backbone_weights=str(path), backbone_kwargs={"depth": 3})
     with pytest.raises(ValueError, match=r"vit.safetensors: backbone weights do not fit.*missing \['blocks\.2\."):
         FrozenViTBackbone(wrong)
     with pytest.raises(FileNotFoundError, match="absent.safetensors: no such backbone weights"):
-        FrozenViTBackbone(KeplerConfig.tiny(backbone_weights=str(tmp_path / "absent.safetensors")))
+        FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_weights=str(tmp_path / "absent.safetensors")))
 
 
 def test_auto_precision_is_bf16_exactly_where_bf16_matmul_is_native():
@@ -76,7 +76,7 @@ def test_auto_precision_is_bf16_exactly_where_bf16_matmul_is_native():
         flags = set(cpuinfo.read_text().split())
         assert native_bf16() == bool({"amx_bf16", "avx512_bf16"} & flags)
     assert resolve_precision("auto") == ("bf16" if native_bf16() else "fp32")
-    assert FrozenViTBackbone(KeplerConfig.tiny()).precision == resolve_precision("auto")
+    assert FrozenViTBackbone(KeplerEncoderConfig.tiny()).precision == resolve_precision("auto")
     with pytest.raises(ValueError, match="backbone_precision must be"):
         resolve_precision("fp16")
 
@@ -92,19 +92,19 @@ def test_bf16_where_it_is_not_native_is_refused_before_any_weights_load(monkeypa
     absent = str(tmp_path / "absent.safetensors")  # a weights error would name this file: it must not be reached
     with pytest.raises(ValueError, match=r"^precision 'bf16' is not native on this machine \(.+\): needs "
                        r".*; use 'auto', which picks fp32 here, or 'fp32'$"):
-        FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="bf16", backbone_weights=absent))
-    assert FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="auto")).precision == "fp32"
+        FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="bf16", backbone_weights=absent))
+    assert FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="auto")).precision == "fp32"
 
 
 @needs_native_bf16
 def test_bf16_multiplies_in_bf16_keeps_the_residual_stream_fp32_and_returns_fp32():
-    backbone = FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="bf16"))
+    backbone = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="bf16"))
     vit = backbone.vit
     assert vit.blocks[0].attn.qkv.weight.dtype == vit.blocks[0].mlp.fc1.weight.dtype == torch.bfloat16
     assert vit.pos_embed.dtype == vit.norm.weight.dtype == torch.float32
     assert all(block.attn.fused_attn for block in vit.blocks)  # timm's SDPA path
     assert isinstance(vit.blocks[0].mlp.act, nn.Identity) and vit.blocks[0].mlp.fc1.gelu  # GELU fused into fc1
-    fp32 = FrozenViTBackbone(KeplerConfig.tiny(backbone_precision="fp32")).vit
+    fp32 = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="fp32")).vit
     assert vit.state_dict().keys() == fp32.state_dict().keys()  # checkpoints load into either precision
     assert backbone(torch.rand(2, 3, 64, 64)).dtype == torch.float32
 
@@ -135,6 +135,6 @@ def test_bf16_tokens_are_within_one_percent_of_fp32_on_real_frames(converted_roo
     _, frames = next(iter_frames(root, data.video_keys[0], data.episode_index, data.columns["timestamp"],
                                  batch_size=32, fps=data.fps))
     images = torch.from_numpy(frames[[0, len(frames) // 2]])
-    fp32, bf16 = (FrozenViTBackbone(KeplerConfig(backbone_precision=p))(images) for p in ("fp32", "bf16"))
+    fp32, bf16 = (FrozenViTBackbone(KeplerEncoderConfig(backbone_precision=p))(images) for p in ("fp32", "bf16"))
     error = (torch.linalg.matrix_norm(bf16 - fp32) / torch.linalg.matrix_norm(fp32)).max().item()
     assert 0 < error < 0.01  # relative Frobenius error per image; > 0: bf16 really ran

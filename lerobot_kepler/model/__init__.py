@@ -1,0 +1,3 @@
+"""The encoder, one floor above the data contract: its config (`configuration_kepler`), the frozen ViT
+(`backbone`, `backbone_weights`), the fuser (`fuser`), the predictors (`predictors`), the encoder module
+(`modeling_kepler`) and checkpoint I/O (`hub`). Imports `lerobot_kepler.spec` only."""
