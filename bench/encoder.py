@@ -9,7 +9,9 @@ ViT-B/16 (random init: speed does not depend on the weights) -> 196 x 768 tokens
    cast), the variant the default improves on in error; the opt-in `backbone_compile=True` (its first
    call's compile time recorded); the default against timm fp32 at kepler-cache / kepler-probe's batch
    of 32; and the same pair on one thread in CPU seconds, a ratio that other agents' load on the shared
-   cores barely moves. A profile of one batch splits its time by operator kind (what limits it).
+   cores barely moves. A profile of one batch splits its time by operator kind (what limits it). The opt-in
+   int8 backbone (dynamic int8 linears, for CPUs without native bf16) against timm fp32 in img/s, in 1-thread
+   CPU seconds and in token error; the default and timm fp32 as fractions of the machine's measured GEMM peak.
 2. extraction: frames/s of `iter_frames` + backbone over the converted dataset (decoding overlapped on a
    background thread) vs the backbone alone on already-decoded frames, same batch size (target >= 90%).
 3. fuser: its share of the z_v frame time (target <= 3%) and the trainable parameter count.
@@ -25,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from bench import hardware
 
 from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 from lerobot_kepler.model.backbone import FrozenViTBackbone
@@ -118,6 +122,12 @@ def _one_thread_cpu_s(fns: dict, repeats: int) -> dict:
 
 
 @torch.no_grad()
+def _fraction(rate: float, flop_per_image: float, peak: dict, precision: str) -> float | None:
+    """Throughput as a fraction of this machine's GEMM peak in the precision it multiplies in (int8 against
+    the fp32 peak: no int8 GEMM peak is measured)."""
+    return hardware.fraction_of_peak(rate, flop_per_image, peak.get(f"cpu_{'bf16' if precision == 'bf16' else 'fp32'}_gflops"))
+
+
 def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
@@ -132,6 +142,7 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         default = encoder.backbone
         fp32 = FrozenViTBackbone(KeplerEncoderConfig(backbone_precision="fp32"))  # same seed: the same weights
         compiled = FrozenViTBackbone(KeplerEncoderConfig(backbone_compile=True))
+        int8 = FrozenViTBackbone(KeplerEncoderConfig(backbone_precision="int8"))  # the opt-in path for CPUs without bf16
         timm_fp32 = fp32.vit  # timm's own model; its plain forward_features is the reference
         pure_bf16 = copy.deepcopy(timm_fp32).to(torch.bfloat16)
         pixels, user_pixels = fp32.preprocess(images), fp32.preprocess(user_images)
@@ -146,16 +157,19 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         compile_s = _time(compiled, images)
         error, pure_error = _rel_error(tokens, reference), _rel_error(pure_bf16_tokens(), reference)
         compiled_error = _rel_error(compiled(images), reference)
+        int8_error = _rel_error(int8(images), reference)
+        flop_per_image = hardware.forward_flop(timm_tokens) / batch
 
         def fuser_only(vision_tokens):
             return encoder.encode({"vision_tokens": vision_tokens}, hide=Z_V)
 
         fuser_only(tokens)
         timings = _interleaved({"timm_fp32": timm_tokens, "default": lambda: default(images), "pure_bf16": pure_bf16_tokens,
-                                "compiled": lambda: compiled(images), "fuser": lambda: fuser_only(tokens),
+                                "compiled": lambda: compiled(images), "int8": lambda: int8(images), "fuser": lambda: fuser_only(tokens),
                                 "z_v": lambda: encoder.encode_images(images)}, repeats)
         user = _interleaved({"timm_fp32": lambda: timm_tokens(user_pixels), "default": lambda: default(user_images)}, 2)
-        one = _one_thread_cpu_s({"timm_fp32": timm_tokens, "default": lambda: default(images)}, 3)
+        one = _one_thread_cpu_s({"timm_fp32": timm_tokens, "default": lambda: default(images), "int8": lambda: int8(images)}, 3)
+        peak = hardware.peaks()
         profile = {"timm_fp32": _profile_ms(timm_tokens), "default": _profile_ms(lambda: default(images))}
         best = {k: min(v) for k, v in timings.items()}
         median = {k: float(np.median(v)) for k, v in timings.items()}
@@ -177,6 +191,16 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
             {"what": "backbone img per CPU-s on 1 thread (load-robust), default vs timm fp32 forward_features",
              "figure": round(batch / min(one["default"]), 2), "reference": round(batch / min(one["timm_fp32"]), 2),
              "ratio": round(min(one["timm_fp32"]) / min(one["default"]), 2)},
+            {"what": "backbone img/s, opt-in backbone_precision=int8 vs timm fp32 forward_features",
+             "figure": round(rate["int8"], 2), "reference": round(rate["timm_fp32"], 2), "ratio": round(rate["int8"] / rate["timm_fp32"], 2)},
+            {"what": "backbone img per CPU-s on 1 thread, int8 vs timm fp32 forward_features",
+             "figure": round(batch / min(one["int8"]), 2), "reference": round(batch / min(one["timm_fp32"]), 2),
+             "ratio": round(min(one["timm_fp32"]) / min(one["int8"]), 2)},
+            {"what": "backbone token rel. Frobenius error vs fp32 (worst frame), int8 (default's in reference column)",
+             "figure": round(int8_error, 5), "reference": round(error, 5), "ratio": round(int8_error / error, 2)},
+            {"what": "backbone fraction of the measured GEMM peak, default (its precision's peak) vs timm fp32 (fp32 peak)",
+             "figure": _fraction(rate["default"], flop_per_image, peak, default.precision),
+             "reference": _fraction(rate["timm_fp32"], flop_per_image, peak, "fp32"), "ratio": None},
             {"what": "backbone img/s, opt-in backbone_compile=True vs default",
              "figure": round(rate["compiled"], 2), "reference": round(rate["default"], 2),
              "ratio": round(rate["compiled"] / rate["default"], 2)},
@@ -190,6 +214,10 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
             "median_speedup_vs_timm_fp32": round(median["timm_fp32"] / median["default"], 2),
             "target_speedup": 4.0, "token_rel_error": round(error, 5), "pure_bf16_token_rel_error": round(pure_error, 5),
             "target_error": 0.01, "weights": "random init (seed 0)",
+            "gflop_per_image": round(flop_per_image / 1e9, 2), "peak": peak,
+            "int8": {"frames_per_s": round(rate["int8"], 2), "speedup_vs_timm_fp32": round(rate["int8"] / rate["timm_fp32"], 2),
+                     "one_thread_speedup_vs_timm_fp32": round(min(one["timm_fp32"]) / min(one["int8"]), 2),
+                     "token_rel_error": round(int8_error, 5), "target_speedup_avx2": 1.8},
             "compiled": {"frames_per_s": round(rate["compiled"], 2), "speedup_vs_timm_fp32": round(rate["compiled"] / rate["timm_fp32"], 2),
                          "token_rel_error": round(compiled_error, 5), "first_call_compile_s": round(compile_s, 1)},
             f"batch_{USER_BATCH}": {"default_frames_per_s": round(USER_BATCH / min(user["default"]), 2),

@@ -12,12 +12,12 @@ from __future__ import annotations
 import importlib
 import json
 import pkgutil
-import platform
 import sys
 import time
 from pathlib import Path
 
 import bench
+from bench import hardware
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -28,12 +28,8 @@ def bench_names() -> list[str]:
 
 
 def machine() -> dict:
-    import os
-
-    import torch
-
-    return {"platform": platform.platform(), "cpu_threads": torch.get_num_threads(), "cpus": os.cpu_count(),
-            "torch": torch.__version__, "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    """The machine's description and its measured GEMM peaks (bench/hardware.py), recorded in every result."""
+    return {**hardware.describe(), "peak": hardware.peaks()}
 
 
 def summary_table() -> str:
@@ -49,6 +45,8 @@ def summary_table() -> str:
 def main(names: list[str]) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     failed = []
+    described = machine()  # once, before the benches load the cores
+    print(json.dumps(described, indent=2), flush=True)
     for name in names or bench_names():
         print(f"== bench {name}", flush=True)
         started = time.time()
@@ -58,7 +56,7 @@ def main(names: list[str]) -> int:
             failed.append(name)
             print(f"bench {name} failed: {err!r}", file=sys.stderr)
             continue
-        result["machine"] = machine()
+        result["machine"] = described
         result["wall_s"] = round(time.time() - started, 1)
         path = RESULTS / f"{name}.json"
         path.write_text(json.dumps(result, indent=2) + "\n")

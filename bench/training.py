@@ -22,6 +22,8 @@ import statistics
 import time
 
 import torch
+
+from bench import hardware
 from torch.utils.flop_counter import FlopCounterMode
 
 from lerobot_kepler.model.backbone import resolve_precision
@@ -61,15 +63,6 @@ def _flops(objective, batch, precision: str) -> int:
         objective(_in_dtype(batch, precision), 0)["loss"].backward()
     objective.zero_grad(set_to_none=True)
     return counter.get_total_flops()
-
-
-def matmul_gflops(dtype: torch.dtype = torch.float32, n: int = 1024, repeats: int = 10) -> float:
-    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-    a @ b
-    tic = time.perf_counter()
-    for _ in range(repeats):
-        a @ b
-    return 2 * n**3 * repeats / (time.perf_counter() - tic) / 1e9
 
 
 def small_op_ms(repeats: int = 200) -> float:
@@ -117,10 +110,10 @@ def run() -> dict:
     optimizers["reference"] = torch.optim.AdamW([p for p in ref.parameters() if p.requires_grad], lr=1e-3, weight_decay=1e-4)
     batches = {name: _in_dtype(batch, p) for name, (_, p) in steps.items()}  # the loader delivers the step's dtype
     dtypes = {p: torch.bfloat16 if p == "bf16" else torch.float32 for p in {precision, "fp32"}}
-    rate_before = {p: matmul_gflops(dt) for p, dt in dtypes.items()}
+    rate_before = {p: hardware.gemm_gflops(dt) for p, dt in dtypes.items()}
     small_op = {"default_threads": small_op_ms()}
     times, cpu_times = _timed(steps, optimizers, batches)
-    rate = {p: (rate_before[p] + matmul_gflops(dt)) / 2 for p, dt in dtypes.items()}
+    rate = {p: (rate_before[p] + hardware.gemm_gflops(dt)) / 2 for p, dt in dtypes.items()}
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -141,6 +134,9 @@ def run() -> dict:
             {"what": f"training loss terms, {precision} step vs fp32 step on the same weights and batch (worst rel. diff: {worst})",
              "figure": round(terms[precision][worst], 5), "reference": round(terms["fp32"][worst], 5),
              "ratio": f"{rel_diff[worst]:.1e} (tol {BF16_LOSS_RTOL:.0e})"},
+            {"what": "trainer's step as a fraction of the measured GEMM peak in its precision (reference: the fp32 reference step's)",
+             "figure": round(flops["fast"] / step_s["fast"] / 1e9 / rate[precision], 3),
+             "reference": round(flops["reference"] / step_s["reference"] / 1e9 / rate["fp32"], 3), "ratio": None},
             {"what": f"the same step samples/s on 1 thread (on a shared machine each of the {threads} threads' parallel "
                      "regions waits for a core: many small ops pay more than a few large ones)",
              "figure": round(BATCH / one_thread["fast"], 1), "reference": round(BATCH / one_thread["reference"], 1),

@@ -53,6 +53,25 @@ def _machine() -> str:
     return f"CPU {models[0].strip() if models else platform.processor() or platform.machine()}"
 
 
+def int8_engine() -> str | None:
+    """torch's quantized CPU engine for dynamic int8 linears ("x86" = fbgemm + oneDNN, or "fbgemm"), or None."""
+    engines = torch.backends.quantized.supported_engines
+    return next((e for e in ("x86", "fbgemm") if e in engines), None)
+
+
+def resolve_backbone_precision(precision: str) -> str:
+    """The backbone's precision: `resolve_precision`'s rule, plus the opt-in "int8" (dynamic int8 linears,
+    for CPUs without native bf16; never chosen by "auto", see README Benchmarks for its error and probe R^2)."""
+    if precision == "int8":
+        if int8_engine() is None:
+            raise ValueError(f"backbone_precision 'int8' needs torch's x86/fbgemm quantized engine, which this torch build "
+                             f"lacks (engines: {torch.backends.quantized.supported_engines}); use 'auto' or 'fp32'")
+        return "int8"
+    if precision not in ("auto", *PRECISIONS):
+        raise ValueError(f"backbone_precision must be 'auto', 'bf16', 'fp32' or 'int8', got {precision!r}")
+    return resolve_precision(precision)
+
+
 def resolve_precision(precision: str) -> str:
     """"auto" | "bf16" | "fp32" -> "bf16" or "fp32".
 
@@ -119,6 +138,53 @@ class Bf16Linear(nn.Linear):
         return F.gelu(out) if self.gelu else out
 
 
+class Int8Linear(nn.Linear):
+    """A frozen nn.Linear that multiplies in int8 on CPU: fp32 input [..., in] -> fp32 [..., out], with the
+    weight quantized per output channel (symmetric, once, then kept packed for torch's x86/fbgemm kernels)
+    and the activations quantized per batch at run time (dynamic quantization). Same parameter names and
+    fp32 values as the nn.Linear it replaces, so state dicts load into it unchanged; the packed copy is
+    rebuilt whenever the weight changes. Off the CPU, or with autograd, it is plain F.linear in fp32.
+
+    Why: on CPUs without native bf16 (AVX2 only) an fp32 ViT already runs at the machine's fp32 GEMM
+    peak; int8's VNNI / AVX2 vpmaddubsw kernels are the remaining lever."""
+
+    def __init__(self, linear: nn.Linear):
+        super().__init__(linear.in_features, linear.out_features, bias=linear.bias is not None, device="meta")
+        self.weight = nn.Parameter(linear.weight.detach().float().clone(), requires_grad=False)
+        if linear.bias is not None:
+            self.bias = nn.Parameter(linear.bias.detach().float().clone(), requires_grad=False)
+        self._packed = (None, None)  # (weight version key, packed int8 weight)
+
+    def __getstate__(self) -> dict:
+        return {**super().__getstate__(), "_packed": (None, None)}  # packed params do not deep-copy; repack on use
+
+    def _packed_weight(self):
+        key = (self.weight.data_ptr(), self.weight._version, None if self.bias is None else self.bias._version)
+        if self._packed[0] != key:
+            w = self.weight.detach()
+            scale = (w.abs().amax(dim=1).clamp_min(1e-12) / 127).double()
+            q = torch.quantize_per_channel(w, scale, torch.zeros_like(scale, dtype=torch.long), 0, torch.qint8)
+            bias = None if self.bias is None else self.bias.detach()
+            self._packed = (key, torch.ops.quantized.linear_prepack(q, bias))
+        return self._packed[1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        eager_inference = not torch.compiler.is_compiling() and not (torch.is_grad_enabled() and x.requires_grad)
+        if eager_inference and x.device.type == "cpu":
+            return torch.ops.quantized.linear_dynamic(x.float(), self._packed_weight(), False)
+        return F.linear(x.float(), self.weight, self.bias)
+
+
+def _int8_compute(vit: nn.Module) -> None:
+    """Every linear of the blocks (qkv, proj, fc1, fc2: ~97% of a ViT's FLOPs) as an `Int8Linear`; the patch
+    embedding, the norms, attention's softmax(QK^T)V and the residual stream stay fp32."""
+    for block in getattr(vit, "blocks", []):
+        for parent in (getattr(block, "attn", None), getattr(block, "mlp", None)):
+            for name, child in list(parent.named_children()) if parent is not None else []:
+                if type(child) is nn.Linear:
+                    setattr(parent, name, Int8Linear(child))
+
+
 def _bf16_compute(vit: nn.Module) -> None:
     """bf16 weights and activations for the matmul-heavy parts (the patch embedding, every linear layer of
     the blocks, attention itself), fp32 for the residual stream, the norms and the position embedding.
@@ -156,7 +222,7 @@ class FrozenViTBackbone(nn.Module):
 
     def __init__(self, config: KeplerEncoderConfig, load_weights: bool = True):
         super().__init__()
-        self.precision = resolve_precision(config.backbone_precision)
+        self.precision = resolve_backbone_precision(config.backbone_precision)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.backbone_seed)  # a random backbone is reproducible from the config
             # create_pretrained may normalise config (hf-hub: name -> architecture + weights repo; the
@@ -177,6 +243,8 @@ class FrozenViTBackbone(nn.Module):
         self.vit.eval()
         if self.precision == "bf16":
             _bf16_compute(self.vit)
+        elif self.precision == "int8":
+            _int8_compute(self.vit)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -232,6 +300,8 @@ class FrozenViTBackbone(nn.Module):
         holds. bf16 and fp32 copies of the same weights hash differently, as their tokens differ; a
         pretrained tag is only a name, so the architecture without it is hashed."""
         digest = hashlib.sha256(split_model_name_tag(self.name)[0].encode())
+        if self.precision == "int8":  # its weights are held in fp32, its tokens are not fp32's
+            digest.update(b"int8 dynamic linears")
         for key, value in sorted(self.vit.state_dict().items()):
             digest.update(key.encode())
             digest.update(f"{tuple(value.shape)} {value.dtype}".encode())

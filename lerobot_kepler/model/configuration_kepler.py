@@ -72,7 +72,8 @@ class KeplerEncoderConfig:
     backbone_weights: str | None = None
     backbone_seed: int = 0
     # "auto": bf16 weights and activations where bf16 matmul is native (CPU AMX / AVX512-BF16, CUDA cc >= 8.0),
-    # else fp32; "bf16" / "fp32" force one. Tokens leave the backbone as fp32 (backbone.resolve_precision).
+    # else fp32; "bf16" / "fp32" force one; "int8" (opt-in, CPU) runs the blocks' linears as dynamic int8.
+    # Tokens leave the backbone as fp32 (backbone.resolve_backbone_precision).
     backbone_precision: str = "auto"
     # Opt-in torch.compile of the backbone (inductor, weights frozen in): faster per frame after a compile of
     # about a minute per input shape on CPU (bench/encoder.py measures both).

@@ -11,7 +11,7 @@ from torch import nn
 
 from lerobot_kepler import KeplerEncoderConfig
 from lerobot_kepler.model import backbone as backbone_module
-from lerobot_kepler.model.backbone import Bf16Linear, FrozenViTBackbone, native_bf16, resolve_precision
+from lerobot_kepler.model.backbone import Bf16Linear, FrozenViTBackbone, Int8Linear, native_bf16, resolve_backbone_precision, resolve_precision
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
 
@@ -138,3 +138,33 @@ def test_bf16_tokens_are_within_one_percent_of_fp32_on_real_frames(converted_roo
     fp32, bf16 = (FrozenViTBackbone(KeplerEncoderConfig(backbone_precision=p))(images) for p in ("fp32", "bf16"))
     error = (torch.linalg.matrix_norm(bf16 - fp32) / torch.linalg.matrix_norm(fp32)).max().item()
     assert 0 < error < 0.01  # relative Frobenius error per image; > 0: bf16 really ran
+
+
+@torch.no_grad()
+def test_int8_linear_matches_fp32_within_its_quantisation_error_and_follows_new_weights():
+    torch.manual_seed(0)
+    x = torch.randn(2, 7, 64)
+    linear, other = nn.Linear(64, 96), nn.Linear(64, 96)
+    int8 = Int8Linear(linear)
+    assert int8.weight.dtype == torch.float32 and int8.state_dict().keys() == linear.state_dict().keys()
+    assert 0 < _rel(int8(x), linear(x)) < 0.03  # > 0: the int8 kernel really ran
+    int8.load_state_dict(other.state_dict())  # the packed copy must not go stale
+    assert _rel(int8(x), other(x)) < 0.03 and _rel(int8(x), linear(x)) > 0.5
+    assert _rel(copy.deepcopy(int8)(x), other(x)) < 0.03  # EMA targets deep-copy encoders
+
+
+def test_int8_backbone_quantises_every_block_linear_keeps_fp32_checkpoints_and_hashes_apart():
+    int8 = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="int8"))
+    fp32 = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="fp32"))
+    linears = [m for m in int8.vit.blocks.modules() if isinstance(m, nn.Linear)]
+    assert linears and all(isinstance(m, Int8Linear) for m in linears)
+    assert int8.vit.state_dict().keys() == fp32.vit.state_dict().keys()
+    assert all(torch.equal(a, b) for a, b in zip(int8.vit.state_dict().values(), fp32.vit.state_dict().values()))
+    assert int8.weights_hash() != fp32.weights_hash()  # a feature cache never mixes their tokens
+    images = torch.rand(2, 3, 64, 64)
+    assert int8(images).dtype == torch.float32
+    error = (torch.linalg.matrix_norm(int8(images) - fp32(images)) / torch.linalg.matrix_norm(fp32(images))).max().item()
+    assert 0 < error < 0.05
+    assert resolve_backbone_precision("auto") == resolve_precision("auto")  # auto never picks int8
+    with pytest.raises(ValueError, match="'auto', 'bf16', 'fp32' or 'int8'"):
+        resolve_backbone_precision("int4")

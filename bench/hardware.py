@@ -1,0 +1,80 @@
+"""The machine a benchmark ran on, and its own measured peak: every results JSON carries both, so each
+throughput can be read as a fraction of what this hardware can do (`fraction_of_peak`).
+
+Not a bench itself (no `run()`): `bench.run` records `describe()` and `peaks()` once per run.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+import time
+from pathlib import Path
+
+import torch
+
+FLAG_PATTERN = re.compile(r"^(avx2|avx512\w*|amx\w*|avx_vnni\w*|fma|f16c)$")
+GEMM_SIZE = 2048
+
+
+def cpu_model() -> str:
+    info = Path("/proc/cpuinfo")
+    found = re.findall(r"^model name\s*:\s*(.+)$", info.read_text(), re.M) if info.is_file() else []
+    return found[0].strip() if found else (platform.processor() or platform.machine())
+
+
+def cpu_flags() -> list[str]:
+    """The vector-unit flags that decide which kernels run (avx2, avx512*, amx*, avx_vnni, fma, f16c)."""
+    info = Path("/proc/cpuinfo")
+    if not info.is_file():
+        return []
+    flags = re.search(r"^flags\s*:\s*(.+)$", info.read_text(), re.M)
+    return sorted(f for f in (flags.group(1).split() if flags else []) if FLAG_PATTERN.match(f))
+
+
+def describe() -> dict:
+    return {"cpu_model": cpu_model(), "cpu_flags": cpu_flags(), "cpus": os.cpu_count(), "threads": torch.get_num_threads(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), "platform": platform.platform(),
+            "torch": torch.__version__, "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, repeats: int = 5) -> float:
+    """Best-of-`repeats` rate of one [size, size] @ [size, size] matmul in `dtype`: 2 size^3 FLOP per call."""
+    a, b = (torch.randn(size, size, device=device).to(dtype) for _ in range(2))
+    best = float("inf")
+    for _ in range(repeats + 1):  # the first call warms up the kernel and its caches
+        if device == "cuda":
+            torch.cuda.synchronize()
+        tic = time.perf_counter()
+        a @ b
+        if device == "cuda":
+            torch.cuda.synchronize()
+        best = min(best, time.perf_counter() - tic)
+    return 2 * size**3 / best / 1e9
+
+
+def peaks() -> dict:
+    """fp32 GEMM GFLOP/s on the CPU always; bf16 where it is native; the same on the GPU when there is one."""
+    from lerobot_kepler.model.backbone import native_bf16
+
+    cpu_bf16 = bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    out = {"cpu_fp32_gflops": round(gemm_gflops(torch.float32), 1),
+           "cpu_bf16_gflops": round(gemm_gflops(torch.bfloat16), 1) if cpu_bf16 else None, "gemm_size": GEMM_SIZE}
+    if torch.cuda.is_available():
+        out["gpu_fp32_gflops"] = round(gemm_gflops(torch.float32, "cuda", 8192), 1)
+        out["gpu_bf16_gflops"] = round(gemm_gflops(torch.bfloat16, "cuda", 8192), 1) if native_bf16() else None
+    return out
+
+
+def fraction_of_peak(items_per_s: float, flop_per_item: float, peak_gflops: float | None) -> float | None:
+    return None if not peak_gflops else round(items_per_s * flop_per_item / (peak_gflops * 1e9), 3)
+
+
+def forward_flop(fn, *args) -> float:
+    """FLOPs of one call, counted by torch's own FlopCounterMode (matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        fn(*args)
+    return float(counter.get_total_flops())
