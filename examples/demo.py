@@ -5,10 +5,12 @@
 3. contact sheet of converted frames with their state                     -> demo_out/contact_sheet.png
 4. save an untrained encoder, reload it with from_pretrained, encode      -> demo_out/encoder/
 5. pretrain a small ViT with LeJEPA on the train groups' frames           -> demo_out/backbone/
-6. train the Kepler encoder and the vision-only control on its tokens     -> demo_out/train/, demo_out/train_vo/ (tokens: demo_out/feature_cache/)
+6. train the Kepler encoder and the vision-only control on its tokens,    -> demo_out/train/, demo_out/train_vo/ (tokens: demo_out/feature_cache/)
+   matched: same objective, epochs, seed, batch, backbone; only the state differs
 7. probe report: raw pixels, PT-ViT random-init and self-pretrained,      -> demo_out/report/
    PCA-256, Kepler z_v, its weight-shuffled copy, vision-only control;
    paired bootstrap of the two PT-ViTs and of z_v against every row
+   + the README's demo tables rendered from results.json                -> demo_out/report/readme_section.md
 8. gallery: monitor ROC (vs the untrained encoder), attention, patch PCA,  -> demo_out/gallery/
    z_v PCA by gripper, decodes (lerobot_kepler.diagnostics.gallery)
 
@@ -83,8 +85,9 @@ def pretrain_demo_backbone(lerobot_root: Path, folder: Path, epochs: int, max_fr
     return cfg
 
 
-def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int, backbone: dict, variant: str, objective: str | None = None) -> Path:
-    """kepler-train's `train` with the demo's recipe; `objective` None = the default objective."""
+def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int, backbone: dict, variant: str) -> Path:
+    """kepler-train's `train` with the demo's recipe and the default objective; `variant` is the one
+    setting the demo's two runs differ in."""
     from lerobot_kepler.training import TrainConfig, train
     from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, ObjectiveConfig
     from lerobot_kepler.training.trainer import LOG_FILE
@@ -92,7 +95,7 @@ def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int, backbone:
     shutil.rmtree(run_dir, ignore_errors=True)
     pretrained = train(TrainConfig(datasets=[lerobot_root], out=run_dir, tiny=True, encoder=backbone, variant=variant,
                                    epochs=epochs, batch_size=64, seed=SEED, cache=str(lerobot_root.parent / "feature_cache"),
-                                   objective=ObjectiveConfig.named(objective or DEFAULT_OBJECTIVE)))
+                                   objective=ObjectiveConfig.named(DEFAULT_OBJECTIVE)))
     log = [json.loads(line) for line in (run_dir / LOG_FILE).read_text().splitlines() if line.strip()]
     for entry in log[-1:]:
         print("  last epoch: " + "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in entry.items()))
@@ -137,10 +140,15 @@ def main(argv: list[str] | None = None) -> None:
     backbone = pretrain.kepler_config_fields()
     print(f"backbone: {out / 'backbone'} ({time.time() - t:.0f} s)")
 
-    t = _step("6. feature cache + training: Kepler encoder (default objective) and the paper's vision-only control")
+    t = _step("6. feature cache + training: Kepler encoder and the vision-only control, both with the default objective")
     shutil.rmtree(out / "feature_cache", ignore_errors=True)  # the tokens of this run's backbone, shared by both runs
     encoder = train_demo_encoder(out / "lerobot", out / "train", args.epochs, backbone, "fused")
-    control = train_demo_encoder(out / "lerobot", out / "train_vo", args.epochs, backbone, "vision_only", objective="paper")
+    # The control differs in one factor: state masked in every step (the paper's z_v^vo). The default
+    # objective's state terms (h_m, h_e of eq. (2) and h_m(z_v), h_e(z_v)) then have no sample and add 0;
+    # nothing replaces them. What applies to vision alone stays: h_v from the empty context, SIGReg on u_v,
+    # z and z_v, batch-standardised targets. (Before issue 19 the control ran the `paper` objective: the
+    # "z_v minus control" row then mixed the objective with the state.)
+    control = train_demo_encoder(out / "lerobot", out / "train_vo", args.epochs, backbone, "vision_only")
     print(f"trained encoders: {encoder}, {control} ({time.time() - t:.0f} s)")
 
     t = _step("7. probe report on held-out (cfg, task, user) groups")
@@ -154,11 +162,13 @@ def main(argv: list[str] | None = None) -> None:
     pair = result["pair"]
     print(f"PT-ViT self-pretrained minus random-init, motor R² (robot mean): {pair['value']:+.3f} "
           f"[{pair['ci_low']:+.3f}, {pair['ci_high']:+.3f}] 95% paired cluster-bootstrap CI, p={pair['p']:.3g}")
-    if shuffled := result["shuffled_pair"]:
-        print(f"Kepler z_v minus its weight-shuffled copy, motor R² (robot mean): {shuffled['value']:+.3f} "
-              f"[{shuffled['ci_low']:+.3f}, {shuffled['ci_high']:+.3f}] 95% paired cluster-bootstrap CI, p={shuffled['p']:.3g}")
+    for name, what in (("shuffled_pair", "its weight-shuffled copy"), ("control_pair", "the matched vision-only control")):
+        if rec := result[name]:
+            print(f"Kepler z_v minus {what}, motor R² (robot mean): {rec['value']:+.3f} "
+                  f"[{rec['ci_low']:+.3f}, {rec['ci_high']:+.3f}] 95% paired cluster-bootstrap CI, p={rec['p']:.3g}")
+    (out / "report" / "readme_section.md").write_text(result["readme"])
     print(f"held-out groups per robot: {result['held_out_groups']}; train groups: {result['train_groups']}")
-    print(f"report: {out / 'report' / 'report.md'} (+ results.json) ({time.time() - t:.0f} s)")
+    print(f"report: {out / 'report' / 'report.md'} (+ results.json; README tables: readme_section.md) ({time.time() - t:.0f} s)")
 
     t = _step("8. gallery: invalid-state monitor ROC, attention, patch PCA, decodes of the trained encoder")
     from lerobot_kepler.diagnostics.gallery import write_gallery

@@ -9,7 +9,17 @@ with `kepler-probe --experiments objective`, each role beside its own weight-shu
 | `export` | `--objective export_terms` (the default) |
 | `subsets` | `--objective subsets` (I-JEPA-style hidden sets) |
 | `vo` | `--variant vision_only --objective paper` (the paper's control, state always masked) |
+| `vo_export` | `--variant vision_only --objective export_terms` (the same control under the default objective) |
 | `vov` | `--variant vision_only_views` (LeJEPA multi-view crops of the vision stream) |
+| `nojsig` | `--objective paper` with `joint_sigreg=False` (the paper's no-joint-SIGReg ablation of `kepler`) |
+
+Every paired row compares two roles that differ in one factor (experiments.OBJECTIVE_PAIRS), checked on
+their train_config.json (evaluation.matching) before probing: kepler - vo and export - vo_export differ
+only in whether state is seen in training. Under `vision_only` the state streams are masked in every
+step, so the state terms of an objective (eq. (2)'s h_m, h_e and export_terms' h_m(z_v), h_e(z_v)) have
+no sample to average over and contribute 0: nothing replaces them, and the control's signal is what of
+the objective applies to vision alone (h_v from an empty context, SIGReg on u_v, z and, under
+export_terms, z_v, with the same batch-standardised v target).
 
     python examples/objective_comparison.py                      # after `make demo` (its corpus and backbone)
     python examples/objective_comparison.py --seeds 3 --roles kepler,export,vo,vov
@@ -29,10 +39,14 @@ import sys
 import time
 from pathlib import Path
 
-ROLES = {"kepler": ("paper", "fused"), "export": ("export_terms", "fused"), "subsets": ("subsets", "fused"),
-         "vo": ("paper", "vision_only"), "vov": ("paper", "vision_only_views")}
+# role -> (objective name, variant, ObjectiveConfig overrides)
+ROLES = {"kepler": ("paper", "fused", {}), "export": ("export_terms", "fused", {}), "subsets": ("subsets", "fused", {}),
+         "vo": ("paper", "vision_only", {}), "vo_export": ("export_terms", "vision_only", {}), "vov": ("paper", "vision_only_views", {}),
+         "nojsig": ("paper", "fused", {"joint_sigreg": False})}
+ABLATION_PAIR = ("kepler", "nojsig", "joint SIGReg")  # kepler-probe --experiments sigreg_ablation
 LABELS = {"kepler.z_v": "paper objective", "export.z_v": "export_terms (default)", "subsets.z_v": "subsets",
-          "vo.z_v": "vision-only control (paper)", "vov.z_v": "vision-only multi-view control"}
+          "vo.z_v": "vision-only control (paper)", "vo_export.z_v": "vision-only control (export_terms)",
+          "vov.z_v": "vision-only multi-view control", "nojsig.z_v": "paper objective without joint SIGReg"}
 SHUFFLED_ROLES = ("kepler", "export", "subsets")  # the fused encoders, each paired with its weight-shuffled copy
 # The demo's recipe (examples/demo.py): tiny fuser (d=64) on the demo's 64 px patch-8 ViT, batch 64.
 EPOCHS, BATCH, BACKBONE = 20, 64, dict(backbone="vit_tiny_patch16_224", backbone_kwargs={"depth": 4, "patch_size": 8}, image_size=64)
@@ -45,16 +59,30 @@ def train_role(dataset: Path, out: Path, role: str, seed: int, backbone: dict, c
     run = out / "runs" / role / f"seed{seed}"
     pretrained = run / "pretrained_model"
     if not (pretrained / "config.json").is_file():
-        objective, variant = ROLES[role]
+        objective, variant, overrides = ROLES[role]
         tic = time.time()
         train(TrainConfig(datasets=[str(dataset)], out=str(run), cache=str(cache), tiny=True, encoder=backbone, variant=variant,
-                          epochs=epochs, batch_size=BATCH, seed=seed, objective=ObjectiveConfig.named(objective)))
+                          epochs=epochs, batch_size=BATCH, seed=seed, objective=ObjectiveConfig.named(objective, **overrides)))
         print(f"{role} seed {seed}: {time.time() - tic:.0f} s")
     link = out / "encoders" / role / f"seed{seed}"
     link.parent.mkdir(parents=True, exist_ok=True)
     if not link.exists():
         link.symlink_to(pretrained.resolve(), target_is_directory=True)
     return link
+
+
+def check_pairs(out: Path, roles: list[str]) -> None:
+    """Refuse to probe when a paired row's two runs (same seed) differ in more than its named factor."""
+    from lerobot_kepler.evaluation.experiments import OBJECTIVE_PAIRS
+    from lerobot_kepler.evaluation.matching import describe, matched, train_config
+
+    for a, b, factor in (p for p in (*OBJECTIVE_PAIRS, ABLATION_PAIR) if {p[0], p[1]} <= set(roles)):
+        for seed_dir in sorted((out / "encoders" / a).iterdir()):
+            other = out / "encoders" / b / seed_dir.name
+            if other.exists():
+                ok, diffs = matched(train_config(seed_dir), train_config(other), factor)
+                if not ok:
+                    raise SystemExit(f"{a} vs {b} ({seed_dir.name}): the runs differ in more than {factor!r}: {describe(diffs)}")
 
 
 def features(out: Path, roles: list[str]) -> str:
@@ -69,7 +97,7 @@ def main(argv=None) -> int:
     p.add_argument("--backbone-weights", type=Path, default=Path("demo_out/backbone"), help="the demo's pretrained backbone")
     p.add_argument("--random-backbone", action="store_true", help="use the same ViT at random init (no weights) instead")
     p.add_argument("--out", type=Path, default=None, help="default demo_out/objective (or demo_out/objective_random)")
-    p.add_argument("--roles", default="kepler,export,subsets,vo,vov")
+    p.add_argument("--roles", default="kepler,export,subsets,vo,vo_export,vov,nojsig")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--n-boot", type=int, default=1000)
@@ -96,7 +124,9 @@ def main(argv=None) -> int:
     from lerobot_kepler.evaluation import probe
 
     trained = [r for r in ROLES if (out / "encoders" / r).is_dir()]  # every role trained so far, by any worker
-    probe([args.dataset], features(out, trained), out / "probe", experiments=["objective"], n_boot=args.n_boot,
+    check_pairs(out, trained)
+    experiments = ["objective"] + (["sigreg_ablation"] if "nojsig" in trained else [])
+    probe([args.dataset], features(out, trained), out / "probe", experiments=experiments, n_boot=args.n_boot,
           figures=False, labels=LABELS)
     print(f"objective comparison: {out / 'probe' / 'report.md'} (+ results.json)")
     return 0

@@ -4,14 +4,17 @@ Probes are fit once on train groups; each of B replicates resamples the held-out
 or (cfg, task, user) groups) with replacement and recomputes the statistic on the resampled rows.
 Rows of one group are never split, because frames of one scene are not independent.
 
-Replicate draws depend only on (groups, n_boot, seed), so two features scored on the same rows with
-the same seed see the same resamples: their replicate differences form the paired test.
+Replicate draws depend only on (groups, n_boot, seed, stream), so two features scored on the same rows
+of one stream (one robot) with the same seed see the same resamples: their replicate differences form
+the paired test. Different streams (robots) draw independent resamples even when their group counts
+are equal, so the replicate means over robots are a stratified bootstrap of the robot mean.
 R^2 replicates are computed from per-group sufficient statistics, so 2000 replicates cost one
 [B, G] x [G, T] product instead of 2000 refits of the score.
 """
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable
 
 import numpy as np
@@ -20,13 +23,20 @@ N_BOOT = 2000
 CI_LEVEL = 0.95
 
 
-def replicate_counts(groups, n_boot: int = N_BOOT, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """[N] group labels -> (counts [B, G] of each group in each replicate, row -> group index [N])."""
+def stream_rng(seed: int, stream: str) -> np.random.Generator:
+    """The generator of one resampling stream: SeedSequence([seed, crc32(stream)]). crc32, not hash():
+    Python salts str hashes per process, and the resamples must be the same in every run."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(stream.encode("utf-8"))]))
+
+
+def replicate_counts(groups, n_boot: int = N_BOOT, seed: int = 0, *, stream: str) -> tuple[np.ndarray, np.ndarray]:
+    """[N] group labels -> (counts [B, G] of each group in each replicate, row -> group index [N]).
+    `stream` names the independent resampling stream (the robot): same stream, same resamples."""
     _, inverse = np.unique(np.asarray(groups), return_inverse=True)
     n_groups = int(inverse.max()) + 1 if len(inverse) else 0
     if n_groups < 2:
         raise ValueError(f"cluster bootstrap needs at least two held-out groups, got {n_groups}")
-    rng = np.random.default_rng(seed)
+    rng = stream_rng(seed, stream)
     counts = rng.multinomial(n_groups, np.full(n_groups, 1.0 / n_groups), size=n_boot).astype(np.float64)
     return counts, inverse.reshape(-1)
 
@@ -37,11 +47,11 @@ def _group_sums(values: np.ndarray, inverse: np.ndarray, n_groups: int) -> np.nd
     return out
 
 
-def r2_replicates(y_true, y_pred, groups, n_boot: int = N_BOOT, seed: int = 0) -> np.ndarray:
+def r2_replicates(y_true, y_pred, groups, n_boot: int = N_BOOT, seed: int = 0, *, stream: str) -> np.ndarray:
     """Bootstrap replicates [B] of the column-averaged R^2 (metrics.r2_score) of [N, T] predictions."""
     y_true = np.asarray(y_true, dtype=np.float64).reshape(len(y_true), -1)
     y_pred = np.asarray(y_pred, dtype=np.float64).reshape(len(y_pred), -1)
-    counts, inverse = replicate_counts(groups, n_boot, seed)
+    counts, inverse = replicate_counts(groups, n_boot, seed, stream=stream)
     n_groups = counts.shape[1]
     shift = y_true.mean(0)  # R^2 is shift-invariant; centring keeps sum(y^2) - sum(y)^2/n accurate
     yc = y_true - shift
@@ -57,10 +67,10 @@ def r2_replicates(y_true, y_pred, groups, n_boot: int = N_BOOT, seed: int = 0) -
 
 
 def statistic_replicates(groups, statistic: Callable[[np.ndarray], float], n_boot: int = N_BOOT,
-                         seed: int = 0) -> np.ndarray:
+                         seed: int = 0, *, stream: str) -> np.ndarray:
     """Replicates [B] of any statistic(row_indices) -> float under the group resampling (slower path,
     for statistics without sufficient group sums, e.g. distance correlation)."""
-    counts, inverse = replicate_counts(groups, n_boot, seed)
+    counts, inverse = replicate_counts(groups, n_boot, seed, stream=stream)
     rows_of_group = [np.flatnonzero(inverse == g) for g in range(counts.shape[1])]
     out = np.empty(len(counts))
     for b, row_counts in enumerate(counts.astype(int)):

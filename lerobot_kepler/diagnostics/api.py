@@ -2,7 +2,10 @@
 
 Writes OUT/attention.png, OUT/patch_pca.png, OUT/pca_gripper.png (when the robot has a schema and a
 state column), OUT/decodes.png and OUT/decoder.json (PSNR/SSIM of the z_v and state-only decoders
-against their shuffled-latent controls on held-out rows). Works on converted datasets and on any
+against their shuffled-latent controls on held-out rows), OUT/diagnostics.json + diagnostics.md (the
+register checks of diagnostics.registers on up to 96 held-out frames of 12 scenes, and the patch-PCA
+adjacent-patch sharpness of each feature space on the shown frames), and OUT/training_loss.png when
+the encoder folder has its train_log.jsonl (diagnostics.loss_curve). Works on converted datasets and on any
 LeRobot dataset with a camera; the state-dependent parts need a robot with a Kepler schema.
 """
 
@@ -19,7 +22,11 @@ from lerobot_kepler.plotting import plt
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.diagnostics.decoder import DECODE_SIZE, decoder_probe, small_frames
+from lerobot_kepler.diagnostics.attention import grid_shape
 from lerobot_kepler.diagnostics.figures import attention_figure, patch_pca_figure
+from lerobot_kepler.diagnostics.loss_curve import find_log, loss_figure
+from lerobot_kepler.diagnostics.patch_pca import feature_spaces, patch_sharpness
+from lerobot_kepler.diagnostics.registers import attention_and_norms, pick_frames, register_stats
 from lerobot_kepler.evaluation.figures import pca_figure
 from lerobot_kepler.evaluation.scoring import RobotRows
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
@@ -28,7 +35,8 @@ from lerobot_kepler.monitor.run import video_key
 from lerobot_kepler.monitor.surprise import encoder_folder
 from lerobot_kepler.spec.latents import Z_V
 
-OUTPUTS = ("attention.png", "patch_pca.png", "pca_gripper.png", "decodes.png", "decoder.json")
+OUTPUTS = ("attention.png", "patch_pca.png", "pca_gripper.png", "decodes.png", "decoder.json", "diagnostics.json", "diagnostics.md",
+           "training_loss.png")
 ZV_FEATURE = "kepler.z_v"
 
 
@@ -38,15 +46,16 @@ def _figure_rows(held_out: np.ndarray, n: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def _collect(encoder: KeplerEncoder, data, columns, picks: np.ndarray, progress: bool):
+def _collect(encoder: KeplerEncoder, data, columns, picks: np.ndarray, register_rows: np.ndarray, progress: bool):
     """Over all rows: z_v [N, d], state-only latent [N, d] (None without state), gripper symlog [N] (or None),
-    32x32 frames [N, 3, S, S]; and the full-resolution frames of `picks`."""
+    32x32 frames [N, 3, S, S]; the full-resolution frames of `picks`; and {row: (attention, token norms)
+    [N_v] each} of `register_rows`."""
     n = len(data)
     z_v, z_state, gripper = np.zeros((n, encoder.config.dim), np.float32), None, None
     if columns is not None:
         z_state, gripper = np.zeros_like(z_v), np.zeros(n, np.float32)
     small = torch.zeros(n, 3, DECODE_SIZE, DECODE_SIZE)
-    full = {}
+    full, registers, wanted = {}, {}, set(register_rows.tolist())
     frames = iter_frames(data.root, video_key(data), data.episode_index, data.columns["timestamp"], fps=data.fps)
     with tqdm(total=n, desc=f"diagnose {data.name}", unit="frame", disable=not progress) as bar:
         for rows, images in frames:
@@ -59,9 +68,12 @@ def _collect(encoder: KeplerEncoder, data, columns, picks: np.ndarray, progress:
                 z_v[rows], z_state[rows] = latents["z_v"].cpu().numpy(), latents["z_hide_v"].cpu().numpy()
                 gripper[rows] = packet["motor"][:, 0, -1, 0].numpy()  # symlog gripper width (mm), the motor grid's last row
             small[rows] = small_frames(images)
+            if local := [i for i, r in enumerate(rows) if int(r) in wanted]:
+                attention, norms = attention_and_norms(encoder, tokens[local])
+                registers.update({int(rows[i]): (a, n) for i, a, n in zip(local, attention, norms)})
             full.update({int(r): images[i] for i, r in enumerate(rows) if r in set(picks.tolist())})
             bar.update(len(rows))
-    return z_v, z_state, gripper, small, np.stack([full[int(r)] for r in picks])
+    return z_v, z_state, gripper, small, np.stack([full[int(r)] for r in picks]), registers
 
 
 def _decodes_figure(path: Path, probes: dict, n: int = 8) -> Path:
@@ -87,9 +99,27 @@ def _decodes_figure(path: Path, probes: dict, n: int = 8) -> Path:
     return path
 
 
+def diagnostics_markdown(stats: dict) -> str:
+    """diagnostics.json as two small tables (register checks, patch sharpness)."""
+    reg = stats["registers"]
+    lines = [f"# Diagnostics\n\nRegister checks (diagnostics.registers) on {reg['n_frames']} held-out frames of {reg['n_scenes']} scenes "
+             f"({reg['n_patches']} patches):\n", "| check | value | reference |", "|---|---|---|",
+             f"| Spearman(attention, token norm), mean over frames | {reg['spearman_attention_norm']:.3f} | 0 = unrelated |",
+             f"| top-{reg['top_k']} overlap, attention vs token norm | {reg['top_k_overlap']:.3f} | chance {reg['top_k_chance']:.3f} |",
+             f"| attention correlation, frames of one scene | {reg['attention_corr_within_scene']:.3f} | |",
+             f"| attention correlation, frames of different scenes | {reg['attention_corr_across_scenes']:.3f} | |",
+             f"| token-norm correlation, frames of different scenes | {reg['norm_corr_across_scenes']:.3f} | |",
+             "\nPatch-PCA adjacent-patch sharpness (mean distance of adjacent patches in the normalised PCA image; "
+             "diagnostics.patch_pca.adjacent_sharpness):\n", "| feature space | sharpness |", "|---|---|"]
+    lines += [f"| {name} | {value:.3f} |" for name, value in stats["patch_sharpness"].items()]
+    return "\n".join(lines) + "\n"
+
+
 def diagnose(encoder: str | Path, dataset: str | Path, out: str | Path, frames: int = 4, linear_head: str | Path | None = None,
-             decoder_epochs: int = 80, overwrite: bool = False, progress: bool = True) -> dict:
-    """Write every diagnostic PNG (module docstring); returns {"files": [...], "decoder": {...}}."""
+             decoder_epochs: int = 80, overwrite: bool = False, progress: bool = True, train_logs: dict | None = None) -> dict:
+    """Write every diagnostic PNG (module docstring); returns {"files": [...], "decoder": {...}}.
+    train_logs: {run label: train_log.jsonl} for the loss figure (e.g. one per training seed; default the
+    encoder's own log when its folder has one)."""
     out = Path(out)
     if not overwrite and any((out / name).exists() for name in OUTPUTS):
         raise FileExistsError(f"{out}: holds diagnostics already; pass overwrite=True (--overwrite) to replace them")
@@ -97,9 +127,22 @@ def diagnose(encoder: str | Path, dataset: str | Path, out: str | Path, frames: 
     data = load_dataset(dataset)
     columns = state_columns(data) if data.robot is not None and "observation.state" in data.columns else None
     picks = _figure_rows(data.held_out, frames)
-    z_v, z_state, gripper, small, shown = _collect(model, data, columns, picks, progress)
+    register_rows = pick_frames(data.held_out if data.held_out.any() else ~data.held_out, data.scene)
+    z_v, z_state, gripper, small, shown, registers = _collect(model, data, columns, picks, register_rows, progress)
     out.mkdir(parents=True, exist_ok=True)
     files = [attention_figure(out / "attention.png", model, shown), patch_pca_figure(out / "patch_pca.png", model, shown, linear_head)]
+    rows_seen = np.array(sorted(registers))
+    stats = {"registers": register_stats(np.stack([registers[r][0] for r in rows_seen]), np.stack([registers[r][1] for r in rows_seen]),
+                                         data.scene[rows_seen], np.full(len(rows_seen), data.name)),
+             "patch_sharpness": patch_sharpness(feature_spaces(model, torch.as_tensor(shown), linear_head), grid_shape(model))}
+    logs = train_logs or ({"this encoder": log} if (log := find_log(encoder)) else {})
+    if logs:
+        curves = loss_figure(out / "training_loss.png", logs)
+        stats["training_loss"] = {label: {"log": str(logs[label]), "epochs": len(c["epoch"]), "first": c["loss"][0], "last": c["loss"][-1]}
+                                  for label, c in curves.items()}
+        files.append(out / "training_loss.png")
+    (out / "diagnostics.json").write_text(json.dumps(stats, indent=2) + "\n")
+    (out / "diagnostics.md").write_text(diagnostics_markdown(stats))
     if gripper is not None:
         rows = RobotRows(robot=data.robot.name, dof=data.robot.dof, features={ZV_FEATURE: [z_v]}, targets={"motor": gripper[:, None]},
                          held_out=data.held_out, group=data.group, scene=data.scene, frame_index=data.frame_index, gripper=gripper)

@@ -20,10 +20,11 @@ from lerobot_kepler.spec.latents import Z_V
 
 
 @torch.no_grad()
-def fuser_attention(encoder: KeplerEncoder, images: torch.Tensor) -> torch.Tensor:
-    """Images [B, 3, H, W] or [B, H, W, 3] -> final-block attention on the vision patches [B, N_v]
-    (mean over heads and queries; the remainder of each query's unit mass sits on the null token)."""
-    ctx = encoder.context({"rgb": images})
+def fuser_attention(encoder: KeplerEncoder, images: torch.Tensor | dict) -> torch.Tensor:
+    """Images [B, 3, H, W] or [B, H, W, 3] (or a packet {"vision_tokens": [B, N_v, D_v]}: tokens already
+    computed) -> final-block attention on the vision patches [B, N_v] (mean over heads and queries; the
+    remainder of each query's unit mass sits on the null token)."""
+    ctx = encoder.context(images if isinstance(images, dict) else {"rgb": images})
     attend = encoder.fuser.attend_mask(ctx, Z_V)
     _, weights = encoder.fuser.pool(ctx.tokens, attend, return_attention=True)
     return weights[-1][..., ctx.slices["v"]].mean(dim=(1, 2))  # [B, h, M, N+1] -> [B, N_v]

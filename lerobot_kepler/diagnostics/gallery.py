@@ -17,10 +17,13 @@ from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.diagnostics.api import diagnose
 from lerobot_kepler.monitor.api import evaluate, load_datasets, results_table
 
-FIGURES = {"monitor/roc_out_of_range.png": "Monitor ROC, out-of-range state", "monitor/roc_scene_swap.png": "Monitor ROC, scene-swapped state",
+FIGURES = {"monitor/roc_out_of_range.png": "Monitor ROC, out-of-range state (eq. (2) score)",
+           "monitor/roc_scene_swap.png": "Monitor ROC, scene-swapped state (eq. (2) score)",
+           "monitor/roc_scene_swap_combined.png": "Monitor ROC, scene-swapped state (combined score)",
            "diagnostics/attention.png": "Fuser cross-attention beside backbone CLS attention",
            "diagnostics/patch_pca.png": "Patch-feature PCA", "diagnostics/pca_gripper.png": "PCA of z_v by gripper width",
-           "diagnostics/decodes.png": "Frames redrawn from z_v and from the state-only latent"}
+           "diagnostics/decodes.png": "Frames redrawn from z_v and from the state-only latent",
+           "diagnostics/training_loss.png": "Training loss beside the held-out z_v RankMe and ridge R²"}
 
 
 def write_gallery(encoder: str | Path, datasets, out: str | Path, diagnose_robot: str | None = None, decoder_epochs: int = 40,
@@ -43,6 +46,8 @@ def write_gallery(encoder: str | Path, datasets, out: str | Path, diagnose_robot
     for latent, s in diag["decoder"].items():
         lines.append(f"- {latent}: {s['psnr']:.2f} / {s['ssim']:.3f} (control {s['control']['psnr']:.2f} / {s['control']['ssim']:.3f})")
     lines.append("")
+    # the register checks and patch sharpness tables, without diagnostics.md's own title
+    lines += [line for line in (out / "diagnostics" / "diagnostics.md").read_text().splitlines() if not line.startswith("# ")] + [""]
     for rel, title in FIGURES.items():
         if (out / rel).is_file():
             lines += [f"### {title}", "", f"![{title}]({rel})", ""]

@@ -61,6 +61,8 @@ def _possible_experiments(names: set[str]) -> list[str]:
         can.append("loro")
     if "matched.z_v" in names:
         can.append("matched")
+    if "nojsig.z_v" in names:
+        can.append("sigreg_ablation")
     return can
 
 

@@ -6,7 +6,12 @@ Kepler z_v against every other row (the main experiment's pairs).
 Everything runs through `probe` (held-out ridge probes, cluster bootstrap over held-out (cfg, task,
 user) groups); this module only adds what the main experiment does not score: force R^2 for every
 row of the table and the PT-ViT pair's paired test, both from the scoring module's own functions on
-the features `probe` cached.
+the features `probe` cached. The Kepler encoder and the vision-only control are checked to be matched
+arms (evaluation.matching: their train_config.json differ in `variant` only); their rows and the
+paired row name the objective both were trained with, and an unmatched pair is labelled so.
+
+`readme_section(records)` renders the README's demo tables from results.json (the README is
+regenerated, not typed: tests/examples/test_readme_numbers.py compares the two).
 """
 
 from __future__ import annotations
@@ -21,13 +26,16 @@ from lerobot_kepler.data.datasets import find_datasets, load_dataset
 
 from . import report
 from .api import pca_feature, probe
-from .experiments import Runner, main_features
+from .experiments import CONTROL, MAIN_ENCODER, Runner, main_features
+from .matching import describe, matched, train_config
 from .extractors import PTViT, RawPixels, by_seed, extract, feature_labels, parse_features
 from .scoring import assemble, mean_over_robots, paired_mean_over_robots, paired_r2_records, r2_records
 
 TABLE_TARGETS = ["motor", "ee", "force"]
 RANDOM, PRETRAINED = "ptvit_random", "ptvit"
 SHUFFLED_PAIR = "kepler.z_v - kepler_shuffled.z_v"  # what training added over the same weights without their structure
+CONTROL_PAIR = f"{MAIN_ENCODER} - {CONTROL}"  # what state seen in training added, all else matched
+PTVIT_FACTOR = "backbone pretraining (LeJEPA on the demo corpus vs the same ViT at random init)"
 
 
 def _features(encoder_dir, control_dir, random_backbone: KeplerEncoderConfig):
@@ -62,16 +70,47 @@ def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, rand
             robots[robot] = rows
     extra, pair = _force_and_pair(robots, n_boot)
     records += extra
-    labels = feature_labels(extractors, derived) | {PRETRAINED: f"PT-ViT ({pretrained_label})"}
+    arms = _arms(encoder_dir, control_dir)
+    for r in records:
+        if r["feature"] == CONTROL_PAIR:
+            r.update(arms["pair"])
+        elif r["feature"] == f"{MAIN_ENCODER} - {RANDOM}":
+            r["factor"] = "not matched: the trained fuser on the pretrained backbone vs the random-init ViT's pooled tokens"
+    labels = feature_labels(extractors, derived) | {PRETRAINED: f"PT-ViT ({pretrained_label})"} | arms["labels"]
     labels |= {name: f"PCA-256 of PT-ViT ({pretrained_label})" for name in derived}
     groups = {r: int(len(np.unique(rows.group[rows.held_out]))) for r, rows in robots.items()}
     train_groups = {r: int(len(np.unique(rows.group[rows.train]))) for r, rows in robots.items()}
     notes = [f"held-out (cfg, task, user) groups per robot: {groups}; train groups: {train_groups}",
-             f"paired cluster bootstrap: {n_boot} replicates over held-out groups; 1 training seed per encoder"]
+             f"paired cluster bootstrap: {n_boot} replicates over held-out groups; 1 training seed per encoder",
+             f"Kepler encoder vs vision-only control: settings that differ besides `variant`: {arms['pair'].get('unmatched_settings', 'none')}"]
     report.write(out, records, robots, notes=notes, labels=labels)
     shuffled = report.find(records, experiment="main", feature=SHUFFLED_PAIR, target="motor", robot="all", metric="r2_diff")
+    control = report.find(records, experiment="main", feature=CONTROL_PAIR, target="motor", robot="all", metric="r2_diff")
     return {"table": report.main_table_markdown(records, labels=labels, targets=TABLE_TARGETS), "pair": pair,
-            "shuffled_pair": shuffled, "held_out_groups": groups, "train_groups": train_groups}
+            "shuffled_pair": shuffled, "control_pair": control, "readme": readme_section(records),
+            "held_out_groups": groups, "train_groups": train_groups}
+
+
+def _arms(encoder_dir, control_dir) -> dict:
+    """Labels naming the objective each arm was trained with, and the control pair's matching fields
+    ({"matched", "unmatched_settings" when not}) from the two runs' train_config.json."""
+    a, b = train_config(encoder_dir), train_config(control_dir)
+    factor = {"factor": "state in training"}
+    if a is None or b is None:
+        return {"labels": {}, "pair": {**factor, "matched": False, "unmatched_settings": "no train_config.json to compare"}}
+    ok, other = matched(a, b, "state in training")
+    name_a, name_b = a["objective"]["name"], b["objective"]["name"]
+    return {"labels": {MAIN_ENCODER: f"Kepler z_v ({name_a} objective)", CONTROL: f"vision-only control z_v^vo ({name_b} objective)"},
+            "pair": {**factor, "matched": ok, **({} if ok else {"unmatched_settings": describe(other)})}}
+
+
+def readme_section(records: list[dict]) -> str:
+    """The README's demo tables from one run's results.json records: the main table (robot mean,
+    motor / ee / force) and the paired robot-mean differences with the factor each pair varies."""
+    labels = report.labels_of(records)
+    return (report.main_table_markdown(records, labels=labels, targets=TABLE_TARGETS)
+            + "\nPaired cluster bootstrap on the robot mean (a minus b; held-out groups resampled, independently per robot):\n\n"
+            + report.paired_table_markdown([r for r in records if r.get("experiment") == "main"], labels))
 
 
 def _force_and_pair(robots: dict, n_boot: int) -> tuple[list[dict], dict | None]:
@@ -90,9 +129,9 @@ def _force_and_pair(robots: dict, n_boot: int) -> tuple[list[dict], dict | None]
     pairs, diff_reps = [], {}
     for name, rows in robots.items():
         rec, reps_ab = paired_r2_records(rows, PRETRAINED, RANDOM, "motor", n_boot)
-        pairs.append({**rec, "experiment": "main"})
+        pairs.append({**rec, "experiment": "main", "factor": PTVIT_FACTOR})
         diff_reps[(rec["feature"], "motor", name)] = reps_ab
-    means = [{**r, "experiment": "main"} for r in paired_mean_over_robots(pairs, diff_reps, runner.mean_robots)]
+    means = [{**r, "experiment": "main", "factor": PTVIT_FACTOR} for r in paired_mean_over_robots(pairs, diff_reps, runner.mean_robots)]
     out += pairs + means
     pair = means[0] if means else None
     return out, pair

@@ -10,6 +10,7 @@ Feature naming convention (the `NAME=` prefix of `--features`):
 | `spec_<robot>` | per-robot specialist encoders | matrix (specialist transfer matrix) |
 | `loro_<robot>` | encoder trained without `<robot>` | loro (probed on `<robot>` only) |
 | `matched` | data-budget-matched encoder | matched |
+| `nojsig` | the Kepler encoder's recipe with `joint_sigreg=False` (no SIGReg on z) | sigreg_ablation |
 
 | experiment | paper table | records |
 |------------|-------------|---------|
@@ -21,8 +22,11 @@ Feature naming convention (the `NAME=` prefix of `--features`):
 | `matrix` | phase1matrix, phase1rankme | every specialist on every robot, with its RankMe |
 | `loro` | loro | each loro_<robot> on its held-out robot |
 | `matched` | matched | matched encoder's motor R^2 |
-| `mlp` | state read-out | MLP probe (2 x 512, trained to convergence) on motor for the main features |
-| `objective` | (issue 13) objective comparison | z_v of `kepler`, `export`, `subsets`, `vo`, `vov` encoders and their `<role>_shuffled` copies: R^2 motor/ee/force, d_corr, RankMe, paired differences (each role against the first, and against its shuffled copy) |
+| `mlp` | state read-out | MLP probes on motor for the main features: 2 x 512 trained to convergence (`mlp`) and early-stopped (`mlp_es`: sklearn MLPRegressor, at most 200 iterations), beside ridge |
+| `sigreg_ablation` | secondary ablations (joint SIGReg) | z_v and z of `kepler` and `nojsig`: ridge R^2, RankMe, paired robot-mean difference kepler - nojsig |
+| `triplet` | secondary ablations (triplet accuracy) | triplet accuracy per negative tier (triplets.TIERS) of the main features |
+| `retrieval` | secondary ablations (state retrieval) | R@1, R@10 of held-out frames ranked by the ridge-predicted ee state (motor where there is no ee), with the pool size |
+| `objective` | (issue 13) objective comparison | z_v of `kepler`, `export`, `subsets`, `vo`, `vo_export`, `vov` encoders and their `<role>_shuffled` copies: R^2 motor/ee/force, d_corr, RankMe, paired differences of the matched pairs of OBJECTIVE_PAIRS (arms differing in one named factor) and of each role against its shuffled copy |
 
 "all" averages the robots that carry every main target (the paper's flexiv/ur5/kuka mean: robots
 without a F/T sensor have no ee target and are reported per robot only).
@@ -34,10 +38,13 @@ import numpy as np
 from scipy import stats
 
 from lerobot_kepler import bootstrap
-from .scoring import (DCORR_BOOT, RobotRows, geometry_records, gripper_records, mean_over_robots, paired_mean_over_robots,
+from .triplets import retrieval_recall, triplet_accuracy
+from .scoring import (DCORR_BOOT, RobotRows, geometry_records, gripper_records, make_record, mean_over_robots, paired_mean_over_robots,
                       paired_r2_records, r2_records, rankme_record)
 
-EXPERIMENTS = ("main", "geometry", "storage", "probe_transfer", "force", "matrix", "loro", "matched", "mlp", "objective")
+EXPERIMENTS = ("main", "geometry", "storage", "probe_transfer", "force", "matrix", "loro", "matched", "mlp", "objective",
+               "sigreg_ablation", "triplet", "retrieval")
+NO_JOINT_SIGREG = "nojsig"  # the role of the encoder trained without SIGReg(z)
 PAPER_TARGETS = ("motor", "ee")
 FORCE_TARGETS = ("force", "pose", "force_perp_pose")
 ENCODER_ROLES = ("spec_", "loro_", "matched")
@@ -47,8 +54,24 @@ MAIN_ENCODER, CONTROL = "kepler.z_v", "vo.z_v"
 DETERMINISTIC = ("ptvit", "pca256", "pixels")
 # `objective`: encoders trained with different objectives, compared on z_v (kepler-probe --experiments
 # objective --features kepler:A,export:B,vo:C,vov:D); each role's z_v is scored like the main feature.
-OBJECTIVE_ROLES = ("kepler", "export", "subsets", "vo", "vov")
+OBJECTIVE_ROLES = ("kepler", "export", "subsets", "vo", "vo_export", "vov")
 SHUFFLED = "_shuffled"  # `<role>_shuffled=shuffled:DIR`: that role's weight-shuffled control (extractors.shuffle_weights)
+# `objective`'s paired differences: (a, b, the one factor the two runs differ in). kepler = paper objective,
+# export = export_terms; vo / vo_export = the vision-only control under paper / export_terms; vov = the
+# multi-view vision-only control (examples/objective_comparison.py trains each; evaluation.matching checks it).
+OBJECTIVE_PAIRS = (("export", "kepler", "objective"), ("subsets", "kepler", "objective"),
+                   ("kepler", "vo", "state in training"), ("export", "vo_export", "state in training"),
+                   ("vov", "vo", "vision-only objective"))
+SHUFFLED_FACTOR = "training (the same weights, permuted per tensor)"
+# The main experiment's pairs "kepler.z_v - b": what b's row varies, by b's role (the report's "differs only in").
+MAIN_PAIR_FACTORS = {
+    "vo": "state in training (the vision-only control; same recipe only if trained so: evaluation.matching)",
+    "kepler" + SHUFFLED: SHUFFLED_FACTOR,
+    "ptvit": "the trained fuser over the same frozen backbone (mean-pooled tokens)",
+    "pca256": "the trained fuser vs a PCA of the same backbone's pooled tokens",
+    "linhead": "the trained fuser vs a linear head on the same backbone",
+    "pixels": "floor: raw pixels, no backbone",
+}
 
 
 def main_features(names) -> list[str]:
@@ -109,16 +132,18 @@ class Runner:
                     out += [self._paired(rows, MAIN_ENCODER, other, t, "main") for t in main_targets(rows)]
         return self._with_mean(out, "main") + self._paired_mean(out, "main")
 
-    def _paired(self, rows, feature_a, feature_b, target, experiment) -> dict:
+    def _paired(self, rows, feature_a, feature_b, target, experiment, factor: str | None = None) -> dict:
         rec, reps = paired_r2_records(rows, feature_a, feature_b, target, self.n_boot)
         self.diff_replicates[(rec["feature"], target, rows.robot)] = reps
-        return {**rec, "experiment": experiment}
+        factor = factor or MAIN_PAIR_FACTORS.get(feature_b.split(".")[0])
+        return {**rec, "experiment": experiment, **({"factor": factor} if factor else {})}
 
     def _paired_mean(self, records, experiment) -> list[dict]:
         """Paired cluster-bootstrap differences on the robot mean (the paper's headline test)."""
         if not self.mean_robots:
             return []
-        return [{**r, "experiment": experiment}
+        factors = {r["feature"]: r["factor"] for r in records if "factor" in r}
+        return [{**r, "experiment": experiment, **({"factor": factors[r["feature"]]} if r["feature"] in factors else {})}
                 for r in paired_mean_over_robots(records, self.diff_replicates, self.mean_robots)]
 
     def geometry(self) -> list[dict]:
@@ -204,13 +229,14 @@ class Runner:
         out = []
         for rows in self.robots.values():
             target = "motor" if "motor" in rows.targets else main_targets(rows)[0]
-            out += [self._r2(rows, f, target, "mlp", probe="mlp") for f in main_features(rows.features)]
+            out += [self._r2(rows, f, target, "mlp", probe=p) for f in main_features(rows.features) for p in ("ridge", "mlp", "mlp_es")]
         return self._with_mean(out, "mlp")
 
     def objective(self) -> list[dict]:
         """z_v of each objective's encoder: ridge R^2 on every main target and force, d_corr, RankMe,
-        the paired cluster bootstrap of every encoder against the first role present, and of each
-        encoder against its weight-shuffled copy (`<role>_shuffled`) where one is given."""
+        the paired cluster bootstrap of each pair of OBJECTIVE_PAIRS whose two roles are present (arms
+        that differ in the named factor only), and of each encoder against its weight-shuffled copy
+        (`<role>_shuffled`) where one is given."""
         out = []
         for rows in self.robots.values():
             feats = [f"{r}.z_v" for r in OBJECTIVE_ROLES if f"{r}.z_v" in rows.features]
@@ -221,9 +247,47 @@ class Runner:
                 out.append({**rankme_record(rows, feature), "experiment": "objective"})
                 out += [{**r, "experiment": "objective"} for r in geometry_records(rows, feature, main_targets(rows), n_boot=0)
                         if r["metric"] == "dcorr"]
-            pairs = [(feats[0], other) for other in feats[1:]] + list(shuffled.items())
-            out += [self._paired(rows, a, b, t, "objective") for a, b in pairs for t in main_targets(rows)]
+            pairs = [(f"{a}.z_v", f"{b}.z_v", factor) for a, b, factor in OBJECTIVE_PAIRS if {f"{a}.z_v", f"{b}.z_v"} <= set(feats)]
+            pairs += [(a, b, SHUFFLED_FACTOR) for a, b in shuffled.items()]
+            out += [self._paired(rows, a, b, t, "objective", factor) for a, b, factor in pairs for t in main_targets(rows)]
         return self._with_mean(out, "objective") + self._paired_mean(out, "objective")
+
+    def sigreg_ablation(self) -> list[dict]:
+        """The joint-SIGReg ablation: z_v (and z) of `kepler` against `nojsig`, the same recipe without
+        SIGReg(z): ridge R^2 per main target, RankMe, and the paired bootstrap of kepler - nojsig on z_v."""
+        out = []
+        for rows in self.robots.values():
+            pairs = [(f"kepler.{lat}", f"{NO_JOINT_SIGREG}.{lat}") for lat in ("z_v", "z")]
+            for a, b in (p for p in pairs if set(p) <= set(rows.features)):
+                for feature in (a, b):
+                    out += [self._r2(rows, feature, t, "sigreg_ablation") for t in main_targets(rows)]
+                    out.append({**rankme_record(rows, feature), "experiment": "sigreg_ablation"})
+                out += [self._paired(rows, a, b, t, "sigreg_ablation", "joint SIGReg") for t in main_targets(rows)]
+        return self._with_mean(out, "sigreg_ablation") + self._paired_mean(out, "sigreg_ablation")
+
+    def triplet(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            held = rows.held_out
+            for feature in main_features(rows.features):
+                tiers = [triplet_accuracy(x[held], rows.scene[held], rows.frame_index[held], rows.group[held], seed=s)
+                         for s, x in enumerate(rows.features[feature])]
+                for tier in tiers[0]:
+                    out.append({**make_record(feature, tier, rows.robot, "triplet_acc", [t[tier][0] for t in tiers],
+                                          n_triplets=tiers[0][tier][1]), "experiment": "triplet"})
+        return self._with_mean(out, "triplet")
+
+    def retrieval(self) -> list[dict]:
+        out = []
+        for rows in self.robots.values():
+            target = "ee" if "ee" in rows.targets else main_targets(rows)[0]
+            y, held = rows.targets[target], rows.held_out
+            for feature in main_features(rows.features):
+                recalls = [retrieval_recall(x[rows.train], y[rows.train], x[held], y[held]) for x in rows.features[feature]]
+                for k in recalls[0]:
+                    out.append({**make_record(feature, target, rows.robot, f"recall@{k}", [r[k] for r in recalls],
+                                          pool=int(held.sum()), chance=k / int(held.sum())), "experiment": "retrieval"})
+        return out
 
     def run(self, experiments=EXPERIMENTS) -> list[dict]:
         unknown = sorted(set(experiments) - set(EXPERIMENTS))

@@ -7,6 +7,9 @@
   no-early-stopping mode with these inputs clipped). Inputs standardised and clipped at +-10 std (the
   paper's storage-table note: the full-context z carries rare extreme activations); targets
   standardised on train rows.
+- `early_stopped_mlp_probe`: the paper's under-trained read-out ("two hidden layers of 512, early
+  stopping, at most 200 iterations"): scikit-learn `MLPRegressor(early_stopping=True, max_iter=200)`
+  on standardised inputs, predicting standardised targets (`TransformedTargetRegressor`).
 - `logistic_probe`: `Pipeline(StandardScaler, LogisticRegression)` with an L2 penalty of strength
   alpha = 10 on the mean log-loss (||w||^2 / 2N scale), for the gripper open/closed classification.
 
@@ -17,7 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from sklearn.compose import TransformedTargetRegressor
 from sklearn.linear_model import LogisticRegression
+from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from torch import nn
@@ -25,6 +30,7 @@ from torch import nn
 from lerobot_kepler.metrics import RIDGE_ALPHA
 MLP_HIDDEN = 512
 MLP_EPOCHS = 300
+ES_MLP_MAX_ITER = 200  # the paper's early-stopped read-out: "at most 200 iterations"
 INPUT_CLIP_STD = 10.0
 
 
@@ -40,6 +46,13 @@ def _check_rows(x, y, what: str) -> tuple[np.ndarray, np.ndarray]:
 def logistic_probe(alpha: float = RIDGE_ALPHA, max_iter: int = 1000, tol: float = 1e-10) -> Pipeline:
     """Binary logistic regression: fit([N, D], [N] bool); decision_function -> [M] logits."""
     return make_pipeline(StandardScaler(), LogisticRegression(alpha=alpha, max_iter=max_iter, tol=tol))
+
+
+def early_stopped_mlp_probe(seed: int = 0, hidden: int = MLP_HIDDEN, max_iter: int = ES_MLP_MAX_ITER) -> TransformedTargetRegressor:
+    """fit([N, D], [N, T]); predict([M, D]) -> [M, T]. Early stopping holds out sklearn's default 10% of
+    the train rows as its validation set (never held-out rows)."""
+    mlp = MLPRegressor(hidden_layer_sizes=(hidden, hidden), early_stopping=True, max_iter=max_iter, random_state=seed)
+    return TransformedTargetRegressor(regressor=make_pipeline(StandardScaler(), mlp), transformer=StandardScaler())
 
 
 class _MLP(nn.Module):

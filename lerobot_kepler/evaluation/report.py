@@ -1,7 +1,8 @@
 """report.md + results.json (+ figures) from one list of records.
 
 Every number in the Markdown is read from a record by `cell`, and the same records are dumped to
-results.json, so the two cannot disagree. Cells show "value +- std" (training seeds) when a record
+results.json (each with its display `label`, so a table can be rendered again from results.json
+alone: `labels_of`), so the two cannot disagree. Cells show "value +- std" (training seeds) when a record
 has several seeds, else "value +- se" (cluster bootstrap), as in the paper's tables.
 """
 
@@ -110,11 +111,25 @@ def objective_table_markdown(records: list[dict], labels: dict | None = None) ->
             + [cell(find(recs, feature=f, robot="all", metric="dcorr", target=t)) for t in dcorr]
             + [cell(find(recs, feature=f, robot="all", metric="rankme"))] for f in feats]
     header = ["z_v of"] + [f"{t} R²" for t in targets] + [f"d_corr {t}" for t in dcorr] + ["RankMe"]
-    diffs = [r for r in recs if r["metric"] == "r2_diff" and r["robot"] == "all"]
-    diff_rows = [[label(r["feature"], labels), r["target"], _num(r["value"], "r2"), f"[{_num(r['ci_low'], 'r2')}, {_num(r['ci_high'], 'r2')}]",
-                  _num(r.get("p"), "r2")] for r in diffs]
-    return (_table(header, rows) + "\nPaired cluster bootstrap on the robot mean (a minus b):\n\n"
-            + _table(["a − b", "target", "difference", "95% CI", "p"], diff_rows))
+    return (_table(header, rows) + "\nPaired cluster bootstrap on the robot mean (a minus b; the arms differ only in the "
+            "named factor):\n\n" + paired_table_markdown(recs, labels))
+
+
+def paired_table_markdown(records: list[dict], labels: dict | None = None, targets=None) -> str:
+    """The robot-mean paired differences ("a − b", the factor the two arms differ in, target,
+    difference, 95% CI, p) of `records`, optionally of `targets` only."""
+    diffs = [r for r in records if r["metric"] == "r2_diff" and r["robot"] == "all" and (targets is None or r["target"] in targets)]
+    rows = [[label(r["feature"], labels), _factor(r), r["target"], _num(r["value"], "r2"),
+             f"[{_num(r.get('ci_low'), 'r2')}, {_num(r.get('ci_high'), 'r2')}]", _num(r.get("p"), "r2")] for r in diffs]
+    return _table(["a − b", "differs only in", "target", "difference", "95% CI", "p"], rows)
+
+
+def _factor(rec: dict) -> str:
+    """The factor a paired record names; an unmatched pair says so and names what else differs."""
+    text = rec.get("factor", "")
+    if rec.get("matched") is False:
+        text = f"UNMATCHED ({text}; also {rec.get('unmatched_settings', '?')})"
+    return text
 
 
 def _role_rank(feature: str) -> int:
@@ -160,7 +175,7 @@ def render(records: list[dict], notes=(), figures=(), labels: dict | None = None
         parts += ["## Main table\n", main_table_markdown(records, labels=labels), "\n## Per-embodiment break-out\n",
                   _per_robot(records, "main", labels=labels), "\n## RankMe per robot\n",
                   _per_robot(records, "main", "rankme", labels=labels), "\n## Paired cluster bootstrap (a minus b)\n",
-                  _listing(records, "main", {"r2_diff"}, ("ci_low", "ci_high", "p"), labels),
+                  _listing(records, "main", {"r2_diff"}, ("ci_low", "ci_high", "p", "factor"), labels),
                   "\n## Gripper classification\n", _listing(records, "main", {"accuracy", "auroc"}, labels=labels)]
     sections = [("geometry", "Latent organisation (d_corr, R_LDA, alignment, uniformity)",
                  lambda: _listing(records, "geometry", {"dcorr", "r_lda", "alignment", "uniformity"}, labels=labels)),
@@ -172,8 +187,16 @@ def render(records: list[dict], notes=(), figures=(), labels: dict | None = None
                 ("matrix", "Specialist transfer matrix", lambda: _matrix(records)),
                 ("loro", "Leave-one-robot-out (zero-shot)", lambda: _listing(records, "loro", {"r2"})),
                 ("matched", "Data-budget-matched encoder", lambda: _listing(records, "matched", {"r2"})),
-                ("mlp", "MLP read-out (2 x 512, trained to convergence)", lambda: _listing(records, "mlp", {"r2"}, labels=labels)),
-                ("objective", "Objective comparison (z_v, robot mean)", lambda: objective_table_markdown(records, labels))]
+                ("mlp", "Read-outs: ridge, MLP 2 x 512 trained to convergence (mlp), early-stopped (mlp_es)",
+                 lambda: _listing(records, "mlp", {"r2"}, labels=labels)),
+                ("objective", "Objective comparison (z_v, robot mean)", lambda: objective_table_markdown(records, labels)),
+                ("sigreg_ablation", "Joint-SIGReg ablation (kepler vs nojsig: the same recipe without SIGReg(z))",
+                 lambda: _listing(records, "sigreg_ablation", {"r2", "rankme"}, labels=labels) + "\n"
+                 + paired_table_markdown([r for r in records if r["experiment"] == "sigreg_ablation"], labels)),
+                ("triplet", "Triplet accuracy (positive: the same scene's nearest tick; target = negative tier; chance 0.5)",
+                 lambda: _listing(records, "triplet", {"triplet_acc"}, ("n_triplets",), labels)),
+                ("retrieval", "State retrieval (held-out frames ranked by their ridge-predicted state; target = the state)",
+                 lambda: _listing(records, "retrieval", {"recall@1", "recall@10"}, ("pool", "chance"), labels))]
     for name, title, build in sections:
         if name in present:
             parts += [f"\n## {title}\n", build()]
@@ -184,9 +207,16 @@ def render(records: list[dict], notes=(), figures=(), labels: dict | None = None
     return "\n".join(parts)
 
 
+def labels_of(records: list[dict]) -> dict:
+    """{feature: label} as `write` stored them in the records (results.json -> the same tables)."""
+    return {r["feature"]: r["label"] for r in records if "label" in r}
+
+
 def write(out: str | Path, records: list[dict], robots=None, notes=(), labels: dict | None = None) -> tuple[Path, Path]:
     """Write results.json and report.md (and figures when `robots` rows are given); `labels` name
-    features in the Markdown ({feature: label}, over LABELS)."""
+    features in the Markdown ({feature: label}, over LABELS) and are stored in each record as `label`."""
+    for r in records:
+        r["label"] = label(r["feature"], labels)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     figures = []

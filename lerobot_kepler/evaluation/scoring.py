@@ -17,8 +17,10 @@ from lerobot_kepler import bootstrap
 from lerobot_kepler.data.datasets import ProbeDataset
 from lerobot_kepler.metrics import ridge_probe
 
-from .probes import MLPProbe, logistic_probe
+from .probes import MLPProbe, early_stopped_mlp_probe, logistic_probe
 from .targets import add_force_perp_pose, gripper_labels, is_converted, regression_targets
+
+PROBES = ("ridge", "mlp", "mlp_es")  # linear; MLP to convergence; early-stopped MLP (probes.py)
 
 MIN_CLUSTERS = 5  # fewer held-out groups than this: bootstrap over episodes instead (noted in the record)
 
@@ -53,11 +55,13 @@ class RobotRows:
         return episodes, "episode" if len(np.unique(episodes)) >= 2 else "none"
 
 
-def _r2_reps(y_held, pred, clusters, kind, n_boot) -> np.ndarray:
-    """Bootstrap replicates of R^2, all NaN when there are too few clusters to resample."""
+def _r2_reps(y_held, pred, clusters, kind, n_boot, robot: str) -> np.ndarray:
+    """Bootstrap replicates of R^2, all NaN when there are too few clusters to resample. The robot is
+    the resampling stream: every feature of one robot shares its resamples (the paired tests), and
+    robots resample independently (the robot mean's stratified bootstrap)."""
     if kind == "none":
         return np.full(n_boot, np.nan)
-    return bootstrap.r2_replicates(y_held, pred, clusters, n_boot)
+    return bootstrap.r2_replicates(y_held, pred, clusters, n_boot, stream=robot)
 
 
 def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarray]]]], target_specs=None) -> RobotRows:
@@ -83,7 +87,8 @@ def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarr
     )
 
 
-def _record(feature, target, robot, metric, values, **extra) -> dict:
+def make_record(feature, target, robot, metric, values, **extra) -> dict:
+    """One record from per-seed `values` [S]: "value" their mean, "std"/"seed_values" with several seeds."""
     values = np.asarray(values, dtype=np.float64)
     rec = {"feature": feature, "target": target, "robot": robot, "metric": metric,
            "value": float(np.mean(values)), "n_seeds": int(len(values))}
@@ -96,8 +101,15 @@ def _record(feature, target, robot, metric, values, **extra) -> dict:
 
 def fit_predict(rows: RobotRows, x_fit: np.ndarray, y: np.ndarray, x_eval: np.ndarray, probe: str, seed: int = 0,
                 mlp_epochs: int | None = None) -> np.ndarray:
-    """Fit a probe on train rows of x_fit, predict the held-out rows of x_eval."""
-    model = ridge_probe() if probe == "ridge" else MLPProbe(seed=seed, **({"epochs": mlp_epochs} if mlp_epochs else {}))
+    """Fit a probe (one of PROBES) on train rows of x_fit, predict the held-out rows of x_eval."""
+    if probe == "ridge":
+        model = ridge_probe()
+    elif probe == "mlp":
+        model = MLPProbe(seed=seed, **({"epochs": mlp_epochs} if mlp_epochs else {}))
+    elif probe == "mlp_es":
+        model = early_stopped_mlp_probe(seed=seed)
+    else:
+        raise ValueError(f"unknown probe {probe!r}; choose from {PROBES}")
     pred = model.fit(x_fit[rows.train], y[rows.train]).predict(x_eval[rows.held_out])
     return pred.reshape(len(pred), *y.shape[1:])  # sklearn drops a single target column's axis
 
@@ -113,12 +125,12 @@ def r2_records(rows: RobotRows, feature: str, target: str, probe: str = "ridge",
     y_held = y[rows.held_out]
     scores = [metrics.r2_score(y_held, p) for p in preds]
     clusters, cluster_kind = rows.clusters
-    # The seeds share the resamples (bootstrap.replicate_counts), so the seed-mean's replicates average.
-    reps = np.mean([_r2_reps(y_held, p, clusters, cluster_kind, n_boot) for p in preds], axis=0)
+    # The seeds share the robot's resamples (bootstrap.replicate_counts), so the seed-mean's replicates average.
+    reps = np.mean([_r2_reps(y_held, p, clusters, cluster_kind, n_boot, rows.robot) for p in preds], axis=0)
     extra = {"probe": probe, "n": int(rows.held_out.sum()), "cluster": cluster_kind, **bootstrap.summarise(float(np.mean(scores)), reps)}
     if fit_on:
         extra["fit_on"] = fit_on
-    rec = _record(feature, target, rows.robot, "r2", scores, **extra)
+    rec = make_record(feature, target, rows.robot, "r2", scores, **extra)
     return rec, reps, preds if keep_predictions else None
 
 
@@ -126,7 +138,7 @@ def paired_r2_records(rows: RobotRows, feature_a: str, feature_b: str, target: s
     """Paired cluster bootstrap of R^2(a) - R^2(b) on the same held-out resamples, seed s of a against
     seed s of b (b's seed 0 when b has one: a deterministic baseline). value = the difference averaged
     over seeds; se / CI / p are those of that seed-averaged difference: every seed sees the same
-    resamples (bootstrap.replicate_counts depends on the groups only), so its replicates average too.
+    resamples (bootstrap.replicate_counts depends on the groups and the robot only), so its replicates average too.
     Returns (record, the seed-averaged difference replicates [B]) (the robot mean's test averages them)."""
     y = rows.targets[target]
     y_held = y[rows.held_out]
@@ -136,10 +148,11 @@ def paired_r2_records(rows: RobotRows, feature_a: str, feature_b: str, target: s
     for s, xa in enumerate(rows.features[feature_a]):
         pa, pb = fit_predict(rows, xa, y, xa, "ridge"), pred_b[min(s, len(pred_b) - 1)]
         diffs.append(metrics.r2_score(y_held, pa) - metrics.r2_score(y_held, pb))
-        reps.append(_r2_reps(y_held, pa, clusters, cluster_kind, n_boot) - _r2_reps(y_held, pb, clusters, cluster_kind, n_boot))
+        reps.append(_r2_reps(y_held, pa, clusters, cluster_kind, n_boot, rows.robot)
+                    - _r2_reps(y_held, pb, clusters, cluster_kind, n_boot, rows.robot))
     mean_reps = np.mean(reps, axis=0)
     test = bootstrap.paired_test(float(np.mean(diffs)), mean_reps)
-    rec = _record(f"{feature_a} - {feature_b}", target, rows.robot, "r2_diff", diffs, cluster=cluster_kind,
+    rec = make_record(f"{feature_a} - {feature_b}", target, rows.robot, "r2_diff", diffs, cluster=cluster_kind,
                   n=int(rows.held_out.sum()), **{k: test[k] for k in ("se", "ci_low", "ci_high", "p")})
     return rec, mean_reps
 
@@ -163,7 +176,7 @@ def paired_mean_over_robots(records: list[dict], diff_replicates: dict, robots: 
             continue
         per_seed = np.mean(np.array(seeds), axis=0)  # the robot mean per seed; reps are seed-averaged already
         test = bootstrap.paired_test(float(per_seed.mean()), np.mean(reps, axis=0))
-        rec = _record(feature, target, "all", "r2_diff", per_seed, robots=list(robots), test="paired cluster bootstrap")
+        rec = make_record(feature, target, "all", "r2_diff", per_seed, robots=list(robots), test="paired cluster bootstrap")
         rec.update({k: test[k] for k in ("se", "ci_low", "ci_high", "p")})
         out.append(rec)
     return out
@@ -171,7 +184,7 @@ def paired_mean_over_robots(records: list[dict], diff_replicates: dict, robots: 
 
 def rankme_record(rows: RobotRows, feature: str) -> dict:
     arrays = rows.features[feature]
-    return _record(feature, "none", rows.robot, "rankme", [metrics.rankme(a[rows.held_out]) for a in arrays],
+    return make_record(feature, "none", rows.robot, "rankme", [metrics.rankme(a[rows.held_out]) for a in arrays],
                    dim=int(arrays[0].shape[1]), n=int(rows.held_out.sum()))
 
 
@@ -187,8 +200,8 @@ def gripper_records(rows: RobotRows, feature: str) -> list[dict]:
         acc.append(float(((score > 0) == labels[rows.held_out]).mean()))
         auc.append(metrics.auroc(labels[rows.held_out], score))
     n = int(rows.held_out.sum())
-    return [_record(feature, "gripper", rows.robot, "accuracy", acc, n=n),
-            _record(feature, "gripper", rows.robot, "auroc", auc, n=n)]
+    return [make_record(feature, "gripper", rows.robot, "accuracy", acc, n=n),
+            make_record(feature, "gripper", rows.robot, "auroc", auc, n=n)]
 
 
 DCORR_BOOT = 200  # d_corr replicates re-rank n_pairs distances each, so fewer than the R^2 bootstrap
@@ -215,16 +228,16 @@ def geometry_records(rows: RobotRows, feature: str, targets=("motor", "ee"), n_p
             if cluster_kind != "none" and n_boot:
                 z0 = rows.features[feature][0][held]
                 reps = bootstrap.statistic_replicates(
-                    clusters, lambda idx: metrics.distance_correlation(z0[idx], y[idx], n_pairs), n_boot)  # noqa: B023 (called within this iteration)
+                    clusters, lambda idx: metrics.distance_correlation(z0[idx], y[idx], n_pairs), n_boot, stream=rows.robot)  # noqa: B023 (called within this iteration)
                 extra.update(bootstrap.summarise(values[0], reps))
-            out.append(_record(feature, target, rows.robot, "dcorr", values, **extra))
+            out.append(make_record(feature, target, rows.robot, "dcorr", values, **extra))
     arrays = [x[held] for x in rows.features[feature]]
-    out.append(_record(feature, "none", rows.robot, "r_lda", [metrics.lda_effective_rank(x, classes) for x in arrays],
+    out.append(make_record(feature, "none", rows.robot, "r_lda", [metrics.lda_effective_rank(x, classes) for x in arrays],
                        n=n, window=lda_window, dim=int(arrays[0].shape[1])))
     if len(pairs):
-        out.append(_record(feature, "none", rows.robot, "alignment",
+        out.append(make_record(feature, "none", rows.robot, "alignment",
                            [metrics.alignment(x[pairs[:, 0]], x[pairs[:, 1]]) for x in arrays], n=n))
-    out.append(_record(feature, "none", rows.robot, "uniformity", [metrics.uniformity(x) for x in arrays], n=n))
+    out.append(make_record(feature, "none", rows.robot, "uniformity", [metrics.uniformity(x) for x in arrays], n=n))
     return out
 
 
@@ -246,7 +259,7 @@ def mean_over_robots(records: list[dict], robots: list[str], replicates: dict | 
         if len({len(s) for s in seeds}) != 1:
             continue
         per_seed = np.mean(np.array(seeds), axis=0)
-        rec = _record(feature, target, "all", metric, per_seed, robots=list(robots), **extra)
+        rec = make_record(feature, target, "all", metric, per_seed, robots=list(robots), **extra)
         reps = [(replicates or {}).get((feature, target, probe, fit_on, r)) for r in robots]
         if metric == "r2" and all(x is not None and np.isfinite(x).any() for x in reps):
             rec.update(bootstrap.summarise(float(per_seed[0]), np.mean(reps, axis=0)))

@@ -4,9 +4,12 @@
   and keep, per robot and score, the distribution summary and the threshold at a chosen false-alarm
   rate (the (1 - rate) quantile of valid scores).
 - score_dataset: per-row scores of a dataset (all rows or some episodes), flagged against a calibration.
-- evaluate: corrupt held-out frames (monitor.corrupt), AUROC of the combined score per corruption and
-  robot with a cluster-bootstrap interval over held-out groups, against the same monitor built on the
-  untrained encoder; writes results.json, results.md and roc_<corruption>.png.
+- evaluate: corrupt held-out frames (monitor.corrupt), AUROC per corruption and robot with a
+  cluster-bootstrap interval over held-out groups, of the paper's eq. (2) score (`eq2`, the headline)
+  and beside it of this package's `combined` score (eq. (2) plus the *_from_v terms), each against the
+  same monitor built on the untrained encoder, with the paired bootstrap of trained minus untrained
+  (both monitors scored on the same resamples); writes results.json, results.md, roc_<corruption>.png
+  (eq2) and roc_<corruption>_combined.png.
 """
 
 from __future__ import annotations
@@ -19,12 +22,12 @@ import pandas as pd
 from sklearn.metrics import roc_auc_score
 
 from lerobot_kepler.data.datasets import ProbeDataset, find_datasets, load_dataset
-from lerobot_kepler.bootstrap import statistic_replicates, summarise
+from lerobot_kepler.bootstrap import paired_test, statistic_replicates, summarise
 from lerobot_kepler.monitor.corrupt import observed_ranges, out_of_range, scene_swap
 from lerobot_kepler.monitor.data import state_columns
 from lerobot_kepler.monitor.figures import roc_figure
 from lerobot_kepler.monitor.run import score_rows
-from lerobot_kepler.monitor.surprise import SCORES, SurpriseMonitor
+from lerobot_kepler.monitor.surprise import AGGREGATES, COMBINED, HEADLINE, SCORES, SurpriseMonitor
 
 CORRUPTIONS = ("out_of_range", "scene_swap")
 DEFAULT_FALSE_ALARM_RATE = 0.01
@@ -121,23 +124,48 @@ def _clusters(groups: np.ndarray, scenes: np.ndarray) -> tuple[np.ndarray, str]:
     return (groups, "group") if len(np.unique(groups)) >= 2 else (scenes, "episode")
 
 
-def _auroc_record(valid: dict, corrupt: dict, groups: np.ndarray, n_boot: int, seed: int) -> dict:
+NO_INTERVAL = {"se": float("nan"), "ci_low": float("nan"), "ci_high": float("nan")}
+
+
+def _auroc(valid: dict, corrupt: dict, score: str, groups: np.ndarray, n_boot: int, seed: int, stream: str) -> tuple[dict, np.ndarray]:
+    """AUROC of one score, corrupted (1) against valid (0) copies of the same frames, with its
+    cluster-bootstrap interval; returns (result, replicates [B] (NaN without two clusters)).
+    `stream` (the robot) fixes the resamples, so every score and monitor of one record shares them."""
     labels = np.r_[np.zeros(len(groups)), np.ones(len(groups))]
-    both = np.r_[groups, groups]
-    combined = np.r_[valid["combined"], corrupt["combined"]]
-    point = float(roc_auc_score(labels, combined))
-    if len(np.unique(groups)) >= 2:
-        reps = statistic_replicates(both, lambda idx: roc_auc_score(labels[idx], combined[idx]), n_boot, seed)
-        interval = summarise(point, reps)
-    else:
-        interval = {"se": float("nan"), "ci_low": float("nan"), "ci_high": float("nan")}
-    by_score = {}
-    for k in SCORES[:-1]:  # each score on the frames that have it (no ee scores without a F/T sensor)
+    values = np.r_[valid[score], corrupt[score]]
+    point = float(roc_auc_score(labels, values))
+    if len(np.unique(groups)) < 2:
+        return {"value": point, **NO_INTERVAL}, np.full(n_boot, np.nan)
+    reps = statistic_replicates(np.r_[groups, groups], lambda idx: roc_auc_score(labels[idx], values[idx]), n_boot, seed, stream=stream)
+    return {"value": point, **summarise(point, reps)}, reps
+
+
+def _by_score(valid: dict, corrupt: dict) -> dict:
+    """Pooled AUROC of each per-term score on the frames that have it (no ee scores without a F/T sensor)."""
+    out = {}
+    for k in (s for s in SCORES if s not in AGGREGATES):
+        labels = np.r_[np.zeros(len(valid[k])), np.ones(len(corrupt[k]))]
         values = np.r_[valid[k], corrupt[k]]
         has = np.isfinite(values)
         if len(np.unique(labels[has])) == 2:
-            by_score[k] = float(roc_auc_score(labels[has], values[has]))
-    return {"value": point, **interval, "by_score": by_score}
+            out[k] = float(roc_auc_score(labels[has], values[has]))
+    return out
+
+
+def _auroc_record(by_monitor: dict[str, tuple[dict, dict]], groups: np.ndarray, n_boot: int, seed: int, stream: str) -> dict:
+    """by_monitor: monitor name -> (valid scores, corrupted scores). The trained monitor ("kepler")
+    gives the record's headline `value` (eq. (2)) and `combined`; each control gives `control_<name>`
+    with the same two, and `vs_<name>` the paired bootstrap of trained minus control per score."""
+    results, reps = {}, {}
+    for m, (valid, corrupt) in by_monitor.items():
+        for score in AGGREGATES:
+            results[m, score], reps[m, score] = _auroc(valid, corrupt, score, groups, n_boot, seed, stream)
+    record = {**results["kepler", HEADLINE], COMBINED: results["kepler", COMBINED], "by_score": _by_score(*by_monitor["kepler"])}
+    for m in (m for m in by_monitor if m != "kepler"):
+        record[f"control_{m}"] = {**results[m, HEADLINE], COMBINED: results[m, COMBINED], "by_score": _by_score(*by_monitor[m])}
+        record[f"vs_{m}"] = {score: paired_test(results["kepler", score]["value"] - results[m, score]["value"],
+                                                reps["kepler", score] - reps[m, score]) for score in AGGREGATES}
+    return record
 
 
 def evaluate(encoder: str | Path, datasets, out: str | Path, seed: int = 0, n_boot: int = 500, overwrite: bool = False,
@@ -165,31 +193,47 @@ def evaluate(encoder: str | Path, datasets, out: str | Path, seed: int = 0, n_bo
                 continue
             groups, clusters = _clusters(*(np.concatenate([getattr(prepared[i]["data"], a)[prepared[i]["rows"]] for i in pick])
                                            for a in ("group", "scene")))
-            record = {"corruption": corruption, "robot": robot, "metric": "auroc", "score": "combined",
+            record = {"corruption": corruption, "robot": robot, "metric": "auroc", "score": HEADLINE,
                       "n_valid": int(len(groups)), "n_corrupt": int(len(groups)), "n_groups": int(len(np.unique(groups))),
                       "clusters": clusters}
+            by_monitor = {}
             for m in monitors:
-                valid = {s: np.concatenate([scores[m][i]["valid"][s] for i in pick]) for s in SCORES}
-                corrupt = {s: np.concatenate([scores[m][i][corruption][s] for i in pick]) for s in SCORES}
-                result = _auroc_record(valid, corrupt, groups, n_boot, seed)
-                if m == "kepler":
-                    record.update(result)
-                else:
-                    record[f"control_{m}"] = result
-                curves[(corruption, robot, m)] = (valid["combined"], corrupt["combined"])
+                by_monitor[m] = tuple({s: np.concatenate([scores[m][i][variant][s] for i in pick]) for s in SCORES}
+                                      for variant in ("valid", corruption))
+                for score in AGGREGATES:
+                    curves[(corruption, score, robot, m)] = (by_monitor[m][0][score], by_monitor[m][1][score])
+            record.update(_auroc_record(by_monitor, groups, n_boot, seed, stream=robot))
             records.append(record)
     out.mkdir(parents=True, exist_ok=True)
     (out / RESULTS).write_text(json.dumps(records, indent=2) + "\n")
     (out / "results.md").write_text(results_table(records))
     for corruption in CORRUPTIONS:
-        roc_figure(out / f"roc_{corruption}.png", corruption, {k[1:]: v for k, v in curves.items() if k[0] == corruption})
+        for score in AGGREGATES:
+            name = f"roc_{corruption}.png" if score == HEADLINE else f"roc_{corruption}_{score}.png"
+            roc_figure(out / name, corruption, {k[2:]: v for k, v in curves.items() if k[:2] == (corruption, score)}, score)
     return records
 
 
+def _auroc_cell(result: dict) -> str:
+    text = f"{result['value']:.3f}"
+    return text + (f" [{result['ci_low']:.3f}, {result['ci_high']:.3f}]" if np.isfinite(result["ci_low"]) else "")
+
+
+def _diff_cell(test: dict | None) -> str:
+    if test is None:
+        return ""
+    return f"{test['diff']:+.3f}" + (f" [{test['ci_low']:+.3f}, {test['ci_high']:+.3f}]" if np.isfinite(test["ci_low"]) else "")
+
+
 def results_table(records: list[dict]) -> str:
-    lines = ["| corruption | robot | AUROC (95% CI) | untrained encoder | n valid / corrupt | clusters |", "|---|---|---|---|---|---|"]
+    """The headline (eq. (2)) AUROC and `combined` beside it, each with the untrained encoder's and the
+    paired trained-minus-untrained difference."""
+    lines = ["| corruption | robot | eq. (2) AUROC (95% CI) | untrained | trained − untrained | combined AUROC (95% CI) | untrained "
+             "| trained − untrained | n valid / corrupt | clusters |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
-        ctrl = r.get("control_untrained", {}).get("value")
-        lines.append(f"| {r['corruption']} | {r['robot']} | {r['value']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}] | "
-                     f"{'' if ctrl is None else f'{ctrl:.3f}'} | {r['n_valid']} / {r['n_corrupt']} | {r['n_groups']} {r['clusters']}s |")
+        ctrl, vs = r.get("control_untrained"), r.get("vs_untrained", {})
+        control = ["" if ctrl is None else f"{ctrl[s]['value'] if s == COMBINED else ctrl['value']:.3f}" for s in AGGREGATES]
+        lines.append(f"| {r['corruption']} | {r['robot']} | {_auroc_cell(r)} | {control[0]} | {_diff_cell(vs.get(HEADLINE))} | "
+                     f"{_auroc_cell(r[COMBINED])} | {control[1]} | {_diff_cell(vs.get(COMBINED))} | "
+                     f"{r['n_valid']} / {r['n_corrupt']} | {r['n_groups']} {r['clusters']}s |")
     return "\n".join(lines) + "\n"

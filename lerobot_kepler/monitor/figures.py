@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.metrics import roc_auc_score, roc_curve
 
+from lerobot_kepler.monitor.surprise import COMBINED, EQ2, HEADLINE
 from lerobot_kepler.plotting import plt
 
 CAPTIONS = {
@@ -16,8 +17,18 @@ CAPTIONS = {
 }
 
 
-def roc_figure(path: Path, corruption: str, curves: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]) -> Path | None:
-    """curves: (robot, monitor) -> (valid scores, corrupted scores); monitor "kepler" solid, controls dashed."""
+# What each monitor score averages (monitor.surprise): the paper's eq. (2) terms, or those and the state-from-frame terms.
+SCORE_RECIPES = {
+    EQ2: "eq. (2) surprise (the paper's score) = mean over k = v, m, e of ||h_k(z^(\\k)) - EMA target_k||^2 / d",
+    COMBINED: "combined surprise (this package's score) = mean of the eq. (2) terms ||h_k(z^(\\k)) - EMA target_k||^2 / d "
+                "(k = v, m, e) and ||h_k(z_v) - EMA target_k||^2 / d (k = m, e: state from the frame)",
+}
+
+
+def roc_figure(path: Path, corruption: str, curves: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+               score: str = HEADLINE) -> Path | None:
+    """curves: (robot, monitor) -> (valid scores, corrupted scores) of `score` (a key of SCORE_RECIPES);
+    monitor "kepler" solid, controls dashed."""
     if not curves:
         return None
     fig, ax = plt.subplots(figsize=(5.2, 5.0))
@@ -31,10 +42,9 @@ def roc_figure(path: Path, corruption: str, curves: dict[tuple[str, str], tuple[
                 label=f"{robot}, {'trained' if monitor == 'kepler' else monitor} (AUROC {roc_auc_score(labels, scores):.2f})")
     ax.plot([0, 1], [0, 1], color="0.6", lw=0.8)
     ax.set(xlabel="false-alarm rate (valid frames flagged)", ylabel="detection rate (corrupted frames flagged)",
-           title=f"invalid-state monitor: {corruption}")
+           title=f"invalid-state monitor ({score}): {corruption}")
     ax.legend(fontsize=7, loc="lower right")
-    caption = (f"Surprise = mean of ||h_k(z^(\\k)) - EMA target_k||^2 / d (eq. 2, k = v, m, e) and ||h_k(z_v) - EMA target_k||^2 / d "
-               f"(k = m, e: state from the frame), in units of each target's variance; vision and state in. "
+    caption = (f"{SCORE_RECIPES[score]}, in units of each target's variance; vision and state in. "
                f"Positives: {CAPTIONS.get(corruption, corruption)}; negatives: the same frames unchanged. "
                "Dashed: the same monitor on the untrained encoder.")
     fig.text(0.01, 0.01, caption, fontsize=6.5, wrap=True, va="bottom")

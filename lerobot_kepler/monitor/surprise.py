@@ -6,7 +6,8 @@ error / d in units of the target's variance, from the target moments saved with 
     s_k        = || h_k(z^(\\k)) - sg[target_k] ||^2 / d     k in {v, m, e}: eq. (2), modality k hidden
     s_k_from_v = || h_k(z_v)     - sg[target_k] ||^2 / d     k in {m, e}: state predicted from the frame alone
 
-and `combined` is the mean of the scores a frame has. The eq. (2) scores catch state that disagrees
+`eq2` is the mean of the eq. (2) scores a frame has (the paper's surprise, the monitor's headline:
+`HEADLINE`), and `combined` the mean of all the scores it has (this package's own score). The eq. (2) scores catch state that disagrees
 with the rest of the state (a joint beyond its range) but not state that is self-consistent and merely
 belongs to another scene: the ee stream carries the TCP pose, so h_m(z^(\\m)) can read the arm from the
 swapped ee rows. The `_from_v` scores compare the state with what the camera shows, which is what a
@@ -35,7 +36,10 @@ from lerobot_kepler.spec.latents import MODALITIES, Z_V
 
 STATE = Z_V  # the state modalities, which z_v hides (eq. (8))
 CROSS = tuple(f"{k}_from_v" for k in STATE)
-SCORES = (*MODALITIES, *CROSS, "combined")
+EQ2, COMBINED = "eq2", "combined"
+AGGREGATES = (EQ2, COMBINED)  # means of the per-term scores above
+HEADLINE = EQ2  # the paper's score; `combined` adds the *_from_v terms, which a `paper`-trained encoder's heads never saw on z_v
+SCORES = (*MODALITIES, *CROSS, *AGGREGATES)
 STATE_KEYS = ("motor", "motor_mask", "ee", "ee_mask")
 PRETRAINED_DIR = "pretrained_model"  # where kepler-train exports the encoder inside its output folder
 
@@ -101,8 +105,9 @@ class SurpriseMonitor:
             error = self.predictors.error(k, latent, targets[k]).double()
             present = ctx.modality(k)[1].any(1)
             out[name] = torch.where(present, error, torch.nan).cpu().numpy()
-        parts = np.stack([out[name] for name, _, _ in pairs])
-        out["combined"] = np.nanmean(parts, axis=0)  # v is always present, so never all-NaN
+        # v is always present, so neither mean is ever all-NaN
+        out[EQ2] = np.nanmean(np.stack([out[k] for k in MODALITIES]), axis=0)
+        out[COMBINED] = np.nanmean(np.stack([out[name] for name, _, _ in pairs]), axis=0)
         return out
 
     def stream(self) -> StreamScorer:

@@ -115,6 +115,10 @@ class ObjectiveConfig:
     subset_draws: int = 3
     target_norm: str = "none"
     sigreg_latents: str = "z"
+    # False: the joint-SIGReg ablation (paper, Appendix "Secondary ablations": "removing the joint-SIGReg
+    # term"): SIGReg(z) leaves the loss (it is still logged, detached, to show where z drifts without it);
+    # the per-modality terms and any further latents of `sigreg_latents` (z_v, ...) stay.
+    joint_sigreg: bool = True
 
     def __post_init__(self):
         if self.target not in ("encoder", "projection"):
@@ -278,7 +282,10 @@ class KeplerObjective(nn.Module):
                 terms[f"sigreg_{k}"] = pooled.sum() * 0.0
             total = total + cfg.sigreg_weight * terms[f"sigreg_{k}"]
         terms["sigreg_z"] = self.sigreg(latents["z"], step)
-        total = total + cfg.sigreg_weight * terms["sigreg_z"]
+        if cfg.joint_sigreg:
+            total = total + cfg.sigreg_weight * terms["sigreg_z"]
+        else:
+            terms["sigreg_z"] = terms["sigreg_z"].detach()
         if cfg.sigreg_latents != "z":
             extra = [self.sigreg(latents["z_v"], step)]
             if cfg.sigreg_latents == "all":

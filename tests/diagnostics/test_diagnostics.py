@@ -38,6 +38,11 @@ def test_every_diagnostic_and_the_monitor_run_on_a_plain_lerobot_dataset(plain_d
     result = diagnose(tiny_encoder_dir, plain_dataset, tmp_path / "diag", frames=3, progress=False)
     for name in ("attention.png", "patch_pca.png", "pca_gripper.png", "decodes.png"):
         assert (tmp_path / "diag" / name).stat().st_size > 5_000
+    stats = json.loads((tmp_path / "diag" / "diagnostics.json").read_text())
+    assert stats["registers"]["n_frames"] > 8 and stats["registers"]["n_patches"] == 196  # held-out frames of several scenes
+    assert set(stats["patch_sharpness"]) == {"backbone patch tokens", "Kepler proj_v(x) + e_v"}
+    assert "training_loss" not in stats and not (tmp_path / "diag" / "training_loss.png").exists()  # no train_log.jsonl beside it
+    assert "top-10 overlap" in (tmp_path / "diag" / "diagnostics.md").read_text()
     decoder = json.loads((tmp_path / "diag" / "decoder.json").read_text())
     assert decoder == json.loads(json.dumps(result["decoder"]))
     # The square's place and size follow the state, so z_v must redraw held-out frames better than

@@ -48,8 +48,8 @@ def _grouped_sample(rng, n_groups, per_group):
 def test_r2_replicates_equal_direct_recomputation():
     rng = np.random.default_rng(1)
     y, pred_a, _, groups = _grouped_sample(rng, 12, 7)
-    reps = bootstrap.r2_replicates(y, pred_a, groups, n_boot=5, seed=3)
-    counts, inverse = bootstrap.replicate_counts(groups, 5, 3)
+    reps = bootstrap.r2_replicates(y, pred_a, groups, n_boot=5, seed=3, stream="ur5")
+    counts, inverse = bootstrap.replicate_counts(groups, 5, 3, stream="ur5")
     for b in range(5):
         idx = np.concatenate([np.flatnonzero(inverse == g).repeat(1) for g in range(12) for _ in range(int(counts[b, g]))])
         assert reps[b] == pytest.approx(metrics.r2_score(y[idx], pred_a[idx]))
@@ -64,7 +64,8 @@ def test_paired_bootstrap_interval_covers_the_true_difference():
     for _ in range(60):
         y, pa, pb, groups = _grouped_sample(rng, 40, 10)
         diff = metrics.r2_score(y, pa) - metrics.r2_score(y, pb)
-        reps = bootstrap.r2_replicates(y, pa, groups, 500) - bootstrap.r2_replicates(y, pb, groups, 500)
+        reps = (bootstrap.r2_replicates(y, pa, groups, 500, stream="ur5")
+                - bootstrap.r2_replicates(y, pb, groups, 500, stream="ur5"))
         test = bootstrap.paired_test(diff, reps)
         covered += test["ci_low"] <= truth <= test["ci_high"]
         significant += test["p"] < 0.05
@@ -74,4 +75,4 @@ def test_paired_bootstrap_interval_covers_the_true_difference():
 
 def test_bootstrap_needs_two_groups():
     with pytest.raises(ValueError, match="two held-out groups"):
-        bootstrap.replicate_counts(np.zeros(10))
+        bootstrap.replicate_counts(np.zeros(10), stream="ur5")

@@ -9,7 +9,7 @@ from lerobot_kepler import metrics
 from lerobot_kepler import bootstrap
 from lerobot_kepler.evaluation.experiments import Runner
 from lerobot_kepler.evaluation.report import objective_table_markdown
-from lerobot_kepler.evaluation.scoring import paired_mean_over_robots
+from lerobot_kepler.evaluation.scoring import mean_over_robots, paired_mean_over_robots
 
 ROBOTS = ("flexiv", "ur5", "kuka")
 
@@ -23,8 +23,8 @@ def _robot_mean_test(rng, noise_a, noise_b, n_groups=12, per_group=20, n_boot=20
         y = (np.sqrt(0.5) * rng.normal(size=n_groups)[groups] + np.sqrt(0.5) * rng.normal(size=len(groups)))[:, None]
         pa, pb = y + noise_a * rng.normal(size=y.shape), y + noise_b * rng.normal(size=y.shape)
         diff = metrics.r2_score(y, pa) - metrics.r2_score(y, pb)
-        reps[("a - b", "motor", robot)] = (bootstrap.r2_replicates(y, pa, groups, n_boot)
-                                           - bootstrap.r2_replicates(y, pb, groups, n_boot))
+        reps[("a - b", "motor", robot)] = (bootstrap.r2_replicates(y, pa, groups, n_boot, stream=robot)
+                                           - bootstrap.r2_replicates(y, pb, groups, n_boot, stream=robot))
         records.append({"feature": "a - b", "target": "motor", "robot": robot, "metric": "r2_diff", "value": diff})
     (rec,) = paired_mean_over_robots(records, reps, list(ROBOTS))
     return rec
@@ -39,6 +39,44 @@ def test_robot_mean_paired_bootstrap_covers_a_known_difference():
     assert 0.85 <= coverage <= 0.995, coverage  # nominal 0.95, a percentile bootstrap over 12 groups
     assert recs[0]["test"] == "paired cluster bootstrap" and recs[0]["robot"] == "all"
     assert np.mean([r["p"] < 0.05 for r in recs]) > 0.5  # and it has power against a real difference
+
+
+def test_robots_with_equal_group_counts_resample_independently_and_features_of_one_robot_share_resamples():
+    groups = np.repeat(np.arange(8), 5)  # flexiv and kuka both hold 8 groups out in the demo
+    flexiv, _ = bootstrap.replicate_counts(groups, 2000, 0, stream="flexiv")
+    kuka, _ = bootstrap.replicate_counts(groups, 2000, 0, stream="kuka")
+    assert not np.array_equal(flexiv, kuka)
+    # independent draws: the per-replicate counts of one group are uncorrelated across robots
+    r = [stats.pearsonr(flexiv[:, g], kuka[:, g]).statistic for g in range(8)]
+    assert np.max(np.abs(r)) < 0.1, r
+    again, _ = bootstrap.replicate_counts(groups, 2000, 0, stream="flexiv")  # same robot: the same resamples (pairing)
+    assert np.array_equal(flexiv, again)
+    assert not np.array_equal(flexiv, bootstrap.replicate_counts(groups, 2000, 1, stream="flexiv")[0])
+
+
+def test_robot_mean_interval_of_two_independent_robots_with_equal_group_counts_covers_the_truth():
+    """Two robots, 12 groups each, y of variance 1 (a tenth of it between groups), prediction y + N(0, 0.5^2):
+    R^2 = 1 - 0.25 on each robot, so the robot mean's truth is 0.75. mean_over_robots' stratified bootstrap
+    covers it at about the nominal rate, and its SE is that of independent strata, sqrt(se_a^2 + se_b^2) / 2
+    (shared resamples would add a covariance term of either sign to every study).
+    (With half of y's variance between groups, sample R^2 is biased low at 12 groups: E = 0.724 and the
+    interval covers 0.75 in 81% of studies; measured, see the issue-19 report.)"""
+    rng = np.random.default_rng(3)
+    robots, truth, covered = ["flexiv", "kuka"], 0.75, []
+    for _ in range(100):
+        records, reps = [], {}
+        for robot in robots:
+            groups = np.repeat(np.arange(12), 20)
+            y = (np.sqrt(0.1) * rng.normal(size=12)[groups] + np.sqrt(0.9) * rng.normal(size=len(groups)))[:, None]
+            pred = y + 0.5 * rng.normal(size=y.shape)
+            records.append({"feature": "a", "target": "motor", "robot": robot, "metric": "r2", "value": metrics.r2_score(y, pred),
+                            "probe": "ridge"})
+            reps[("a", "motor", "ridge", None, robot)] = bootstrap.r2_replicates(y, pred, groups, 400, stream=robot)
+        (mean,) = mean_over_robots(records, robots, reps)
+        covered.append(mean["ci_low"] <= truth <= mean["ci_high"])
+        strata = np.sqrt(sum(np.var(r, ddof=1) for r in reps.values())) / 2
+        assert mean["se"] == pytest.approx(strata, rel=0.15)  # measured: independent streams <= 0.07 off, shared up to 0.31
+    assert 0.88 <= np.mean(covered) <= 0.99, np.mean(covered)
 
 
 def test_robot_mean_paired_bootstrap_p_is_uniform_under_the_null():
@@ -112,7 +150,7 @@ def test_a_paired_difference_over_seeds_has_the_interval_of_its_seed_mean():
 
 def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference():
     """`--experiments objective`: z_v of each role scored per robot and on the mean, with the paired
-    robot-mean bootstrap against the first role; an encoder with less noise wins with CI above 0."""
+    robot-mean bootstrap of the matched pairs (OBJECTIVE_PAIRS); an encoder with less noise wins with CI above 0."""
     from lerobot_kepler.evaluation.scoring import RobotRows
 
     rng = np.random.default_rng(4)
@@ -128,10 +166,14 @@ def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference
     mean = {(r["feature"], r["metric"]): r for r in records if r["robot"] == "all" and r["target"] == "motor"}
     r2 = {f: mean[(f"{f}.z_v", "r2")]["value"] for f in ("kepler", "export", "vo", "vov")}
     assert r2["export"] > r2["kepler"] > r2["vov"] > r2["vo"]
-    better = mean[("kepler.z_v - export.z_v", "r2_diff")]
-    assert better["ci_high"] < 0 and better["p"] < 0.05
+    better = mean[("export.z_v - kepler.z_v", "r2_diff")]
+    assert better["ci_low"] > 0 and better["p"] < 0.05 and better["factor"] == "objective"
+    assert mean[("kepler.z_v - vo.z_v", "r2_diff")]["factor"] == "state in training"
+    # arms that differ in more than one factor are never paired: export_terms vs the paper-objective control
+    assert ("export.z_v - vo.z_v", "r2_diff") not in mean and ("kepler.z_v - vov.z_v", "r2_diff") not in mean
     assert {"rankme", "dcorr"} <= {m for _, m in mean} | {r["metric"] for r in records if r["robot"] == "ur5"}
     own = mean[("export.z_v - export_shuffled.z_v", "r2_diff")]  # each role against its own weight-shuffled copy
     assert own["ci_low"] > 0 and ("kepler.z_v - export_shuffled.z_v", "r2_diff") not in mean
     table = objective_table_markdown(records, {"export.z_v": "export_terms"})
+    assert "| export_terms − Kepler z_v | objective | motor |" in table
     assert "| export_terms (weight-shuffled) | " + f"{mean[('export_shuffled.z_v', 'r2')]['value']:.3f}" in table

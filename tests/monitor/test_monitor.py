@@ -51,6 +51,8 @@ def test_streaming_score_equals_batch_score(trained_run):
     for score in ("e", "e_from_v"):
         assert np.isnan(batch[score][2]) and np.isfinite(batch[score][[0, 1, 3, 4]]).all()
     np.testing.assert_allclose(batch["combined"][2], np.mean([batch[s][2] for s in ("v", "m", "m_from_v")]), rtol=1e-6)
+    np.testing.assert_allclose(batch["eq2"][2], np.mean([batch[s][2] for s in ("v", "m")]), rtol=1e-6)
+    np.testing.assert_allclose(batch["eq2"][0], np.mean([batch[s][0] for s in ("v", "m", "e")]), rtol=1e-6)
     np.testing.assert_allclose(batch["combined"][0], np.mean([batch[s][0] for s in ("v", "m", "e", "m_from_v", "e_from_v")]), rtol=1e-6)
 
 
@@ -70,7 +72,7 @@ def test_calibration_reads_held_out_valid_rows_only(trained_run, converted_root)
 
 
 @pytest.mark.slow
-def test_evaluate_cli_beats_the_untrained_encoder_on_out_of_range_state(trained_run, converted_root, tmp_path):
+def test_evaluate_cli_beats_the_untrained_encoder_on_out_of_range_state(trained_run, converted_root, tmp_path, capsys):
     out = tmp_path / "eval"
     main(["evaluate", "--encoder", str(trained_run / "pretrained_model"), "--dataset", str(converted_root), "--out", str(out),
           "--n-boot", "100"])
@@ -78,8 +80,39 @@ def test_evaluate_cli_beats_the_untrained_encoder_on_out_of_range_state(trained_
     keys = [(r["corruption"], r["robot"], r["metric"]) for r in records]
     assert len(keys) == len(set(keys)) and ("out_of_range", "all", "auroc") in keys and ("scene_swap", "all", "auroc") in keys
     pooled = next(r for r in records if r["corruption"] == "out_of_range" and r["robot"] == "all")
+    assert pooled["score"] == "eq2"  # the headline is the paper's score; combined is reported beside it
     assert pooled["value"] > pooled["control_untrained"]["value"]
     assert pooled["ci_low"] <= pooled["value"] <= pooled["ci_high"]
-    assert (out / "roc_out_of_range.png").stat().st_size > 10_000 and (out / "roc_scene_swap.png").is_file()
-    with pytest.raises(FileExistsError, match="results.json exists"):
-        main(["evaluate", "--encoder", str(trained_run), "--dataset", str(converted_root), "--out", str(out)])
+    assert pooled["combined"]["value"] != pooled["value"] and "combined" in pooled["control_untrained"]
+    assert pooled["vs_untrained"]["eq2"]["diff"] == pytest.approx(pooled["value"] - pooled["control_untrained"]["value"])
+    for name in ("roc_out_of_range.png", "roc_out_of_range_combined.png", "roc_scene_swap.png", "roc_scene_swap_combined.png"):
+        assert (out / name).stat().st_size > 10_000, name
+    assert "eq. (2) AUROC" in (out / "results.md").read_text()
+    # an existing results.json is refused (kepler-monitor's input errors: one line on stderr, exit status 2)
+    assert main(["evaluate", "--encoder", str(trained_run), "--dataset", str(converted_root), "--out", str(out)]) == 2
+    assert "results.json exists" in capsys.readouterr().err
+
+
+def _scores(eq2, combined, v):
+    return {"eq2": np.asarray(eq2, float), "combined": np.asarray(combined, float), "v": np.asarray(v, float),
+            **{k: np.full(len(eq2), np.nan) for k in ("m", "e", "m_from_v", "e_from_v")}}
+
+
+def test_auroc_record_headline_is_eq2_with_combined_and_the_paired_untrained_difference():
+    """Known answer: the trained eq. (2) score separates corrupted from valid frames perfectly (AUROC 1),
+    its combined score not at all (0.5: the same values for both), and the untrained monitor is noise."""
+    from lerobot_kepler.monitor.api import _auroc_record
+
+    rng = np.random.default_rng(0)
+    n = 120
+    groups = np.repeat(np.arange(12), n // 12)
+    flat = rng.normal(size=n)
+    trained = (_scores(rng.uniform(0, 1, n), flat, flat), _scores(rng.uniform(2, 3, n), flat, flat))
+    untrained = (_scores(*rng.normal(size=(3, n))), _scores(*rng.normal(size=(3, n))))
+    rec = _auroc_record({"kepler": trained, "untrained": untrained}, groups, n_boot=200, seed=0, stream="ur5")
+    assert rec["value"] == 1.0 and rec["ci_low"] == pytest.approx(1.0)
+    assert rec["combined"]["value"] == pytest.approx(0.5)
+    assert rec["by_score"] == {"v": pytest.approx(0.5)}  # per-term scores without values are left out
+    assert abs(rec["control_untrained"]["value"] - 0.5) < 0.15
+    vs = rec["vs_untrained"]["eq2"]
+    assert vs["diff"] == pytest.approx(1.0 - rec["control_untrained"]["value"]) and vs["ci_low"] > 0 and vs["p"] < 0.01

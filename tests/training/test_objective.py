@@ -150,3 +150,25 @@ def test_views_control_never_sees_state_and_crops_follow_the_scales():
     a["loss"].backward()
     assert objective.fuser.proj_m.weight.grad is None or objective.fuser.proj_m.weight.grad.abs().sum() == 0
     assert objective.fuser.proj_v.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("name", ["paper", "export_terms"])
+def test_the_joint_sigreg_ablation_removes_exactly_sigreg_z_from_the_loss(name):
+    """joint_sigreg=False: the total drops by sigreg_weight * SIGReg(z), which no longer reaches the
+    gradient; every other term is unchanged (same initialisation, batch and step)."""
+    def build(**kw):
+        torch.manual_seed(0)
+        return KeplerObjective(KeplerFuser(KeplerEncoderConfig(vision_dim=32, dim=32, heads=4)),
+                               ObjectiveConfig.named(name, num_slices=64, **kw))
+
+    batch = _batch(ee_rows=30)
+    full, ablated = build(), build(joint_sigreg=False)
+    a, b = full(batch, step=2), ablated(batch, step=2)
+    assert set(a) == set(b)
+    for k in a:
+        if k != "loss":
+            assert torch.allclose(a[k], b[k]), k
+    assert torch.allclose(a["loss"] - b["loss"], full.config.sigreg_weight * a["sigreg_z"])
+    assert not b["sigreg_z"].requires_grad and a["sigreg_z"].requires_grad
+    b["loss"].backward()
+    assert ablated.fuser.proj_v.weight.grad.abs().sum() > 0
