@@ -1,10 +1,14 @@
 """What every command-line tool shares about bad input: argparse types that check before any work, and
 `run_cli`, which turns an input error into one line `prog: error: ...` and exit status 2 (argparse's
-convention), never a traceback.
+convention), never a traceback, and Ctrl-C into one line `prog: interrupted; rerun the same command to
+resume ...` and exit status 130 (128 + SIGINT, the shell's convention).
 
     parser.add_argument("--epochs", type=positive_int)
     parser.add_argument("--dataset", type=existing_path)
-    return run_cli("kepler-train", lambda: train(cfg))
+    return run_cli("kepler-train", lambda: train(cfg), resume=lambda: "from epoch 3")
+
+This module imports nothing heavy: every CLI parses its arguments before it imports torch, timm or
+LeRobot (inside its work function), so a mistyped option costs well under two seconds.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from pathlib import Path
 # line. Anything else is a bug and keeps its traceback.
 INPUT_ERRORS = (ValueError, KeyError, OSError)
 USAGE_EXIT = 2
+INTERRUPTED_EXIT = 130
 
 
 def positive_int(text: str) -> int:
@@ -43,6 +48,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def unit_interval(text: str) -> float:
+    """argparse type: a number strictly between 0 and 1 (rates, fractions)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"wants a number strictly between 0 and 1, got {text!r}") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"wants a number strictly between 0 and 1, got {text!r}")
+    return value
+
+
 def existing_path(text: str) -> str:
     """argparse type: a file or folder that exists (kept as the string given)."""
     if not Path(text).expanduser().exists():
@@ -61,12 +77,54 @@ def fail(prog: str, message: str, status: int = USAGE_EXIT) -> int:
     return status
 
 
-def run_cli(prog: str, work: Callable[[], int | None]) -> int:
-    """Run `work()`; an input error becomes `prog: error: <message>` on stderr and exit status 2."""
+def run_cli(prog: str, work: Callable[[], int | None], resume: Callable[[], str] | None = None) -> int:
+    """Run `work()`; an input error becomes `prog: error: <message>` on stderr and exit status 2; Ctrl-C
+    becomes `prog: interrupted; rerun the same command to resume <resume()>` and exit status 130."""
     try:
         return work() or 0
     except INPUT_ERRORS as err:
         return fail(prog, one_line(err))
+    except KeyboardInterrupt:
+        where = ""
+        if resume is not None:
+            try:
+                where = f" {resume()}".rstrip()
+            except Exception:  # the hint is a courtesy: never let it hide the interruption
+                where = ""
+        _close_progress_bars()
+        # a new line first: a progress bar (this process's or a worker's) may have left the cursor mid-line
+        print(f"\n{prog}: interrupted; rerun the same command to resume{where}", file=sys.stderr)
+        return INTERRUPTED_EXIT
+
+
+def _close_progress_bars() -> None:
+    """Close the progress bars an interrupted loop left open, so that none redraws after the last line."""
+    tqdm = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ())):
+        bar.close()
+
+
+def check_device(flag: str, name: str) -> str:
+    """ValueError unless torch can run on `name` here (cpu, cuda, cuda:N, mps); called after parsing and
+    before any loading (it imports torch)."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"{flag} {name}: not a torch device (e.g. cpu, cuda, cuda:1, mps)") from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if not count:
+            raise ValueError(f"{flag} {name}: no CUDA GPU is visible on this machine (torch.cuda.is_available() is False); "
+                             f"use {flag} cpu")
+        if device.index is not None and device.index >= count:
+            raise ValueError(f"{flag} {name}: this machine has {count} CUDA GPU(s), cuda:0..cuda:{count - 1}")
+    elif device.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"{flag} {name}: the MPS backend is not available on this machine; use {flag} cpu")
+    elif device.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"{flag} {name}: unsupported device type {device.type!r} (cpu, cuda, mps)")
+    return name
 
 
 def json_object(text: str) -> dict:

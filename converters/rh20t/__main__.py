@@ -1,8 +1,9 @@
 """CLI: python -m converters.rh20t --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1,3] [--fps 10] [--workers N] [--overwrite].
 
 Bad input stops before any work with one line `python -m converters.rh20t: error: ...` (exit 2):
-a missing --src, counts < 1, configurations the source lacks, a read-only --out, or an --out whose
-rh20t_cfgN was made from other inputs (replaced only with --overwrite). Each skipped scene is
+a missing --src, counts < 1, configurations the source lacks, a read-only --out, an --out inside --src,
+an --out another converter is writing, or an --out whose rh20t_cfgN was made from other inputs
+(replaced only with --overwrite). Ctrl-C exits 130 with one line; the rerun resumes. Each skipped scene is
 printed with its reason and file; exit 1 when no scene at all was converted.
 """
 
@@ -13,11 +14,10 @@ import json
 import logging
 import sys
 
-from converters.rh20t.configs import parse_scene_name
-from converters.rh20t.convert import convert, summary
-from converters.rh20t.scenes import find_scenes
 from converters.rh20t.video import ENCODERS, quiet_ffmpeg
 from lerobot_kepler.cli_args import fail, positive_int, run_cli
+
+# The conversion itself (pandas, LeRobot) is imported once the arguments parse: a typo costs no more than av.
 
 PROG = "python -m converters.rh20t"
 
@@ -64,6 +64,10 @@ def main(argv: list[str] | None = None) -> int:
     quiet_ffmpeg()
 
     def work() -> int:
+        from converters.rh20t.configs import parse_scene_name
+        from converters.rh20t.convert import convert, summary
+        from converters.rh20t.scenes import find_scenes
+
         report = convert(args.src, args.out, configs=args.configs, fps=args.fps, workers=args.workers,
                          encoder=args.encoder, overwrite=args.overwrite)
         # This run's configurations (the report also lists earlier runs' ones).
@@ -75,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                               f"(reasons above and in {args.out}/conversion_report.json)", status=1)
         return 0
 
-    return run_cli(PROG, work)
+    return run_cli(PROG, work, lambda: f"(the finished shards in {args.out}/.rh20t_cfgN.partial/ are kept)")
 
 
 if __name__ == "__main__":

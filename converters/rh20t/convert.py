@@ -8,6 +8,9 @@ dataset) and renamed to `<out>/rh20t_cfgN` only once finalized, with `meta/rh20t
 (the input fingerprint and the scene reports) inside; so a folder named `rh20t_cfgN` is always
 complete. A rerun keeps a finished dataset whose fingerprint matches, keeps the completed shards
 of a partial folder whose plan matches, and discards everything else of the partial folder.
+
+One converter writes an `out` at a time (`data.outputs.writer_lock` on `out`: its configurations share
+conversion_report.json and splits.csv); a second one is refused, naming the first.
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
+import threading
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +32,7 @@ from converters.rh20t.scenes import ScenePlan, dataset_size, find_scenes, plan_s
 from converters.rh20t.shards import skipped_report, merge_shards, write_json_atomic, write_shard
 from converters.rh20t.splits import write_splits
 from converters.rh20t.video import quiet_ffmpeg
+from lerobot_kepler.data.outputs import naming, writer_lock
 
 CONVERTER_VERSION = 3  # 2: action from the next native tick (datasets of 1 differ); 3: image stats as LeRobot's default path
 
@@ -112,7 +117,8 @@ def load_job(partial: Path) -> ConfigJob:
 
 
 def run_shard(job: ConfigJob, rank: int) -> dict:
-    return write_shard(job.shards[rank], job.shards_dir, rank, job.cfg, job.fps, job.size, job.encoder)
+    with naming(job.shards_dir):  # a full disk names the configuration's partial folder
+        return write_shard(job.shards[rank], job.shards_dir, rank, job.cfg, job.fps, job.size, job.encoder)
 
 
 def finish_config(job: ConfigJob) -> None:
@@ -167,22 +173,48 @@ def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: st
     plans_by_cfg = plan_all(src, wanted)
     refuse_replacing(out, {cfg: (_fingerprint(plans, fps, encoder), [p.name for p in plans])
                            for cfg, plans in plans_by_cfg.items()}, overwrite)
-    out.mkdir(parents=True, exist_ok=True)
-    for cfg in plans_by_cfg:
-        (out / f".rh20t_cfg{cfg}.empty.json").unlink(missing_ok=True)
-    jobs = [job for cfg, plans in plans_by_cfg.items() if (job := prepare_config(plans, out, cfg, fps, workers, encoder))]
-    tasks = [(job, rank) for job in jobs for rank in range(len(job.shards))]
-    if workers > 1 and len(tasks) > 1:
-        # One pool for every configuration's shards; spawn: no inherited threads or open encoders.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=quiet_ffmpeg) as pool:
-            list(pool.map(run_shard, *zip(*tasks, strict=True)))
-    else:
-        for job, rank in tasks:
-            run_shard(job, rank)
-    for job in jobs:
-        finish_config(job)
-    return write_report(src, out, fps, encoder, sorted(set(plans_by_cfg) | set(recorded_configs(out))))
+    with writer_lock(out, "python -m converters.rh20t"):
+        for cfg in plans_by_cfg:
+            (out / f".rh20t_cfg{cfg}.empty.json").unlink(missing_ok=True)
+        jobs = [job for cfg, plans in plans_by_cfg.items() if (job := prepare_config(plans, out, cfg, fps, workers, encoder))]
+        tasks = [(job, rank) for job in jobs for rank in range(len(job.shards))]
+        if workers > 1 and len(tasks) > 1:
+            _run_pool(tasks, workers)
+        else:
+            for job, rank in tasks:
+                run_shard(job, rank)
+        for job in jobs:
+            with naming(job.partial):
+                finish_config(job)
+        return write_report(src, out, fps, encoder, sorted(set(plans_by_cfg) | set(recorded_configs(out))))
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group: only the parent handles it (and stops the workers), so the
+    # user sees one line instead of a traceback per worker, and no pool is left waiting for dead workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # tqdm's default lock is a multiprocessing semaphore; a worker terminated mid-bar would leave it to the
+    # resource tracker, which then warns of a leak after the one-line message. A worker's bars need no more
+    # than a thread lock.
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
+    quiet_ffmpeg()
+
+
+def _run_pool(tasks: list[tuple[ConfigJob, int]], workers: int) -> None:
+    """Every configuration's shards in one pool; spawn: no inherited threads or open encoders. Interrupted,
+    the workers are terminated: a shard cut short is redone by the rerun, finished ones are kept."""
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_worker_init)
+    try:
+        pool.starmap(run_shard, tasks)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+        del pool  # frees its queues' semaphores now, not at exit (where the resource tracker would warn of a leak)
 
 
 def write_report(src: Path, out: Path, fps: int, encoder: str, cfgs: list[int]) -> dict:

@@ -1,6 +1,6 @@
 """What the converter refuses before any work, and how it keeps earlier conversions of the same --out.
 
-- `check_options`: --src is a folder, --out is (or can be) a writable folder, counts are >= 1.
+- `check_options`: --src is a folder, --out is (or can be) a writable folder outside --src, counts are >= 1.
 - `check_configs`: the source holds scenes, and every asked-for configuration among them.
 - `refuse_replacing`: a finished `<out>/rh20t_cfgN` made from other inputs (another source, other
   files, another --fps or --encoder) is replaced only with `overwrite=True` (`--overwrite`).
@@ -17,6 +17,7 @@ from pathlib import Path
 
 from converters.rh20t.configs import parse_scene_name
 from converters.rh20t.scenes import find_scenes
+from lerobot_kepler.data.outputs import refuse_inside
 
 CONVERSION_META = "meta/rh20t_conversion.json"
 _RECORD = re.compile(r"^(?:rh20t_cfg(\d+)|\.rh20t_cfg(\d+)\.empty\.json)$")
@@ -29,6 +30,7 @@ def check_options(src: Path, out: Path, fps: int, workers: int) -> None:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if not src.is_dir():
         raise FileNotFoundError(f"{src}: RH20T source folder not found" if not src.exists() else f"{src}: not a folder")
+    refuse_inside(out, "--out", {"--src": [src]})  # the datasets would land among the scenes they are read from
     existing = out
     while not existing.exists():
         existing = existing.parent

@@ -12,6 +12,9 @@ Split rules (paper, "Splits and filtering"):
   A converted dataset whose splits.csv is missing is grouped by its sidecar's (cfg, task, user)
   instead, so near-duplicate episodes of one group never straddle the split.
 - Falling back to a hash split, and a split that leaves no held-out rows, are logged as warnings.
+
+meta/info.json's fps must agree (within FPS_TOLERANCE) with the frame rate of the timestamps and of the
+first video file of every camera: frames are looked up by timestamp, so a wrong fps reads wrong frames.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ TRAIN_LABELS = {"train"}
 HELD_OUT_LABELS = {"test", "val", "heldout", "held_out", "eval"}
 HASH_HELD_OUT_FRACTION = 0.3
 GROUP_COLUMNS = ("cfg", "task", "user")
+FPS_TOLERANCE = 0.02  # relative: 29.97 vs 30 passes, 10 vs 15 does not
 
 
 @dataclass
@@ -169,6 +173,35 @@ def _damaged_file(root: Path) -> Path | None:
     return None
 
 
+def _rate_disagrees(rate: float, fps: float) -> bool:
+    return abs(rate - fps) > FPS_TOLERANCE * fps
+
+
+def check_fps(root: Path, fps: float, columns: dict, video_keys: list[str]) -> None:
+    """ValueError naming meta/info.json's fps and the rate it disagrees with (see module docstring)."""
+    import av
+
+    info = root / "meta" / "info.json"
+    if "timestamp" in columns and "episode_index" in columns:
+        ts, ep = columns["timestamp"].reshape(-1).astype(np.float64), columns["episode_index"].reshape(-1)
+        steps = np.diff(ts)[np.diff(ep) == 0]
+        steps = steps[steps > 0]
+        if len(steps) and _rate_disagrees(1.0 / float(np.median(steps)), fps):
+            raise ValueError(f"{info}: fps {fps:g} disagrees with the timestamps, which step at "
+                             f"{1.0 / float(np.median(steps)):.4g} fps (median step {float(np.median(steps)):.4g} s)")
+    for key in video_keys:
+        videos = sorted((root / "videos" / key).glob("**/*.mp4"))
+        if not videos:
+            continue
+        try:
+            with av.open(str(videos[0])) as container:
+                rate = container.streams.video[0].average_rate
+        except (av.FFmpegError, IndexError, OSError):
+            continue  # an unreadable video is named by the frame reader, with its own message
+        if rate and _rate_disagrees(float(rate), fps):
+            raise ValueError(f"{info}: fps {fps:g} disagrees with {videos[0]}, which runs at {float(rate):.4g} fps")
+
+
 def load_dataset(root, split: str | Path | None = None, group_key: str = "episode_index") -> ProbeDataset:
     """Read one dataset's numeric columns and assign its split (see module docstring)."""
     root = Path(root)
@@ -181,6 +214,7 @@ def load_dataset(root, split: str | Path | None = None, group_key: str = "episod
     numeric = [k for k, spec in ds.features.items() if spec["dtype"] not in ("video", "image", "string")]
     table = ds.hf_dataset.with_format("numpy").select_columns(numeric)[:]
     columns = {k: np.asarray(table[k]) for k in numeric}
+    check_fps(root, float(ds.fps), columns, list(ds.meta.video_keys))
     split_file = Path(split) if split else root.parent / SPLITS_FILE
     if split and not split_file.is_file():
         raise FileNotFoundError(f"{split_file}: split file not found")

@@ -11,25 +11,41 @@ from __future__ import annotations
 import argparse
 import json
 
-from lerobot_kepler.diagnostics.api import diagnose
+from lerobot_kepler.cli_args import existing_path, positive_int, run_cli
+
+# Only light modules above: the diagnostics (torch, matplotlib, LeRobot) are imported once the arguments parse.
+PROG = "kepler-diagnose"
 
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="kepler-diagnose", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--encoder", required=True)
-    p.add_argument("--dataset", required=True, help="one LeRobot dataset folder")
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--encoder", required=True, type=existing_path)
+    p.add_argument("--dataset", required=True, type=existing_path, help="one LeRobot dataset folder")
     p.add_argument("--out", required=True)
-    p.add_argument("--frames", type=int, default=4, help="frames shown in the attention and patch-PCA figures")
-    p.add_argument("--linear-head", help="linear-head baseline weights (safetensors {weight, bias}) for the patch PCA")
-    p.add_argument("--decoder-epochs", type=int, default=80)
+    p.add_argument("--frames", type=positive_int, default=4, help="frames shown in the attention and patch-PCA figures")
+    p.add_argument("--linear-head", type=existing_path, help="linear-head baseline weights (safetensors {weight, bias}) for the patch PCA")
+    p.add_argument("--decoder-epochs", type=positive_int, default=80)
+    p.add_argument("--train-logs", nargs="+", metavar="LABEL=PATH",
+                   help="train_log.jsonl files for the training-loss figure (default: the encoder folder's own)")
     p.add_argument("--overwrite", action="store_true")
-    args = p.parse_args(argv)
-    try:
-        result = diagnose(args.encoder, args.dataset, args.out, args.frames, args.linear_head, args.decoder_epochs, args.overwrite)
-    except (FileNotFoundError, FileExistsError) as err:
-        raise SystemExit(f"kepler-diagnose: {err}") from None
-    print(json.dumps(result, indent=2))
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def work() -> None:
+        from lerobot_kepler.data.outputs import refuse_inside
+        from lerobot_kepler.diagnostics.api import diagnose
+
+        refuse_inside(args.out, "--out", {"--dataset": [args.dataset], "--encoder": [args.encoder]})
+        train_logs = dict(x.split("=", 1) for x in args.train_logs) if args.train_logs else None
+        result = diagnose(args.encoder, args.dataset, args.out, args.frames, args.linear_head, args.decoder_epochs, args.overwrite,
+                          train_logs=train_logs)
+        print(json.dumps(result, indent=2))
+
+    return run_cli(PROG, work)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 
-from lerobot_kepler.encode_dataset.plan import DEFAULT_FEATURE, UsageError, make_plan
+from lerobot_kepler.cli_args import check_device, run_cli
+from lerobot_kepler.encode_dataset.plan import DEFAULT_FEATURE, PROG, make_plan
 from lerobot_kepler.spec.latents import EXPORTED
-
-PROG = "kepler-encode-dataset"
 
 
 def parser() -> argparse.ArgumentParser:
@@ -23,27 +21,33 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--latent", default="z_v", choices=sorted(EXPORTED), help="z_v: vision only (default); z: all modalities; z_state: vision hidden")
     p.add_argument("--drop-cameras", action="store_true", help="leave the video features out, so training reads no video")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out, or an existing feature named by --as")
-    p.add_argument("--batch-size", type=int, default=32, help="frames per encoder call (default 32)")
+    p.add_argument("--batch-size", type=int, default=32, help="frames per encoder call (default 32; make_plan checks it)")
     p.add_argument("--device", default="cpu", help="where the encoder runs (cpu, cuda, ...)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    args = parser().parse_args(argv)  # plan, cli_args and spec are light: a typo stops before torch loads
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    try:
+    plans = []
+
+    def work() -> None:
         plan = make_plan(args.dataset, args.encoder, args.out, camera=args.camera, feature=args.feature,
                          latent=args.latent, drop_cameras=args.drop_cameras, overwrite=args.overwrite,
                          revision=args.revision, batch_size=args.batch_size, device=args.device)
+        check_device("--device", args.device)
+        plans.append(plan)
         from lerobot_kepler.encode_dataset.run import run  # heavy imports only once the arguments are good
 
-        out = run(plan)
-    except (UsageError, FileNotFoundError, KeyError, ValueError) as err:
-        print(f"{PROG}: error: {err.args[0] if err.args else err}", file=sys.stderr)
-        return 2
-    print(out)
-    return 0
+        print(run(plan))
+
+    def resume() -> str:
+        from lerobot_kepler.encode_dataset.run import resume_point
+
+        return resume_point(plans[0]) if plans else ""
+
+    return run_cli(PROG, work, resume)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

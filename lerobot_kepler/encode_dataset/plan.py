@@ -11,11 +11,10 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from lerobot_kepler.model import hub
-from lerobot_kepler.processor_kepler import needs_camera, required_streams
 from lerobot_kepler.spec.latents import EXPORTED
 from lerobot_kepler.spec.robots import get_robot, known_robots
 
+PROG = "kepler-encode-dataset"
 CODEBASE_VERSION = "v3.0"
 DEFAULT_FEATURE = "observation.environment_state"
 # Columns every LeRobot dataset has; a latent may not replace one.
@@ -98,6 +97,8 @@ def _check_feature(dataset: Path, features: dict, feature: str, overwrite: bool)
 
 
 def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
+    from lerobot_kepler.processor_kepler import required_streams
+
     robot_type = info.get("robot_type")
     if robot_type not in known_robots():
         raise UsageError(f"--latent {latent}: robot_type {robot_type!r} of {dataset} has no Kepler robot schema "
@@ -110,6 +111,10 @@ def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
 def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: str = DEFAULT_FEATURE,
               latent: str = "z_v", drop_cameras: bool = False, overwrite: bool = False, revision: str | None = None,
               batch_size: int = 32, device: str = "cpu") -> EncodePlan:
+    # Imported here, not at the top: they load torch, and the CLI parses its arguments before that.
+    from lerobot_kepler.model import hub
+    from lerobot_kepler.processor_kepler import needs_camera
+
     dataset, out = Path(dataset).expanduser().resolve(), Path(out).expanduser().resolve()
     if latent not in EXPORTED:
         raise UsageError(f"--latent {latent}: choose one of {sorted(EXPORTED)}")

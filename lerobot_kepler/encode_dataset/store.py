@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from lerobot_kepler.data.outputs import naming
+
 RUN_FILE = "run.json"
 PART_GLOB = "part-*.safetensors"
 
@@ -50,7 +52,9 @@ class LatentStore:
         """Persist one batch: rows [K] into the dataset's row order, latent [K, d]."""
         path = self.folder / f"part-{self._parts:06d}.safetensors"
         tmp = path.with_suffix(".tmp")
-        save_file({"rows": torch.as_tensor(rows, dtype=torch.int64), "latent": latent.detach().float().cpu().contiguous()}, str(tmp))
+        with naming(tmp):  # a full disk names the part, and the parts before it stay whole
+            save_file({"rows": torch.as_tensor(rows, dtype=torch.int64), "latent": latent.detach().float().cpu().contiguous()},
+                      str(tmp))
         os.replace(tmp, path)
         self._parts += 1
 

@@ -11,31 +11,29 @@ feature names each one reads).
 from __future__ import annotations
 
 import argparse
-import sys
 
-from lerobot_kepler.cli_args import positive_int
+from lerobot_kepler.cli_args import positive_int, run_cli
 
-from .api import probe
-from .experiments import EXPERIMENTS
+# Only light modules above: the probe stack (torch, timm, sklearn, LeRobot) is imported after parsing.
+PROG = "kepler-probe"
 
 
 def experiment_names(text: str) -> list[str]:
-    """argparse type: comma-separated names of `EXPERIMENTS`, checked before any feature is extracted."""
+    """argparse type: comma-separated names (checked against `EXPERIMENTS` once the arguments parse)."""
     names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in EXPERIMENTS]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(f"unknown experiment(s) {unknown or [text]}; choose from {','.join(EXPERIMENTS)}")
+    if not names:
+        raise argparse.ArgumentTypeError(f"names no experiment, got {text!r}")
     return names
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="kepler-probe", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", nargs="+", required=True, help="converted dataset folder(s) or folder(s) of them")
     p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, shuffled:DIR, pixels, ptvit, pca256, linhead:FILE, NAME=...")
     p.add_argument("--out", required=True, help="output folder (results.json, report.md, figures, cache/)")
     p.add_argument("--split", default=None, help="splits.csv (default: the one in each dataset folder's parent)")
     p.add_argument("--backbone", default=None, help="timm name or ViT weights for PT-ViT when no Kepler encoder is given")
-    p.add_argument("--experiments", type=experiment_names, default=None, help=f"comma-separated subset of {','.join(EXPERIMENTS)} (default: all the features allow)")
+    p.add_argument("--experiments", type=experiment_names, default=None, help="comma-separated subset of experiments.EXPERIMENTS (default: all the features allow)")
     p.add_argument("--target", action="append", default=None, help="custom target NAME=FEATURE[:i,j,...] (repeatable)")
     p.add_argument("--group-key", default="episode_index", help="split group column for datasets without splits.csv")
     p.add_argument("--n-boot", type=positive_int, default=2000, help="cluster-bootstrap replicates")
@@ -46,19 +44,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_args(parser: argparse.ArgumentParser, args) -> None:
+    """Before any dataset or encoder loads: experiment names, duplicate feature names, --out outside the inputs."""
+    from lerobot_kepler.data.datasets import find_datasets
+    from lerobot_kepler.data.outputs import refuse_inside
+
+    from .experiments import EXPERIMENTS
+    from .extractors import feature_entries
+
+    unknown = [n for n in args.experiments or () if n not in EXPERIMENTS]
+    if unknown:
+        parser.error(f"argument --experiments: unknown experiment(s) {unknown}; choose from {','.join(EXPERIMENTS)}")
+    feature_entries(args.features)
+    find_datasets(args.dataset)
+    refuse_inside(args.out, "--out", {"--dataset": args.dataset})
+    if args.cache_dir:
+        refuse_inside(args.cache_dir, "--cache-dir", {"--dataset": args.dataset})
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+
+    def work() -> None:
+        check_args(parser, args)
+        from .api import probe
+
         records = probe(args.dataset, args.features, args.out, split=args.split, backbone=args.backbone,
                         experiments=args.experiments,
                         cache_dir=args.cache_dir, n_boot=args.n_boot, targets=args.target, group_key=args.group_key,
                         mlp_epochs=args.mlp_epochs, batch_size=args.batch_size, figures=not args.no_figures)
-    except (ValueError, FileNotFoundError, KeyError) as err:
-        print(f"kepler-probe: error: {err}", file=sys.stderr)
-        return 2
-    print(f"kepler-probe: {len(records)} records -> {args.out}/results.json, {args.out}/report.md")
-    return 0
+        print(f"{PROG}: {len(records)} records -> {args.out}/results.json, {args.out}/report.md")
+
+    return run_cli(PROG, work)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -181,6 +181,23 @@ class CallableFeature(Extractor):
         return {self.outputs[0]: self.fn(images)}
 
 
+def feature_entries(text: str) -> list[tuple[str, str, str, str]]:
+    """CLI --features -> [(entry, NAME or "", kind, argument)]; a ValueError when two entries would give
+    features of one name (`pixels,pixels`, `a=kepler:DIR,a=pixels`): each would overwrite the other's
+    columns and cache. Checks names only (no file is read), so it runs before any loading."""
+    entries, seen = [], {}
+    for raw in filter(None, (t.strip() for t in text.split(","))):
+        name, _, body = raw.partition("=") if "=" in raw.split(":")[0] else ("", "", raw)
+        kind, _, arg = body.partition(":")
+        key = name or kind
+        if key in seen:
+            raise ValueError(f"--features: feature name {key!r} is given twice ({seen[key]!r} and {raw!r}); "
+                             f"name one of them with NAME=..., e.g. {key}_2={body}")
+        seen[key] = raw
+        entries.append((raw, name, kind, arg))
+    return entries
+
+
 def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extractor], list[str]]:
     """CLI --features -> (extractors, derived names: "pca256", or ("linhead-train", name, backbone)
     for a head still to train); see module docstring.
@@ -190,9 +207,7 @@ def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extract
     from .linear_head import LinearHeadFeature
 
     kepler, pixels, others, derived = [], [], [], []
-    for raw in filter(None, (t.strip() for t in text.split(","))):
-        name, _, body = raw.partition("=") if "=" in raw.split(":")[0] else ("", "", raw)
-        kind, _, arg = body.partition(":")
+    for raw, name, kind, arg in feature_entries(text):
         if kind in ("kepler", "vo", "shuffled"):
             if not arg:
                 raise ValueError(f"feature {raw!r}: needs a directory ({kind}:DIR)")

@@ -138,6 +138,11 @@ class Bf16Linear(nn.Linear):
         return F.gelu(out) if self.gelu else out
 
 
+# Without VNNI, x86 int8 kernels multiply-add u8 x s8 pairs into saturating int16 (vpmaddubsw): 8-bit
+# activations overflow it (8.7% error on one linear, measured on an AVX2-only CPU model), 7-bit ones cannot.
+REDUCE_RANGE = not torch.cpu._is_vnni_supported()
+
+
 class Int8Linear(nn.Linear):
     """A frozen nn.Linear that multiplies in int8 on CPU: fp32 input [..., in] -> fp32 [..., out], with the
     weight quantized per output channel (symmetric, once, then kept packed for torch's x86/fbgemm kernels)
@@ -171,7 +176,7 @@ class Int8Linear(nn.Linear):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         eager_inference = not torch.compiler.is_compiling() and not (torch.is_grad_enabled() and x.requires_grad)
         if eager_inference and x.device.type == "cpu":
-            return torch.ops.quantized.linear_dynamic(x.float(), self._packed_weight(), False)
+            return torch.ops.quantized.linear_dynamic(x.float(), self._packed_weight(), REDUCE_RANGE)
         return F.linear(x.float(), self.weight, self.bias)
 
 
@@ -267,7 +272,8 @@ class FrozenViTBackbone(nn.Module):
 
     def preprocess(self, images: torch.Tensor) -> torch.Tensor:
         """Images under `lerobot_kepler.spec.images`' contract (uint8 0..255 or float in [0, 1]) -> normalised [B, 3, S, S] float."""
-        pixels = as_image_batch(images)  # the one input contract (badinput)
+        patch = getattr(getattr(self.vit, "patch_embed", None), "patch_size", None)  # timm ViTs: (ph, pw)
+        pixels = as_image_batch(images, patch=min(patch) if patch else None)  # the one input contract (badinput)
         pixels = pixels.to(self.mean.device)
         if pixels.shape[-2:] != (self.image_size, self.image_size):
             # contiguous first: resizing a channel-last [B, H, W, 3] view is ~1.5x slower, same values

@@ -19,13 +19,21 @@ import json
 import logging
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
+from lerobot_kepler.cli_args import check_device, existing_path, positive_int, run_cli, unit_interval
 
-from lerobot_kepler.monitor.api import DEFAULT_FALSE_ALARM_RATE, calibrate, evaluate, load_datasets, score_dataset
-from lerobot_kepler.monitor.data import packets, state_columns
-from lerobot_kepler.monitor.run import video_key
-from lerobot_kepler.monitor.surprise import SurpriseMonitor, encoder_folder
+# Only light modules above: the monitor (torch, LeRobot, sklearn) is imported once the arguments parse.
+PROG = "kepler-monitor"
+
+
+def _episode(text: str) -> int:
+    """argparse type: an episode index >= 0 (its range is checked against each dataset's meta/info.json)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"wants an episode index >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"wants an episode index >= 0, got {value}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,26 +46,64 @@ def _parser() -> argparse.ArgumentParser:
         s.add_argument("--out", required=True)
         s.add_argument("--overwrite", action="store_true", help="replace an existing output")
         s.add_argument("--device", default="cpu")
-    sub.choices["calibrate"].add_argument("--false-alarm-rate", type=float, default=DEFAULT_FALSE_ALARM_RATE)
+    sub.choices["calibrate"].add_argument("--false-alarm-rate", type=unit_interval,
+                                          help="target false-alarm rate in (0, 1) (default api.DEFAULT_FALSE_ALARM_RATE)")
     score = sub.choices["score"]
-    score.add_argument("--calibration", help="calibrate's JSON: adds a `flagged` column")
-    score.add_argument("--episodes", type=int, nargs="+", help="score these episode indices only")
+    score.add_argument("--calibration", type=existing_path, help="calibrate's JSON: adds a `flagged` column")
+    score.add_argument("--episodes", type=_episode, nargs="+", help="score these episode indices only")
     score.add_argument("--stream", action="store_true", help="score one frame at a time (constant memory)")
     ev = sub.choices["evaluate"]
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--n-boot", type=int, default=500)
+    ev.add_argument("--n-boot", type=positive_int, default=500)
     ev.add_argument("--no-control", action="store_true", help="skip the untrained-encoder control")
     return p
 
 
 def _check_out(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
-        raise SystemExit(f"kepler-monitor: {path} exists; pass --overwrite to replace it")
+        raise FileExistsError(f"--out {path}: exists; pass --overwrite to replace it")
 
 
-def _stream_scores(monitor: SurpriseMonitor, data, episodes) -> pd.DataFrame:
+def _check_episodes(datasets: list[Path], episodes: list[int] | None) -> None:
+    """--episodes against each dataset's episode count (meta/info.json), before any dataset loads."""
+    for root in datasets if episodes else ():
+        total = int(json.loads((root / "meta" / "info.json").read_text()).get("total_episodes", 0))
+        beyond = sorted({e for e in episodes if e >= total})
+        if beyond:
+            raise ValueError(f"--episodes {' '.join(map(str, beyond))}: {root} has {total} episodes (indices 0..{total - 1})")
+
+
+def check_args(args) -> Path:
+    """What needs no data: the encoder folder and its predictor heads, the device, --out outside the inputs,
+    the episode indices. Returns the encoder folder."""
+    from lerobot_kepler.data.datasets import find_datasets
+    from lerobot_kepler.data.outputs import refuse_inside
+    from lerobot_kepler.model.predictors import PREDICTORS_CONFIG, PREDICTORS_WEIGHTS
+    from lerobot_kepler.monitor.surprise import encoder_folder
+
+    try:
+        folder = encoder_folder(args.encoder)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"--encoder {err}") from None
+    missing = [name for name in (PREDICTORS_WEIGHTS, PREDICTORS_CONFIG) if not (folder / name).is_file()]
+    if missing:
+        raise FileNotFoundError(f"--encoder {args.encoder}: {folder} has no {' / '.join(missing)} (the predictor heads and "
+                                "EMA target the monitor scores with); kepler-train writes them beside model.safetensors")
+    check_device("--device", args.device)
+    datasets = find_datasets(args.dataset)
+    refuse_inside(args.out, "--out", {"--dataset": args.dataset, "--encoder": [args.encoder]})
+    _check_episodes(datasets, getattr(args, "episodes", None))
+    return folder
+
+
+def _stream_scores(monitor, data, episodes):
     """Frames one at a time through StreamScorer (for a live robot the frames would come from its camera)."""
+    import numpy as np
+    import pandas as pd
+
     from lerobot_kepler.data.frames import iter_frames
+    from lerobot_kepler.monitor.data import packets, state_columns
+    from lerobot_kepler.monitor.run import video_key
 
     rows = np.arange(len(data)) if episodes is None else np.flatnonzero(np.isin(data.episode_index, episodes))
     columns, scorer, out = state_columns(data), monitor.stream(), []
@@ -71,13 +117,19 @@ def _stream_scores(monitor: SurpriseMonitor, data, episodes) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    try:
-        folder = encoder_folder(args.encoder)
-    except FileNotFoundError as err:
-        raise SystemExit(f"kepler-monitor: --encoder {err}") from None
+    return run_cli(PROG, lambda: _run(args))
+
+
+def _run(args) -> None:
+    folder = check_args(args)
+    import pandas as pd
+
+    from lerobot_kepler.monitor.api import DEFAULT_FALSE_ALARM_RATE, calibrate, evaluate, load_datasets, score_dataset
+    from lerobot_kepler.monitor.surprise import SurpriseMonitor
+
     out = Path(args.out)
     if args.command == "evaluate":
         records = evaluate(folder, args.dataset, out, seed=args.seed, n_boot=args.n_boot, overwrite=args.overwrite,
@@ -88,7 +140,8 @@ def main(argv=None) -> None:
     datasets = load_datasets(args.dataset)
     monitor = SurpriseMonitor.from_pretrained(folder, map_location=args.device)
     if args.command == "calibrate":
-        out.write_text(json.dumps(calibrate(monitor, datasets, args.false_alarm_rate), indent=2) + "\n")
+        rate = DEFAULT_FALSE_ALARM_RATE if args.false_alarm_rate is None else args.false_alarm_rate
+        out.write_text(json.dumps(calibrate(monitor, datasets, rate), indent=2) + "\n")
         print(out)
         return
     calibration = json.loads(Path(args.calibration).read_text()) if args.calibration else None
@@ -103,4 +156,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

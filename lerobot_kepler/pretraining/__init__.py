@@ -5,9 +5,19 @@
     KeplerEncoderConfig(**PretrainConfig.tiny(...).kepler_config_fields())   # the encoder on that backbone
 
 CLI: `kepler-pretrain-backbone` (cli.py). A training-level package: it never imports evaluation/.
+Exports load lazily, so that the CLI parses its arguments before torch and timm load.
 """
 
-from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
-from lerobot_kepler.pretraining.trainer import pretrain_backbone
+from importlib import import_module
 
+_EXPORTS = {
+    "PretrainConfig": "lerobot_kepler.pretraining.configuration_pretrain",
+    "pretrain_backbone": "lerobot_kepler.pretraining.trainer",
+}
 __all__ = ["PretrainConfig", "pretrain_backbone"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'lerobot_kepler.pretraining' has no attribute {name!r}")

@@ -17,8 +17,14 @@ import argparse
 import logging
 from dataclasses import fields
 
+from typing import TYPE_CHECKING
+
 from lerobot_kepler.cli_args import existing_path, json_object, positive_float, positive_int, run_cli
-from lerobot_kepler.pretraining.configuration_pretrain import PRECISIONS, PretrainConfig
+
+if TYPE_CHECKING:
+    from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
+
+# Only light modules above: PretrainConfig (torch via the loss constants, timm in its checks) loads after parsing.
 
 PROG = "kepler-pretrain-backbone"
 logger = logging.getLogger(PROG)
@@ -53,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video-keys", nargs="+", metavar="KEY", help="cameras to read (default: all)")
     p.add_argument("--max-frames", type=positive_int, help="evenly spaced subset of the train frames")
     p.add_argument("--rankme-frames", type=positive_int, help="held-out frames embedded for the per-epoch RankMe")
-    p.add_argument("--precision", choices=PRECISIONS)
+    p.add_argument("--precision", help="auto (default), bf16 or fp32 (configuration_pretrain.PRECISIONS, checked there)")
     p.add_argument("--checkpoint-every", type=positive_int, help="steps between checkpoints (always at each epoch end)")
     p.add_argument("--no-resume", action="store_true", help="ignore an existing OUT/checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace a finished backbone in OUT")
@@ -63,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv=None) -> PretrainConfig:
     a = build_parser().parse_args(argv)
+    from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
+
     given = {f.name: getattr(a, f.name) for f in fields(PretrainConfig) if getattr(a, f.name, None) is not None}
     given.pop("backbone_weights", None)
     given.update(datasets=a.dataset, out=a.out, backbone_weights=a.backbone_weights, resume=not a.no_resume,
@@ -72,14 +80,29 @@ def parse_args(argv=None) -> PretrainConfig:
 
 def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
+    out = []
 
     def work():
+        # A typo stops in argparse, before timm loads; the config's checks (image size vs patch) run before any frame loads.
+        cfg = parse_args(argv)
+        from lerobot_kepler.data.datasets import find_datasets
+        from lerobot_kepler.data.outputs import main_writer_lock, refuse_inside
+
+        find_datasets(cfg.datasets)  # a folder without datasets is named as such, before the check below
+        refuse_inside(cfg.out, "--out", {"--dataset": cfg.datasets})
+        out.append(cfg.out)
         from lerobot_kepler.pretraining.trainer import pretrain_backbone
 
-        folder = pretrain_backbone(parse_args(argv))
+        with main_writer_lock(cfg.out, PROG):  # one writer per output folder
+            folder = pretrain_backbone(cfg)
         logger.info("backbone written to %s", folder)
 
-    return run_cli(PROG, work)
+    def resume() -> str:
+        from lerobot_kepler.training.checkpoint import resume_point
+
+        return resume_point(out[0]) if out else ""
+
+    return run_cli(PROG, work, resume)
 
 
 if __name__ == "__main__":

@@ -10,10 +10,9 @@ D -> 2048 -> 2048 -> 16 with BatchNorm, bf16 autocast; view counts and lambda li
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import timm
 
 from lerobot_kepler.losses.views import GLOBAL_SCALE, GLOBAL_VIEWS, LEJEPA_LAMBDA, LOCAL_SCALE, LOCAL_VIEWS
 
@@ -61,6 +60,8 @@ class PretrainConfig:
         self.datasets = [str(d) for d in ([self.datasets] if isinstance(self.datasets, (str, Path)) else self.datasets)]
         self.out = str(self.out)
         self.global_scale, self.local_scale = tuple(self.global_scale), tuple(self.local_scale)
+        import timm  # here, not at the top: the CLI parses its arguments before this import
+
         if ":" not in self.backbone and not timm.is_model(self.backbone):  # hf-hub:/local-dir: names resolve later
             raise ValueError(f"backbone {self.backbone!r} is not a timm model name (see timm.list_models('vit_*'))")
         if self.precision not in PRECISIONS:
@@ -69,6 +70,13 @@ class PretrainConfig:
             minimum = 0 if name == "epochs" else 1
             if getattr(self, name) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}")
+        patch = self.patch_size()
+        for name in ("image_size", "local_size"):
+            size = getattr(self, name)
+            if patch and size is not None and size % patch:
+                raise ValueError(f"{name.replace('_', '-')} {size} is not a multiple of the backbone's patch size {patch} "
+                                 f"({self.backbone}{', patch_size from model_kwargs' if 'patch_size' in self.model_kwargs else ''}); "
+                                 f"use e.g. {max(patch, size // patch * patch)} or {(size // patch + 1) * patch}")
         if self.num_local < 0:
             raise ValueError(f"num_local must be >= 0, got {self.num_local}")
         if not 0.0 <= self.lam <= 1.0:
@@ -85,6 +93,14 @@ class PretrainConfig:
         base = dict(backbone="vit_tiny_patch16_224", model_kwargs={"depth": 4, "patch_size": 8}, image_size=64,
                     proj_hidden=512, batch_size=64, epochs=10)
         return cls(**{**base, **overrides})
+
+    def patch_size(self) -> int | None:
+        """The ViT's patch side: model_kwargs' patch_size, else the `patchN` of the timm name (None when neither
+        says, e.g. a hub or local-dir name: timm checks the size when it builds the model)."""
+        if "patch_size" in self.model_kwargs:
+            return int(self.model_kwargs["patch_size"])
+        match = re.search(r"patch(\d+)", self.backbone)
+        return int(match.group(1)) if match else None
 
     @property
     def learning_rate(self) -> float:

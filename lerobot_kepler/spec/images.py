@@ -3,6 +3,10 @@
 - a torch tensor or a numpy array;
 - [B, 3, H, W] or [B, H, W, 3] is a batch; a 3-D array is ONE image, [3, H, W] or [H, W, 3]
   (never a stack of grayscale frames);
+- a shape that reads both ways (axis 1 and the last axis both 3: [B, 3, 3, 3], [B, 3, W, 3]; one image
+  [3, H, 3]) is read channel-first, [B, 3, H, W]: the rule is fixed, never guessed from the pixels;
+- with `patch` given (the backbone's patch side), an image smaller than one patch on either side is an
+  error: resized up to the backbone's input it would hold no more than a few pixels' worth of content;
 - uint8 is 0..255; float must lie in [0, 1] (anything else is an error: pass uint8 or divide by
   255, never a guess); other integer types are refused for the same reason;
 - non-finite pixels are an error;
@@ -15,7 +19,7 @@ import numpy as np
 import torch
 
 
-def as_image_batch(images) -> torch.Tensor:
+def as_image_batch(images, patch: int | None = None) -> torch.Tensor:
     """Images as above -> float32 [B, 3, H, W] in [0, 1]; a ValueError that says what to pass otherwise."""
     if isinstance(images, np.ndarray):
         images = torch.from_numpy(np.ascontiguousarray(images))
@@ -26,10 +30,13 @@ def as_image_batch(images) -> torch.Tensor:
         images = images[None]
     if images.ndim != 4:
         raise ValueError(f"images must be [B, 3, H, W] or [B, H, W, 3] (or one [3, H, W] / [H, W, 3] image), got shape {shape}")
-    if images.shape[1] != 3 and images.shape[-1] == 3:
+    if images.shape[1] != 3 and images.shape[-1] == 3:  # channel-first wins a tie (module docstring)
         images = images.permute(0, 3, 1, 2)
     if images.shape[1] != 3:
         raise ValueError(f"images need 3 colour channels (channel-first or channel-last), got shape {shape}")
+    if patch is not None and images.shape[0] and min(images.shape[-2:]) < patch:
+        raise ValueError(f"images of {images.shape[-2]}x{images.shape[-1]} px (shape {shape}, read as [B, 3, H, W]) are "
+                         f"smaller than one {patch}x{patch} patch of the backbone; pass frames at least {patch} px on each side")
     if images.dtype == torch.uint8:
         return images.float() / 255.0
     if not images.is_floating_point():

@@ -2,13 +2,18 @@
 
 The built-in table lives in `schemas/robots.json`; users declare further robots in a JSON file of the
 same form (`register_robots_file`, or a path in the `KEPLER_ROBOTS` environment variable).
+
+A user file may not silently change a built-in robot (e.g. `ur5` with `dof: 7` would train on its padding
+joint as if it were real): redefining one with other values is an error, unless the file lists it under
+`"_override_builtin": ["ur5"]`; then the change is logged as a WARNING naming every changed field.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 
@@ -16,6 +21,9 @@ import numpy as np
 
 from lerobot_kepler.spec.features import EE_WINDOW_ROWS, MAX_JOINTS
 
+logger = logging.getLogger(__name__)
+
+OVERRIDE_KEY = "_override_builtin"  # a user file's list of built-in robots it deliberately redefines
 MOTOR_ROWS = MAX_JOINTS + 1  # rows 0..6 joints, row 7 gripper
 MOTOR_CHANNELS = 3  # joint row: [sin q, cos q, symlog dq]; gripper row: [symlog width, -, -]
 GRIPPER_ROW = MAX_JOINTS
@@ -47,6 +55,7 @@ class RobotSchema:
 
 
 _REGISTRY: dict[str, RobotSchema] = {}
+_BUILTIN: dict[str, RobotSchema] = {}
 
 
 def _parse(table: dict, source: str) -> dict[str, RobotSchema]:
@@ -74,6 +83,26 @@ def _parse(table: dict, source: str) -> dict[str, RobotSchema]:
     return parsed
 
 
+def _check_builtin(schemas: dict[str, RobotSchema], overrides, source: str) -> None:
+    """ValueError when `schemas` change a built-in robot not named in the file's OVERRIDE_KEY list; a WARNING when named."""
+    if not isinstance(overrides, list) or not all(isinstance(n, str) for n in overrides):
+        raise ValueError(f"{source}: {OVERRIDE_KEY} must be a list of built-in robot names, got {overrides!r}")
+    unknown = sorted(set(overrides) - set(_BUILTIN))
+    if unknown:
+        raise ValueError(f"{source}: {OVERRIDE_KEY} names {unknown}, which are not built-in robots ({sorted(_BUILTIN)})")
+    for name, schema in schemas.items():
+        builtin = _BUILTIN.get(name)
+        changed = [f.name for f in fields(RobotSchema) if builtin is not None and getattr(schema, f.name) != getattr(builtin, f.name)]
+        if not changed:
+            continue
+        diff = ", ".join(f"{k} {getattr(builtin, k)!r} -> {getattr(schema, k)!r}" for k in changed)
+        if name not in overrides:
+            raise ValueError(f"{source}: redefines built-in robot {name!r} ({diff}); list it in \"{OVERRIDE_KEY}\": "
+                             f"[\"{name}\"] to override it on purpose, or give the robot another name")
+        logger.warning("WARNING: %s overrides built-in robot %r: %s; datasets of %r are read with the new schema",
+                       source, name, diff, name)
+
+
 def _register(schemas: dict[str, RobotSchema], source: str) -> None:
     for name, schema in schemas.items():
         clash = [s.name for s in _REGISTRY.values() if s.robot_id == schema.robot_id and s.name != name]
@@ -90,7 +119,11 @@ def register_robots_file(path: str | os.PathLike) -> None:
         table = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: cannot read robot schema file ({err})") from err
-    _register(_parse(table, str(path)), str(path))
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: a robot schema file is a JSON object {{name: schema}}, got {type(table).__name__}")
+    schemas = _parse(table, str(path))
+    _check_builtin(schemas, table.get(OVERRIDE_KEY, []), str(path))
+    _register(schemas, str(path))
 
 
 def _ensure_loaded() -> None:
@@ -100,7 +133,9 @@ def _ensure_loaded() -> None:
 
 def _load_builtin() -> None:
     text = resources.files("lerobot_kepler.spec").joinpath("schemas/robots.json").read_text()
-    _register(_parse(json.loads(text), "lerobot_kepler/spec/schemas/robots.json"), "built-in")
+    builtin = _parse(json.loads(text), "lerobot_kepler/spec/schemas/robots.json")
+    _register(builtin, "built-in")
+    _BUILTIN.update(builtin)
     if extra := os.environ.get("KEPLER_ROBOTS"):
         register_robots_file(extra)
 

@@ -5,12 +5,25 @@
     pretrained = train(TrainConfig(datasets=["out/rh20t"], out="runs/kev01", cache="cache/vitb16"))
     encoder = KeplerEncoder.from_pretrained(pretrained)
 
-CLIs: `kepler-cache` (cache_cli.py) and `kepler-train` (cli.py).
+CLIs: `kepler-cache` (cache_cli.py) and `kepler-train` (cli.py). Exports load lazily, so that the CLIs
+parse their arguments before torch loads (a mistyped option costs well under two seconds).
 """
 
-from lerobot_kepler.training.cache import bytes_per_frame, cache_features
-from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
-from lerobot_kepler.losses.sigreg import SlicedEppsPulley
-from lerobot_kepler.training.trainer import TrainConfig, train
+from importlib import import_module
 
-__all__ = ["KeplerObjective", "ObjectiveConfig", "SlicedEppsPulley", "TrainConfig", "bytes_per_frame", "cache_features", "train"]
+_EXPORTS = {
+    "bytes_per_frame": "lerobot_kepler.training.cache",
+    "cache_features": "lerobot_kepler.training.cache",
+    "KeplerObjective": "lerobot_kepler.training.objective",
+    "ObjectiveConfig": "lerobot_kepler.training.objective",
+    "SlicedEppsPulley": "lerobot_kepler.losses.sigreg",
+    "TrainConfig": "lerobot_kepler.training.trainer",
+    "train": "lerobot_kepler.training.trainer",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'lerobot_kepler.training' has no attribute {name!r}")

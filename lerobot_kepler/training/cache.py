@@ -16,10 +16,16 @@ Layout of a cache folder (one sub-folder per converted dataset):
 Frames are decoded front to back once per video file (`data.frames.iter_frames`: random
 access through LeRobotDataset seeks per frame). A killed run resumes: rows flagged done are not
 recomputed. A cache holds features of exactly one backbone; writing with another one is refused.
+
+Faults: one writer at a time (`data.outputs.writer_lock` on the cache folder, taken only when something
+is left to compute, so runs reading a complete cache never wait); the free space is checked against the
+shards' size (rows x tokens x width x 2 bytes) before they are created, and the shards are preallocated,
+so a full disk is one error naming the file, never SIGBUS inside a mapped write.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -36,6 +42,7 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from lerobot_kepler.data.frames import iter_frames
+from lerobot_kepler.data.outputs import check_space, naming, preallocate, writer_lock
 from lerobot_kepler.spec.packet import build_packet
 
 logger = logging.getLogger(__name__)
@@ -59,7 +66,8 @@ def backbone_identity(backbone) -> dict:
 
 def _write_json_atomic(path: Path, data: dict) -> None:
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    with naming(tmp):
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
     os.replace(tmp, path)
 
 
@@ -128,18 +136,40 @@ class _Shards:
     def ranges(self) -> list[tuple[int, int]]:
         return [(s, min(s + self.shard_rows, self.num_rows)) for s in range(0, self.num_rows, self.shard_rows)]
 
+    def paths(self, i: int) -> tuple[Path, Path]:
+        return self.folder / f"tokens-{i:05d}.npy", self.folder / f"done-{i:05d}.npy"
+
+    def missing_bytes(self) -> int:
+        """Bytes the shards still need on disk: new shards in full, existing ones their unallocated blocks."""
+        need = 0
+        for i, (start, stop) in enumerate(self.ranges()):
+            # + one block per file for the .npy header and the rounding of the last block
+            full = (stop - start) * (self.num_tokens * self.vision_dim * np.dtype(TOKEN_DTYPE).itemsize + 1) + 2 * 4096
+            have = sum(p.stat().st_blocks * 512 for p in self.paths(i) if p.is_file())
+            need += max(0, full - have)
+        return need
+
     def open(self, mode: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Memory maps of every shard's tokens and done flags ("w+" creates missing ones)."""
+        """Memory maps of every shard's tokens and done flags ("w+" creates missing ones, preallocated)."""
         tokens, done = [], []
         for i, (start, stop) in enumerate(self.ranges()):
-            tok_path, done_path = self.folder / f"tokens-{i:05d}.npy", self.folder / f"done-{i:05d}.npy"
+            tok_path, done_path = self.paths(i)
             if mode == "r" or tok_path.is_file():
+                for path in (tok_path, done_path) if mode != "r" else ():
+                    preallocate(path, path.stat().st_size)  # a shard made sparse by an older run or a failed one
                 tokens.append(np.load(tok_path, mmap_mode="r" if mode == "r" else "r+"))
                 done.append(np.load(done_path, mmap_mode="r" if mode == "r" else "r+"))
             else:
                 shape = (stop - start, self.num_tokens, self.vision_dim)
-                tokens.append(np.lib.format.open_memmap(tok_path, mode="w+", dtype=TOKEN_DTYPE, shape=shape))
-                done.append(np.lib.format.open_memmap(done_path, mode="w+", dtype=bool, shape=(stop - start,)))
+                # done flags first: a tokens file on disk always has its flags file beside it
+                with naming(done_path):
+                    flags = np.lib.format.open_memmap(done_path, mode="w+", dtype=bool, shape=(stop - start,))
+                with naming(tok_path):
+                    shard = np.lib.format.open_memmap(tok_path, mode="w+", dtype=TOKEN_DTYPE, shape=shape)
+                for path in (done_path, tok_path):
+                    preallocate(path, path.stat().st_size)
+                tokens.append(shard)
+                done.append(flags)
         return tokens, done
 
 
@@ -158,7 +188,8 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
     if not (folder / ROWS_FILE).is_file():
         fields = _row_fields(probe_dataset)
         tmp = folder / "rows.tmp.npz"
-        np.savez(tmp, **fields)
+        with naming(tmp):
+            np.savez(tmp, **fields)
         os.replace(tmp, folder / ROWS_FILE)
     num_tokens, vision_dim = manifest["token_shape"]
     shards = _Shards(folder, len(probe_dataset), entry["shard_rows"] if entry else shard_rows, num_tokens, vision_dim)
@@ -168,6 +199,8 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
         "complete": False,
     }
     _write_json_atomic(cache_dir / MANIFEST, manifest)
+    check_space(folder, shards.missing_bytes(), f"the token shards of {name} ({len(probe_dataset)} rows x {num_tokens} "
+                f"tokens x {vision_dim} x {np.dtype(TOKEN_DTYPE).itemsize} bytes)")
     tokens, done = shards.open("w+")
     todo = len(probe_dataset) - sum(int(d.sum()) for d in done)
     bar = tqdm(total=len(probe_dataset), initial=len(probe_dataset) - todo, desc=f"cache {name}", unit="frame",
@@ -215,11 +248,34 @@ def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_si
     if len(set(names)) != len(names):
         raise ValueError(f"dataset folder names must be unique within one cache, got {names}")
     probe = backbone(torch.zeros(1, 3, backbone.image_size, backbone.image_size, dtype=torch.uint8))
-    manifest = _open_manifest(cache_dir, backbone_identity(backbone), int(probe.shape[1]), int(probe.shape[2]))
-    for root in roots:
-        _cache_one(root, cache_dir, manifest, backbone, batch_size, shard_rows, progress)
+    # A complete cache is only read: no lock, so any number of runs may share it.
+    lock = contextlib.nullcontext() if _complete(cache_dir, roots) else writer_lock(cache_dir, "feature-cache writer")
+    with lock:
+        manifest = _open_manifest(cache_dir, backbone_identity(backbone), int(probe.shape[1]), int(probe.shape[2]))
+        for root in roots:
+            _cache_one(root, cache_dir, manifest, backbone, batch_size, shard_rows, progress)
     logger.info("feature cache %s: %.0f bytes per frame", cache_dir, bytes_per_frame(cache_dir))
     return cache_dir
+
+
+def _complete(cache_dir: Path, roots: list[Path]) -> bool:
+    """Whether every dataset of `roots` is already complete in the cache (nothing to write)."""
+    try:
+        entries = read_manifest(cache_dir)["datasets"]
+    except ValueError:
+        return False
+    return all(r.name in entries and entries[r.name]["complete"] for r in roots)
+
+
+def resume_point(cache_dir: str | Path) -> str:
+    """How far an interrupted caching got, for the one-line Ctrl-C message (finished rows are kept)."""
+    try:
+        entries = read_manifest(cache_dir)["datasets"]
+    except ValueError:
+        return ""
+    total = sum(e["num_rows"] for e in entries.values())
+    done = sum(int(np.load(p, mmap_mode="r").sum()) for name in entries for p in (Path(cache_dir) / name).glob("done-*.npy"))
+    return f"from row {done} of {total} cached so far ({cache_dir})"
 
 
 def bytes_per_frame(cache_dir: str | Path) -> float:

@@ -1,7 +1,8 @@
 """Training checkpoints for exact resume: model + EMA + heads, AdamW state, loop counters (safetensors + JSON).
 
 A checkpoint is written to a temporary folder and swapped in by rename, so a kill at any moment
-leaves either the previous or the new checkpoint. Nothing else is needed for exact resume: the data
+leaves either the previous or the new checkpoint. Its size is checked against the free space first, and
+a disk that fills up anyway is an error naming the file (the previous checkpoint stays in place). Nothing else is needed for exact resume: the data
 order is a function of (seed, epoch), SIGReg's slices of the step, and the EMA momentum of the step.
 """
 
@@ -15,6 +16,8 @@ from pathlib import Path
 import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
+
+from lerobot_kepler.data.outputs import check_space, naming
 
 CHECKPOINT_DIR = "checkpoint"
 MODEL_FILE = "objective.safetensors"
@@ -48,11 +51,18 @@ def save_checkpoint(out_dir: Path, objective: torch.nn.Module, optimizer: torch.
     final = Path(out_dir) / CHECKPOINT_DIR
     tmp, old = final.with_name(CHECKPOINT_DIR + ".tmp"), final.with_name(CHECKPOINT_DIR + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    save_file({k: v.detach().cpu().contiguous() for k, v in objective.state_dict().items()}, str(tmp / MODEL_FILE))
+    model = {k: v.detach().cpu().contiguous() for k, v in objective.state_dict().items()}
     tensors, meta = _flatten_optimizer(optimizer.state_dict())
-    save_file(tensors, str(tmp / OPTIMIZER_FILE))
-    (tmp / STATE_FILE).write_text(json.dumps({**trainer_state, "optimizer": meta}, indent=2, sort_keys=True))
+    # the old checkpoint stays until the new one is complete: both must fit at once
+    check_space(final.parent, sum(t.numel() * t.element_size() for t in [*model.values(), *tensors.values()]),
+                f"a checkpoint ({len(model) + len(tensors)} tensors)")
+    tmp.mkdir(parents=True)
+    with naming(tmp / MODEL_FILE):
+        save_file(model, str(tmp / MODEL_FILE))
+    with naming(tmp / OPTIMIZER_FILE):
+        save_file(tensors, str(tmp / OPTIMIZER_FILE))
+    with naming(tmp / STATE_FILE):
+        (tmp / STATE_FILE).write_text(json.dumps({**trainer_state, "optimizer": meta}, indent=2, sort_keys=True))
     if final.exists():
         shutil.rmtree(old, ignore_errors=True)
         os.replace(final, old)
@@ -139,3 +149,15 @@ def check_out(out_dir: Path, fingerprint: dict, resume: bool, overwrite: bool) -
                               "(it would write a newly trained one over it); use another --out, or --overwrite to replace it")
     shutil.rmtree(pretrained, ignore_errors=True)  # every process of a multi-process run gets here
     (out / LOG_FILE).unlink(missing_ok=True)
+
+
+def resume_point(out_dir: str | Path) -> str:
+    """Where a rerun of an interrupted run in `out_dir` picks up, for the one-line Ctrl-C message."""
+    try:
+        folder = _checkpoint_folder(Path(out_dir))
+        state = _read_state(folder) if folder is not None else None
+    except ValueError:
+        return ""
+    if state is None:
+        return "(no checkpoint yet: training starts over, finished cache shards are kept)"
+    return f"from epoch {state['epoch'] + 1}, step {state['step_in_epoch']} ({folder})"

@@ -19,15 +19,16 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from lerobot_kepler.cli_args import json_object, positive_float, positive_int, run_cli
-from lerobot_kepler.data.datasets import find_datasets
-from lerobot_kepler.model.hub import local_or_hub
-from lerobot_kepler.spec.robots import get_robot
-from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, OBJECTIVES, ObjectiveConfig
-from lerobot_kepler.training.trainer import VARIANTS, TrainConfig, train
 
-logger = logging.getLogger("kepler-train")
+if TYPE_CHECKING:
+    from lerobot_kepler.training.trainer import TrainConfig
+
+# Only light modules above: the trainer (torch, timm, LeRobot) is imported once the arguments parse.
+PROG = "kepler-train"
+logger = logging.getLogger(PROG)
 
 
 def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dict:
@@ -42,8 +43,8 @@ def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dic
     return {"backbone": backbone, "backbone_weights": weights}
 
 
-def parse_args(argv=None) -> TrainConfig:
-    p = argparse.ArgumentParser(prog="kepler-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
     p.add_argument("--out", required=True, help="output folder; the encoder lands in OUT/pretrained_model/")
     p.add_argument("--cache", help="feature cache folder (default OUT/feature_cache)")
@@ -52,7 +53,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--lr", type=positive_float, default=1e-3)
     p.add_argument("--weight-decay", type=float, default=1e-4)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--variant", choices=VARIANTS, default="fused")
+    p.add_argument("--variant", default="fused", help="fused (default), or a control: vision_only, vision_only_views (trainer.VARIANTS)")
     p.add_argument("--robots", nargs="+", help="specialist: train on these robot types only (e.g. ur5)")
     p.add_argument("--budget-frames", type=positive_int, help="data-budget control: random subset of N train rows")
     p.add_argument("--budget-like", nargs="+", metavar="ROBOT", help="data-budget control sized like these robots' train rows")
@@ -67,8 +68,10 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--queries", type=positive_int, help="learned queries M (paper: 8)")
     p.add_argument("--depth", type=positive_int, help="cross-attention blocks L (paper: 2)")
     p.add_argument("--heads", type=positive_int, help="attention heads (paper: 8)")
-    p.add_argument("--objective", choices=sorted(OBJECTIVES), default=DEFAULT_OBJECTIVE,
-                   help=f"named objective (training/objective.py OBJECTIVES; default {DEFAULT_OBJECTIVE}): paper = eq. (2) as written")
+    p.add_argument("--no-joint-sigreg", action="store_true",
+                   help="the paper's no-joint-SIGReg ablation: leave SIGReg(z) out of the loss (still logged)")
+    p.add_argument("--objective", default=None,
+                   help="named objective (training/objective.py OBJECTIVES; default its DEFAULT_OBJECTIVE): paper = eq. (2) as written")
     p.add_argument("--target", choices=("encoder", "projection"), default=None,
                    help="EMA target: eq. (2)'s EMA encoder with only k visible, or the figure caption's EMA projection "
                         "(default: the named objective's)")
@@ -78,23 +81,45 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--no-resume", action="store_true", help="start over: ignore (and replace) an existing OUT/checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace a finished OUT/pretrained_model of another run")
     p.add_argument("--no-progress", action="store_true")
-    a = p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> TrainConfig:
+    p = build_parser()
+    a = p.parse_args(argv)  # a typo stops here, before the imports below
+    from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, OBJECTIVES, ObjectiveConfig
+    from lerobot_kepler.training.trainer import VARIANTS, TrainConfig
+
+    for flag, value, names in (("--variant", a.variant, VARIANTS), ("--objective", a.objective, sorted(OBJECTIVES))):
+        if value is not None and value not in names:
+            p.error(f"argument {flag}: invalid choice: {value!r} (choose from {', '.join(names)})")
+    a.objective = a.objective or DEFAULT_OBJECTIVE
     encoder = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
     for name, value in (("backbone_kwargs", a.backbone_kwargs), ("backbone_seed", a.backbone_seed), ("image_size", a.image_size), ("dim", a.dim),
                         ("num_queries", a.queries), ("depth", a.depth), ("heads", a.heads)):
         if value is not None:
             encoder[name] = value
+    objective = {**({"target": a.target} if a.target else {}), **({"joint_sigreg": False} if a.no_joint_sigreg else {})}
     return TrainConfig(
         datasets=a.dataset, out=a.out, cache=a.cache, epochs=a.epochs, batch_size=a.batch_size, lr=a.lr,
         weight_decay=a.weight_decay, seed=a.seed, variant=a.variant, robots=a.robots, budget_frames=a.budget_frames,
-        budget_like_robots=a.budget_like, encoder=encoder, tiny=a.tiny, objective=ObjectiveConfig.named(a.objective, **({"target": a.target} if a.target else {})),
+        budget_like_robots=a.budget_like, encoder=encoder, tiny=a.tiny, objective=ObjectiveConfig.named(a.objective, **objective),
         precision=a.precision, checkpoint_every=a.checkpoint_every, resume=not a.no_resume, progress=not a.no_progress, overwrite=a.overwrite,
     )
 
 
-def validate(cfg: TrainConfig) -> None:
-    """What is checkable before any work (train() then checks OUT): datasets, robot names, the encoder config, local weights."""
+def validate(cfg) -> None:
+    """What is checkable before any work (train() then checks OUT): datasets, robot names, the encoder config,
+    local weights, and outputs outside the input datasets."""
+    from lerobot_kepler.data.datasets import find_datasets
+    from lerobot_kepler.data.outputs import refuse_inside
+    from lerobot_kepler.model.hub import local_or_hub
+    from lerobot_kepler.spec.robots import get_robot
+
     find_datasets(cfg.datasets)
+    refuse_inside(cfg.out, "--out", {"--dataset": cfg.datasets})
+    if cfg.cache:
+        refuse_inside(cfg.cache, "--cache", {"--dataset": cfg.datasets})
     for robot in [*(cfg.robots or ()), *(cfg.budget_like_robots or ())]:
         get_robot(robot)
     encoder = cfg.encoder_config()
@@ -104,13 +129,24 @@ def validate(cfg: TrainConfig) -> None:
 
 def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
+    out = []
 
     def work() -> None:
         cfg = parse_args(argv)
         validate(cfg)
-        logger.info("encoder written to %s", train(cfg))
+        out.append(cfg.out)
+        from lerobot_kepler.data.outputs import main_writer_lock
+        from lerobot_kepler.training.trainer import train
 
-    return run_cli("kepler-train", work)
+        with main_writer_lock(cfg.out, PROG):  # one writer per run folder; readers (probes) stay allowed
+            logger.info("encoder written to %s", train(cfg))
+
+    def resume() -> str:
+        from lerobot_kepler.training.checkpoint import resume_point
+
+        return resume_point(out[0]) if out else ""
+
+    return run_cli(PROG, work, resume)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,9 @@ def test_objective_flag_selects_a_named_objective_and_target_overrides_it(tmp_pa
     assert export.variant == "vision_only_views"
     with pytest.raises(SystemExit):
         parse_args(base + ["--objective", "other"])
+    ablation = parse_args(base + ["--no-joint-sigreg"]).objective  # the paper's no-joint-SIGReg ablation
+    assert not ablation.joint_sigreg and parse_args(base).objective.joint_sigreg
+    assert ablation == ObjectiveConfig.named(DEFAULT_OBJECTIVE, joint_sigreg=False)
 
 
 def test_image_size_reaches_the_encoder_config_so_the_demos_64_px_backbone_trains_from_the_cli(tmp_path):
