@@ -254,6 +254,12 @@ class FrozenViTBackbone(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     @property
+    def patch_size(self) -> int | None:
+        """The smallest side of one patch (timm ViTs), or None for other layouts."""
+        patch = getattr(getattr(self.vit, "patch_embed", None), "patch_size", None)
+        return min(patch) if patch else None
+
+    @property
     def vision_dim(self) -> int:
         return self.vit.embed_dim
 
@@ -272,8 +278,7 @@ class FrozenViTBackbone(nn.Module):
 
     def preprocess(self, images: torch.Tensor) -> torch.Tensor:
         """Images under `lerobot_kepler.spec.images`' contract (uint8 0..255 or float in [0, 1]) -> normalised [B, 3, S, S] float."""
-        patch = getattr(getattr(self.vit, "patch_embed", None), "patch_size", None)  # timm ViTs: (ph, pw)
-        pixels = as_image_batch(images, patch=min(patch) if patch else None)  # the one input contract (badinput)
+        pixels = as_image_batch(images)  # the one input contract (badinput)
         pixels = pixels.to(self.mean.device)
         if pixels.shape[-2:] != (self.image_size, self.image_size):
             # contiguous first: resizing a channel-last [B, H, W, 3] view is ~1.5x slower, same values

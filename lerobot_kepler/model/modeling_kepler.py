@@ -73,8 +73,10 @@ class KeplerEncoder(nn.Module):
           (a stack of grayscale frames must be made RGB first);
         - uint8 is 0..255; float must lie in [0, 1], anything else is an error (pass uint8 or divide
           by 255); non-finite pixels are an error; an empty batch gives [0, d].
+        Images smaller than one backbone patch are refused (internal callers that upsample small crops on
+        purpose, such as the linear-head baseline, call the backbone directly).
         The contract lives in `lerobot_kepler.spec.images.as_image_batch`."""
-        pixels = as_image_batch(images)
+        pixels = as_image_batch(images, patch=self.backbone.patch_size)
         if len(pixels) == 0:
             return torch.zeros(0, self.config.dim, device=self.device)
         return self.encode({"rgb": pixels}, hide=Z_V)

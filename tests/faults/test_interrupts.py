@@ -17,7 +17,6 @@ import random
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -38,8 +37,9 @@ def _start(module: str, *args) -> subprocess.Popen:
                             text=True, start_new_session=True, env=ENV)
 
 
-def _interrupt(proc: subprocess.Popen, sig: int, rng: random.Random) -> subprocess.CompletedProcess:
-    time.sleep(rng.uniform(0.0, 0.3))
+def _interrupt(proc: subprocess.Popen, sig: int) -> subprocess.CompletedProcess:
+    """Signal the run as soon as its random point is on disk (a further random delay let fast machines finish
+    first: the point itself is random)."""
     assert proc.poll() is None, "the run ended before it could be interrupted"
     os.killpg(proc.pid, sig)  # the whole group, as a terminal's Ctrl-C does
     out, err = proc.communicate(timeout=120)
@@ -95,7 +95,7 @@ def test_caching_interrupted_then_rerun_equals_a_clean_cache(two_datasets, clean
     at = rng.randint(1, 20)
     proc = _start("lerobot_kepler.training.cache_cli", *args)
     assert wait_for(lambda: _done_rows(cache) >= at, proc), proc.communicate()[1][-3000:]
-    result = _interrupt(proc, sig, rng)
+    result = _interrupt(proc, sig)
     if sig == signal.SIGINT:
         _assert_interrupted(result, "kepler-cache", "from row", str(cache))
     else:
@@ -111,7 +111,7 @@ def test_training_interrupted_then_rerun_equals_an_uninterrupted_run(two_dataset
     data = two_datasets[1]
 
     def args(out):
-        return ["--dataset", data, "--out", out, "--cache", clean_cache, "--tiny", "--epochs", 4, "--batch-size", 16,
+        return ["--dataset", data, "--out", out, "--cache", clean_cache, "--tiny", "--epochs", 12, "--batch-size", 16,
                 "--checkpoint-every", 1, "--no-progress"]
 
     _run("lerobot_kepler.training.cli", *args(tmp_path / "reference"))  # a subprocess: the same thread count as the others
@@ -120,7 +120,7 @@ def test_training_interrupted_then_rerun_equals_an_uninterrupted_run(two_dataset
     at = rng.randint(1, 6)
     proc = _start("lerobot_kepler.training.cli", *args(out))
     assert wait_for(lambda: json.loads(state.read_text())["global_step"] >= at, proc), proc.communicate()[1][-3000:]
-    result = _interrupt(proc, signal.SIGINT, rng)
+    result = _interrupt(proc, signal.SIGINT)
     line = _assert_interrupted(result, "kepler-train", "from epoch", str(out / CHECKPOINT_DIR))
     assert not (out / "pretrained_model").exists(), line
     json.loads(state.read_text())  # the checkpoint left behind is whole
@@ -135,12 +135,11 @@ def test_training_interrupted_then_rerun_equals_an_uninterrupted_run(two_dataset
 def test_conversion_interrupted_then_rerun_equals_a_clean_conversion(rh20t_root, converted_root, same_dataset, tmp_path, wait_for):
     # Two workers, the harder case: Ctrl-C reaches the pool's workers too; they leave it to the parent, which
     # stops them (one worker runs in the parent, interrupted like every other tool).
-    rng = random.Random(SEED)
     out = tmp_path / "out"
     args = ["--src", rh20t_root, "--out", out, "--configs", 3, "--workers", 2]
     proc = _start("converters.rh20t", *args)
     assert wait_for(lambda: any((out / ".rh20t_cfg3.partial" / "shards").iterdir()), proc), proc.communicate()[1][-3000:]
-    result = _interrupt(proc, signal.SIGINT, rng)
+    result = _interrupt(proc, signal.SIGINT)
     _assert_interrupted(result, "python -m converters.rh20t", ".partial")
     assert not (out / "rh20t_cfg3").exists()  # a final name only ever holds a finished dataset
     _run("converters.rh20t", *args)
@@ -162,7 +161,7 @@ def test_encoding_interrupted_then_rerun_equals_an_uninterrupted_encoding(two_da
     at = rng.randint(1, 10)
     proc = _start("lerobot_kepler.encode_dataset.cli", *args(out))
     assert wait_for(lambda: len(list(parts.glob("part-*.safetensors"))) >= at, proc), proc.communicate()[1][-3000:]
-    result = _interrupt(proc, signal.SIGINT, rng)
+    result = _interrupt(proc, signal.SIGINT)
     _assert_interrupted(result, "kepler-encode-dataset", "from row", "encoded so far")
     assert not out.exists()
     _run("lerobot_kepler.encode_dataset.cli", *args(out))
