@@ -17,6 +17,16 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml policies_stub/pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null || \
 	  { echo "error: need Python >= 3.12 (found '$(PYTHON)'); run 'make PYTHON=/path/to/python3.12'" >&2; exit 1; }
+	@# MuJoCo (the MetaWorld tests) renders headless through EGL: mesa's EGL vendor and its software
+	@# rasteriser. Installed with apt-get only when missing and only as root on Debian/Ubuntu.
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0' || ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || \
+	    ! ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri; \
+	  else \
+	    echo "warning: EGL/mesa missing; install libegl1 libegl-mesa0 libgl1-mesa-dri for MuJoCo rendering (MUJOCO_GL=egl)" >&2; \
+	  fi; \
+	fi
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]" -e ./policies_stub

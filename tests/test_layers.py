@@ -16,12 +16,12 @@ ROOT = Path(__file__).resolve().parents[1]
 LINT = Path(sys.executable).with_name("lint-imports")
 # The floors, top to bottom, as the README's Layout section states them; a contract edited away fails here.
 FLOORS = [
-    "lerobot_policy_kepler",
+    "lerobot_policy_kepler | converters.metaworld",
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
     "lerobot_kepler.training | lerobot_kepler.evaluation",
     "lerobot_kepler.processor_kepler",
-    "lerobot_kepler.model | converters",
+    "lerobot_kepler.model | converters.rh20t | converters.contact_sheet",
     "lerobot_kepler.data",
     "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting",
 ]

@@ -1,0 +1,48 @@
+"""`python -m converters.metaworld --task reach-v3 [--task ...] --episodes N --seed S --out DIR`.
+
+Records scripted-expert demonstrations through the `kepler_metaworld` env and writes one LeRobotDataset
+v3 per task under DIR/<task>/, DIR/splits.csv and DIR/record_report.json (expert success rate per task).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m converters.metaworld", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", action="append", required=True, help="MT1 task name (repeatable), e.g. reach-v3")
+    parser.add_argument("--episodes", type=int, required=True, help="successful demonstrations kept per task")
+    parser.add_argument("--seed", type=int, default=0, help="first env seed tried")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--size", type=int, default=128, help="square camera frame size (the env's --env.size)")
+    parser.add_argument("--max-steps", type=int, default=500, help="steps before an expert attempt counts as failed")
+    parser.add_argument("--max-attempts", type=int, default=None, help="seeds tried per task (default 3 * episodes + 10)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing task datasets")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        from converters.metaworld.record import RecordConfig, record
+
+        cfg = RecordConfig(tasks=args.task, episodes=args.episodes, seed=args.seed, out=args.out, size=args.size,
+                           max_steps=args.max_steps, max_attempts=args.max_attempts, overwrite=args.overwrite,
+                           progress=not args.no_progress)
+        report = record(cfg)
+    except (ValueError, FileExistsError, RuntimeError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for t in report["tasks"]:
+        print(f"{t['task']}: kept {t['episodes']} demos ({t['frames']} frames, {t['mean_steps']:.0f} steps/episode); "
+              f"expert success {t['expert_successes']}/{t['expert_attempts']} = {t['expert_success_rate']:.2f}")
+    print(f"splits: {report['splits']} -> {args.out}/splits.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

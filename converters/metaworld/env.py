@@ -1,0 +1,219 @@
+"""`kepler_metaworld`: LeRobot's MetaWorld env with the Kepler data contract's streams and a fast renderer.
+
+Load it into `lerobot-eval` / `lerobot-train` with `--env.discover_packages_path=converters.metaworld`
+and pick it with `--env.type=kepler_metaworld --env.task=reach-v3`.
+
+Why a plugin and not `--env.type=metaworld`: LeRobot's env feeds the policy `agent_pos` (hand xyz +
+gripper, 4-d) as `observation.state`, while the Kepler contract's `observation.state` is the 7 joint
+angles + gripper width (8-d) the encoder trains on. This env subclasses LeRobot's `MetaworldEnv` (same
+MT1 task construction, corner2 camera, image flip, seeding and success flag) and returns `agent_pos` =
+the Kepler state plus every other Kepler stream as extra keys, which LeRobot's `preprocess_observation`
+passes through as `observation.<key>`. So the recorder (converters.metaworld.record) and `lerobot-eval`
+produce the same features from the same code, and the dataset keeps the contract's names unchanged.
+
+Rendering: LeRobot's env renders 480x480 with MuJoCo's default 4096² shadow map and 4x MSAA, about
+107 ms a frame on a 2-core CPU with EGL/mesa (llvmpipe); the shadow pass dominates and does not shrink
+with the image. Here the shadow map and MSAA are off (`fast_render`) and the frame is rendered at the
+observation size: about 9 ms at 128x128 (see converters/metaworld/README.md for the measurements).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+# Headless rendering: EGL (mesa's llvmpipe on a CPU machine) unless the user chose another backend.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+import metaworld
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
+
+from lerobot_kepler.spec import features as kf
+
+# Registers the `kepler_latent` step, so a checkpoint's saved preprocessor that holds it deserialises
+# in a `lerobot-eval` that loaded this plugin.
+import lerobot_kepler.processor_kepler  # noqa: F401
+
+ENV_TYPE = "kepler_metaworld"
+CAMERA = "primary"  # obs["pixels"]["primary"] -> observation.images.primary (kf.IMAGE)
+SAWYER_JOINTS = [f"right_j{i}" for i in range(7)]
+PADS = ("rightpad", "leftpad")  # gripper width = distance of the finger pads, as MetaWorld's own obs
+HAND_BODY = "hand"  # agent_pos[:3] of LeRobot's env is this body's position
+DEFAULT_SIZE = 128
+DEFAULT_MAX_STEPS = 500  # MT1's max_path_length
+
+# Extra observation keys -> (data-contract feature, per-frame shape). agent_pos is observation.state.
+STREAM_KEYS = {
+    "joint_velocity": kf.JOINT_VELOCITY,
+    "tcp_pose": kf.TCP_POSE,
+    "force_torque": kf.FORCE_TORQUE,
+    "ee_window": kf.EE_WINDOW,
+    "ee_window_mask": kf.EE_WINDOW_MASK,
+    "ee_window_dt_ms": kf.EE_WINDOW_DT_MS,
+    "source_timestamp_ms": kf.SOURCE_TIMESTAMP_MS,
+}
+
+
+def canonical_task(task: str) -> str:
+    """'metaworld-reach-v3' or 'reach-v3' -> 'reach-v3'; an unknown MT1 name is one clear error."""
+    name = task.replace("metaworld-", "")
+    if name not in TASK_DESCRIPTIONS:
+        raise ValueError(f"--task {task!r}: not a MetaWorld MT1 task; known: {', '.join(sorted(TASK_DESCRIPTIONS))}")
+    return name
+
+
+def kepler_streams(env, step_index: int, fps: float) -> dict[str, np.ndarray]:
+    """The Kepler streams of the MuJoCo state now: state [8], joint velocity [7], TCP pose [7], zero F/T
+    and an ee window whose mask marks every row absent (no F/T sensor, as for Franka)."""
+    data = env.data
+    q = np.array([data.joint(j).qpos[0] for j in SAWYER_JOINTS], dtype=np.float32)
+    dq = np.array([data.joint(j).qvel[0] for j in SAWYER_JOINTS], dtype=np.float32)
+    width = np.float32(np.linalg.norm(data.body(PADS[0]).xpos - data.body(PADS[1]).xpos))
+    hand = data.body(HAND_BODY)
+    tcp = np.concatenate([hand.xpos, hand.xquat]).astype(np.float32)  # x y z, qw qx qy qz (MuJoCo order)
+    window = np.zeros((kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM), dtype=np.float32)
+    window[0, kf.FT_DIM:] = tcp  # the TCP sample of this tick; F/T columns stay zero (no sensor)
+    return {
+        "agent_pos": np.concatenate([q, [width]]).astype(np.float32),
+        "joint_velocity": dq,
+        "tcp_pose": tcp,
+        "force_torque": np.zeros(kf.FT_DIM, dtype=np.float32),
+        "ee_window": window,
+        "ee_window_mask": np.zeros(kf.EE_WINDOW_ROWS, dtype=np.float32),
+        "ee_window_dt_ms": np.zeros(kf.EE_WINDOW_ROWS, dtype=np.float32),
+        "source_timestamp_ms": np.array([round(step_index * 1000.0 / fps)], dtype=np.int64),
+    }
+
+
+def make_fast(model) -> None:
+    """Drop the 4096² shadow map and MSAA before the render context exists (they are allocated with it)."""
+    model.vis.quality.shadowsize = 0
+    model.vis.quality.offsamples = 0
+
+
+class KeplerMetaworldEnv(MetaworldEnv):
+    """LeRobot's MetaworldEnv; observations {"pixels": {"primary": HxWx3 uint8}, "agent_pos": Kepler state
+    [8], <STREAM_KEYS>}; `info["is_success"]` and the auto-reset on success are LeRobot's."""
+
+    def __init__(self, task: str, size: int = DEFAULT_SIZE, fast_render: bool = True,
+                 max_episode_steps: int = DEFAULT_MAX_STEPS, fps: float = 80.0, episode_log: str | None = None,
+                 **kwargs):
+        super().__init__(task=canonical_task(task), obs_type="pixels_agent_pos", observation_width=size,
+                         observation_height=size, visualization_width=size, visualization_height=size, **kwargs)
+        self.fast_render = fast_render
+        self.fps = fps
+        self._max_episode_steps = max_episode_steps
+        self._step_index = 0
+        self._seed = None
+        self.episode_log = episode_log  # .jsonl: the env's own record of resets and is_success steps
+        stream_spaces = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, (kf.STATE_DIM,), np.float32),
+            "joint_velocity": spaces.Box(-np.inf, np.inf, (kf.MAX_JOINTS,), np.float32),
+            "tcp_pose": spaces.Box(-np.inf, np.inf, (kf.TCP_DIM,), np.float32),
+            "force_torque": spaces.Box(-np.inf, np.inf, (kf.FT_DIM,), np.float32),
+            "ee_window": spaces.Box(-np.inf, np.inf, (kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM), np.float32),
+            "ee_window_mask": spaces.Box(0, 1, (kf.EE_WINDOW_ROWS,), np.float32),
+            "ee_window_dt_ms": spaces.Box(-np.inf, np.inf, (kf.EE_WINDOW_ROWS,), np.float32),
+            "source_timestamp_ms": spaces.Box(0, np.iinfo(np.int64).max, (1,), np.int64),
+        }
+        self.observation_space = spaces.Dict(
+            {"pixels": spaces.Dict({CAMERA: spaces.Box(0, 255, (size, size, 3), np.uint8)}), **stream_spaces}
+        )
+
+    def _ensure_env(self) -> None:
+        """LeRobot's `_ensure_env` (lerobot/envs/metaworld.py) with the render size and fast settings."""
+        if self._env is not None:
+            return
+        mt1 = metaworld.MT1(self._env_name, seed=42)
+        env = mt1.train_classes[self._env_name](render_mode="rgb_array", camera_name=self.camera_name,
+                                                 width=self.observation_width, height=self.observation_height)
+        env.set_task(mt1.train_tasks[0])
+        if self.camera_name == "corner2":
+            env.model.cam_pos[2] = [0.75, 0.075, 0.7]
+        if self.fast_render:
+            make_fast(env.model)
+        env.reset()
+        env._freeze_rand_vec = False
+        env.seeded_rand_vec = True
+        self._env = env
+
+    def _render_frame(self) -> np.ndarray:
+        if self.fast_render:
+            scene = self._env.mujoco_renderer._get_viewer("rgb_array").scn
+            scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        image = self._env.render()
+        if self.camera_name == "corner2":
+            image = np.flip(image, (0, 1))  # LeRobot's correction: this camera's frames are upside down
+        return np.ascontiguousarray(image)
+
+    def render(self) -> np.ndarray:
+        self._ensure_env()
+        return self._render_frame()
+
+    def _format_raw_obs(self, raw_obs: np.ndarray) -> dict[str, Any]:
+        self.last_raw_obs = raw_obs  # MetaWorld's 39-d observation, what the scripted expert reads
+        return {"pixels": {CAMERA: self._render_frame()}, **kepler_streams(self._env, self._step_index, self.fps)}
+
+    def _log(self, event: dict) -> None:
+        if self.episode_log:
+            with open(self.episode_log, "a") as f:
+                f.write(json.dumps(event) + "\n")
+
+    def reset(self, seed: int | None = None, **kwargs):
+        self._step_index = 0
+        if seed is not None:  # LeRobot's env resets itself (no seed) after a success: keep the episode's seed
+            self._seed = int(seed)
+            self._log({"event": "reset", "seed": self._seed})
+        return super().reset(seed=seed, **kwargs)
+
+    def step(self, action: np.ndarray):
+        self._step_index += 1
+        step_index = self._step_index
+        out = super().step(action)
+        if out[4]["is_success"]:
+            self._log({"event": "is_success", "seed": self._seed, "step": step_index})
+        return out
+
+
+@EnvConfig.register_subclass(ENV_TYPE)
+@dataclass
+class KeplerMetaworldEnvConfig(EnvConfig):
+    """`--env.type=kepler_metaworld`: one MT1 task (`--env.task=reach-v3`) with the Kepler streams."""
+
+    task: str = "reach-v3"
+    fps: int = 80  # LeRobot's MetaWorld fps (frame_skip 5 x 2.5 ms)
+    episode_length: int = DEFAULT_MAX_STEPS
+    size: int = DEFAULT_SIZE  # square observation frames
+    fast_render: bool = True
+    episode_log: str | None = None  # append the env's own reset / is_success events here (.jsonl)
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
+            f"pixels/{CAMERA}": PolicyFeature(type=FeatureType.VISUAL, shape=(self.size, self.size, 3)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(kf.STATE_DIM,)),
+        }
+        self.features_map = {"action": kf.ACTION, f"pixels/{CAMERA}": kf.IMAGE, "agent_pos": kf.STATE}
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"size": self.size, "fast_render": self.fast_render, "max_episode_steps": self.episode_length,
+                "fps": self.fps, "episode_log": self.episode_log}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False):
+        task = canonical_task(self.task)
+        kwargs = self.gym_kwargs
+        env_cls = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
+        fns = [lambda: KeplerMetaworldEnv(task, **kwargs) for _ in range(n_envs)]
+        return {ENV_TYPE: {0: env_cls(fns)}}

@@ -1,0 +1,159 @@
+"""Resumable stages of the study, per task: demos -> backbone -> encoder -> encoded and state-only datasets.
+
+Each stage writes its folder, then `DONE.json` last; a folder without it is a killed stage and is
+redone from scratch. The Kepler tools run as their real CLIs, in subprocesses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from lerobot.datasets import LeRobotDataset
+from lerobot.utils.constants import DEFAULT_FEATURES
+
+from converters.metaworld.record import RecordConfig, record
+from examples.closed_loop.config import DEMO_SEED, StudyConfig
+from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
+from lerobot_kepler.spec import features as kf
+
+ENV_STATE = "observation.environment_state"
+DONE = "DONE.json"
+
+
+def is_done(folder: Path) -> bool:
+    return (folder / DONE).is_file()
+
+
+def read_done(folder: Path) -> dict:
+    return json.loads((folder / DONE).read_text())
+
+
+def mark_done(folder: Path, info: dict) -> dict:
+    tmp = folder / (DONE + ".tmp")
+    tmp.write_text(json.dumps(info, indent=1))
+    os.replace(tmp, folder / DONE)
+    return info
+
+
+def fresh(folder: Path) -> Path:
+    """An empty parent for a stage that did not finish (a killed run's leftovers are removed)."""
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def bin_path(name: str) -> str:
+    return str(Path(sys.executable).with_name(name))
+
+
+def run_cli(command: list[str], log: Path, timeout: float | None = None) -> float:
+    """Run a CLI with its output in `log`; a non-zero exit raises with the log's tail. Returns seconds."""
+    # One OpenMP thread per CLI unless the caller chose: on a busy 2-core machine, torch's spin-waiting
+    # thread barriers made a 2-thread lerobot-train step 10x slower than a 1-thread one.
+    env = {"OMP_NUM_THREADS": "1", **os.environ, "HF_HUB_OFFLINE": "1", "TOKENIZERS_PARALLELISM": "false"}
+    start = time.perf_counter()
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as f:
+        f.write("$ " + shlex.join(command) + "\n")
+        f.flush()
+        done = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=Path.cwd())
+    if done.returncode != 0:
+        tail = "\n".join(log.read_text().splitlines()[-40:])
+        raise RuntimeError(f"{command[0]} failed (exit {done.returncode}); log {log}:\n{tail}")
+    return time.perf_counter() - start
+
+
+def demos(cfg: StudyConfig, task: str) -> Path:
+    """Expert demonstrations: <task>/demos/<task>/ (LeRobotDataset), splits.csv, record_report.json."""
+    folder = cfg.task_dir(task) / "demos"
+    if not is_done(folder):
+        report = record(RecordConfig(tasks=[task], episodes=cfg.demos, seed=DEMO_SEED, out=fresh(folder), size=cfg.size,
+                                     progress=cfg.progress))
+        mark_done(folder, report["tasks"][0])
+    return folder / task
+
+
+def backbone(cfg: StudyConfig, task: str, demos_root: Path) -> dict:
+    """The encoder's backbone fields: LeJEPA-pretrained on the train split's frames (`kepler-pretrain-backbone
+    --tiny`), or whatever kepler_train_args name."""
+    if not cfg.pretrain_backbone:
+        return {"backbone": "from --kepler-train-args: " + shlex.join(cfg.kepler_train_args)}
+    folder = cfg.task_dir(task) / "backbone"
+    pre = PretrainConfig.tiny(datasets=[str(demos_root)], out=str(folder), image_size=cfg.size)
+    if not is_done(folder):
+        epochs = 1 if cfg.tiny else cfg.backbone_epochs
+        # No device option: the tool (accelerate) takes the GPU where there is one.
+        seconds = run_cli([bin_path("kepler-pretrain-backbone"), "--dataset", str(demos_root), "--out", str(fresh(folder)),
+                           "--tiny", "--image-size", str(cfg.size), "--epochs", str(epochs), "--no-progress"],
+                          cfg.task_dir(task) / "logs" / "backbone.log")
+        mark_done(folder, {"backbone": pre.backbone, "model_kwargs": pre.model_kwargs, "image_size": cfg.size,
+                           "epochs": epochs, "seconds": seconds, "weights": str(folder)})
+    return read_done(folder)
+
+
+def encoder(cfg: StudyConfig, task: str, demos_root: Path, backbone_info: dict) -> Path:
+    """`kepler-train` on the train split's demonstrations; returns the encoder folder (save_pretrained)."""
+    folder = cfg.task_dir(task) / "encoder"
+    if not is_done(folder):
+        epochs = 1 if cfg.tiny else cfg.encoder_epochs
+        args = [bin_path("kepler-train"), "--dataset", str(demos_root), "--out", str(fresh(folder)), "--tiny",
+                "--image-size", str(cfg.size), "--epochs", str(epochs), "--batch-size", "64", "--no-progress"]
+        if cfg.pretrain_backbone:
+            args += ["--backbone", backbone_info["backbone"], "--backbone-weights", backbone_info["weights"],
+                     "--backbone-kwargs", json.dumps(backbone_info["model_kwargs"])]
+        seconds = run_cli(args + cfg.kepler_train_args, cfg.task_dir(task) / "logs" / "encoder.log")
+        mark_done(folder, {"epochs": epochs, "seconds": seconds, "backbone": backbone_info, "command": shlex.join(args)})
+    return folder / "pretrained_model"
+
+
+def encoded_dataset(cfg: StudyConfig, task: str, demos_root: Path, encoder_dir: Path) -> Path:
+    """`kepler-encode-dataset`: z_v as observation.environment_state, cameras dropped (ACT on z_v + state)."""
+    folder = cfg.task_dir(task) / "data_z_v"
+    if not is_done(folder):
+        out = fresh(folder) / task
+        seconds = run_cli([bin_path("kepler-encode-dataset"), "--dataset", str(demos_root), "--encoder", str(encoder_dir),
+                           "--out", str(out), "--drop-cameras", "--device", cfg.device],
+                          cfg.task_dir(task) / "logs" / "encode.log")
+        mark_done(folder, {"seconds": seconds})
+    return folder / task
+
+
+def state_only_dataset(cfg: StudyConfig, task: str, demos_root: Path) -> Path:
+    """Proprioception only, no camera: observation.state (joints + gripper) and the TCP pose as
+    observation.environment_state. LeRobot's ACT needs an image or an environment state, and its VAE
+    encoder reads observation.state (0.6.1 fails without it), so the hand pose takes the environment-state
+    slot; lerobot-eval renames the env's observation.tcp_pose the same way (--rename_map). Written frame
+    by frame with LeRobot's writer (dataset_tools.modify_features fails on the 2-D ee_window in pandas)."""
+    folder = cfg.task_dir(task) / "data_state"
+    if not is_done(folder):
+        source = LeRobotDataset(f"local/{task}", root=demos_root, video_backend="pyav")
+        keep = {k: v for k, v in source.meta.features.items()
+                if not k.startswith("observation.") and v["dtype"] not in ("video", "image") and k not in DEFAULT_FEATURES}
+        keep[kf.STATE] = source.meta.features[kf.STATE]
+        features = {**keep, ENV_STATE: source.meta.features[kf.TCP_POSE]}
+        out = fresh(folder) / task
+        target = LeRobotDataset.create(f"local/{task}_state", fps=source.fps, features=features, root=out,
+                                       robot_type=source.meta.robot_type, use_videos=False, video_backend="pyav")
+        rows = source.hf_dataset.with_format("numpy")
+        tasks = source.meta.tasks.index.tolist()  # task strings, by task_index
+        episode = rows[0]["episode_index"]
+        for i in range(len(rows)):
+            row = rows[i]
+            if row["episode_index"] != episode:
+                target.save_episode()
+                episode = row["episode_index"]
+            frame = {k: np.asarray(row[k]).reshape(spec["shape"]) for k, spec in keep.items()}
+            frame[ENV_STATE] = np.asarray(row[kf.TCP_POSE], dtype=np.float32)
+            target.add_frame({**frame, "task": tasks[int(row["task_index"])]})
+        target.save_episode()
+        target.finalize()
+        mark_done(folder, {"rows": len(rows)})
+    return folder / task
