@@ -32,9 +32,15 @@ CACHE_OPTIONS = ("--tiny", "--batch-size", 2, "--shard-rows", 16)
 ENV = dict(os.environ, OMP_NUM_THREADS="1", HF_HUB_OFFLINE="1", PYTHONWARNINGS="ignore")
 
 
+def _default_sigint() -> None:
+    # A test run started in the background of a non-interactive shell inherits SIGINT ignored, and Python
+    # then installs no KeyboardInterrupt handler: give the tool the disposition a terminal's job has.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(module: str, *args) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", module, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True, env=ENV)
+                            text=True, start_new_session=True, env=ENV, preexec_fn=_default_sigint)
 
 
 def _interrupt(proc: subprocess.Popen, sig: int) -> subprocess.CompletedProcess:
