@@ -26,15 +26,24 @@ USAGE_EXIT = 2
 INTERRUPTED_EXIT = 130
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (counts: epochs, batch size, workers, fps)."""
+def _int_at_least(text: str, minimum: int, what: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"wants an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"wants an integer >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"wants {what} >= {minimum}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"wants {what} >= {minimum}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (counts: epochs, batch size, workers, fps)."""
+    return _int_at_least(text, 1, "an integer")
+
+
+def episode_index(text: str) -> int:
+    """argparse type: an episode index >= 0 (its range is checked against each dataset's meta/info.json)."""
+    return _int_at_least(text, 0, "an episode index")
 
 
 def positive_float(text: str) -> float:

@@ -19,21 +19,10 @@ import json
 import logging
 from pathlib import Path
 
-from lerobot_kepler.cli_args import check_device, existing_path, positive_int, run_cli, unit_interval
+from lerobot_kepler.cli_args import check_device, episode_index, existing_path, positive_int, run_cli, unit_interval
 
 # Only light modules above: the monitor (torch, LeRobot, sklearn) is imported once the arguments parse.
 PROG = "kepler-monitor"
-
-
-def _episode(text: str) -> int:
-    """argparse type: an episode index >= 0 (its range is checked against each dataset's meta/info.json)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"wants an episode index >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"wants an episode index >= 0, got {value}")
-    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +39,7 @@ def _parser() -> argparse.ArgumentParser:
                                           help="target false-alarm rate in (0, 1) (default api.DEFAULT_FALSE_ALARM_RATE)")
     score = sub.choices["score"]
     score.add_argument("--calibration", type=existing_path, help="calibrate's JSON: adds a `flagged` column")
-    score.add_argument("--episodes", type=_episode, nargs="+", help="score these episode indices only")
+    score.add_argument("--episodes", type=episode_index, nargs="+", help="score these episode indices only")
     score.add_argument("--stream", action="store_true", help="score one frame at a time (constant memory)")
     ev = sub.choices["evaluate"]
     ev.add_argument("--seed", type=int, default=0)
