@@ -48,12 +48,13 @@ def _time(fn, *args) -> float:
     return time.perf_counter() - started
 
 
-def _corpus(folder: Path) -> Path:
+def corpus(folder: Path, scenes: int = SCENES, frames: int = FRAMES, size: tuple[int, int] = SIZE) -> Path:
+    """A converted synthetic cfg1 corpus (robot scenes only) under `folder`; returns its rh20t_cfg1 dataset."""
     from converters.rh20t.convert import convert
     from converters.rh20t.synth import generate_corpus
 
-    generate_corpus(folder / "src", 0, configs=[1], scenes_per_config=SCENES, frames_per_scene=FRAMES,
-                    image_size=SIZE, human_per_config=0, progress=False)
+    generate_corpus(folder / "src", 0, configs=[1], scenes_per_config=scenes, frames_per_scene=frames,
+                    image_size=size, human_per_config=0, progress=False)
     convert(folder / "src", folder / "out", workers=1)
     return folder / "out" / "rh20t_cfg1"
 
@@ -131,7 +132,7 @@ def _fraction(rate: float, flop_per_image: float, peak: dict, precision: str) ->
 def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
-        root = _corpus(Path(tmp))
+        root = corpus(Path(tmp))
         data = load_dataset(root)
         _, frames = next(iter_frames(root, data.video_keys[0], data.episode_index, data.columns["timestamp"],
                                      batch_size=USER_BATCH, fps=data.fps))

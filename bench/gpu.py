@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 
 from bench import hardware
+from bench.encoder import corpus
 
 FULL = {"batch": 64, "repeats": 5, "scenes": 4, "frames": 96, "size": (320, 180), "backbone": {}, "epochs": 2, "tiny": False}
 DRY = {"batch": 2, "repeats": 1, "scenes": 6, "frames": 12, "size": (96, 64), "backbone": {"backbone_kwargs": {"depth": 1}},
@@ -66,16 +67,6 @@ def backbone_figures(sizes: dict, device: str, peak: dict) -> dict:
             "gflop_per_image": round(flop / 1e9, 3),
             "fraction_of_bf16_peak": hardware.fraction_of_peak(rate["default"], flop, peak.get(f"{prefix}_bf16_gflops")),
             "timm_fraction_of_fp32_peak": hardware.fraction_of_peak(rate["timm_fp32"], flop, peak.get(f"{prefix}_fp32_gflops"))}
-
-
-def corpus(folder: Path, sizes: dict) -> Path:
-    from converters.rh20t.convert import convert
-    from converters.rh20t.synth import generate_corpus
-
-    generate_corpus(folder / "src", 0, configs=[1], scenes_per_config=sizes["scenes"], frames_per_scene=sizes["frames"],
-                    image_size=sizes["size"], human_per_config=0, progress=False)
-    convert(folder / "src", folder / "lerobot", workers=1)
-    return folder / "lerobot"
 
 
 def cache_figures(root: Path, cache: Path, sizes: dict, device: str) -> dict:
@@ -133,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         result["backbone"] = backbone_figures(sizes, device, result["machine"]["peak"])
-        root = corpus(tmp, sizes)
+        root = corpus(tmp, sizes["scenes"], sizes["frames"], sizes["size"]).parent  # the folder of datasets
         result["cache_pass"] = cache_figures(root, tmp / "cache", sizes, device)
         result["training"] = training_figures(root, tmp / "cache", tmp, sizes)
     (out / "gpu.json").write_text(json.dumps(result, indent=2) + "\n")
