@@ -115,14 +115,17 @@ def encoder(cfg: StudyConfig, task: str, demos_root: Path, backbone_info: dict) 
 
 
 def encoded_dataset(cfg: StudyConfig, task: str, demos_root: Path, encoder_dir: Path) -> Path:
-    """`kepler-encode-dataset`: z_v as observation.environment_state, cameras dropped (ACT on z_v + state)."""
+    """`kepler-encode-dataset`: z_v as observation.environment_state, cameras dropped, then only the
+    columns ACT reads kept (policy_dataset): the Kepler streams it ignores cost a third of its data time."""
     folder = cfg.task_dir(task) / "data_z_v"
     if not is_done(folder):
-        out = fresh(folder) / task
+        encoded = fresh(folder) / "encoded" / task
         seconds = run_cli([bin_path("kepler-encode-dataset"), "--dataset", str(demos_root), "--encoder", str(encoder_dir),
-                           "--out", str(out), "--drop-cameras", "--device", cfg.device],
+                           "--out", str(encoded), "--drop-cameras", "--device", cfg.device],
                           cfg.task_dir(task) / "logs" / "encode.log")
-        mark_done(folder, {"seconds": seconds})
+        rows = policy_dataset(encoded, folder / task, ENV_STATE)
+        shutil.rmtree(encoded.parent)
+        mark_done(folder, {"seconds": seconds, "rows": rows})
     return folder / task
 
 
@@ -130,30 +133,37 @@ def state_only_dataset(cfg: StudyConfig, task: str, demos_root: Path) -> Path:
     """Proprioception only, no camera: observation.state (joints + gripper) and the TCP pose as
     observation.environment_state. LeRobot's ACT needs an image or an environment state, and its VAE
     encoder reads observation.state (0.6.1 fails without it), so the hand pose takes the environment-state
-    slot; lerobot-eval renames the env's observation.tcp_pose the same way (--rename_map). Written frame
-    by frame with LeRobot's writer (dataset_tools.modify_features fails on the 2-D ee_window in pandas)."""
+    slot; lerobot-eval renames the env's observation.tcp_pose the same way (--rename_map)."""
     folder = cfg.task_dir(task) / "data_state"
     if not is_done(folder):
-        source = LeRobotDataset(f"local/{task}", root=demos_root, video_backend="pyav")
-        keep = {k: v for k, v in source.meta.features.items()
-                if not k.startswith("observation.") and v["dtype"] not in ("video", "image") and k not in DEFAULT_FEATURES}
-        keep[kf.STATE] = source.meta.features[kf.STATE]
-        features = {**keep, ENV_STATE: source.meta.features[kf.TCP_POSE]}
-        out = fresh(folder) / task
-        target = LeRobotDataset.create(f"local/{task}_state", fps=source.fps, features=features, root=out,
-                                       robot_type=source.meta.robot_type, use_videos=False, video_backend="pyav")
-        rows = source.hf_dataset.with_format("numpy")
-        tasks = source.meta.tasks.index.tolist()  # task strings, by task_index
-        episode = rows[0]["episode_index"]
-        for i in range(len(rows)):
-            row = rows[i]
-            if row["episode_index"] != episode:
-                target.save_episode()
-                episode = row["episode_index"]
-            frame = {k: np.asarray(row[k]).reshape(spec["shape"]) for k, spec in keep.items()}
-            frame[ENV_STATE] = np.asarray(row[kf.TCP_POSE], dtype=np.float32)
-            target.add_frame({**frame, "task": tasks[int(row["task_index"])]})
-        target.save_episode()
-        target.finalize()
-        mark_done(folder, {"rows": len(rows)})
+        rows = policy_dataset(demos_root, fresh(folder) / task, kf.TCP_POSE)
+        mark_done(folder, {"rows": rows})
     return folder / task
+
+
+def policy_dataset(source_root: Path, out: Path, env_state_from: str) -> int:
+    """A copy of `source_root` with what an ACT policy without a camera reads: observation.state, the
+    column `env_state_from` as observation.environment_state, and the non-observation columns (action,
+    success, reward, seed). Written frame by frame with LeRobot's writer (dataset_tools.modify_features
+    fails on the 2-D ee_window in pandas). Returns the number of rows."""
+    source = LeRobotDataset(f"local/{source_root.name}", root=source_root, video_backend="pyav")
+    keep = {k: v for k, v in source.meta.features.items()
+            if not k.startswith("observation.") and v["dtype"] not in ("video", "image") and k not in DEFAULT_FEATURES}
+    keep[kf.STATE] = source.meta.features[kf.STATE]
+    features = {**keep, ENV_STATE: source.meta.features[env_state_from]}
+    target = LeRobotDataset.create(f"local/{out.name}_policy", fps=source.fps, features=features, root=out,
+                                   robot_type=source.meta.robot_type, use_videos=False, video_backend="pyav")
+    rows = source.hf_dataset.with_format("numpy")
+    tasks = source.meta.tasks.index.tolist()  # task strings, by task_index
+    episode = rows[0]["episode_index"]
+    for i in range(len(rows)):
+        row = rows[i]
+        if row["episode_index"] != episode:
+            target.save_episode()
+            episode = row["episode_index"]
+        frame = {k: np.asarray(row[k]).reshape(spec["shape"]) for k, spec in keep.items()}
+        frame[ENV_STATE] = np.asarray(row[env_state_from], dtype=np.float32).reshape(features[ENV_STATE]["shape"])
+        target.add_frame({**frame, "task": tasks[int(row["task_index"])]})
+    target.save_episode()
+    target.finalize()
+    return len(rows)

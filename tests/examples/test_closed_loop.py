@@ -60,6 +60,15 @@ def test_reported_successes_are_the_envs_own(study):
 
 
 @pytest.mark.slow
+def test_the_z_v_training_set_holds_only_what_act_reads(study):
+    """ACT on z_v + state loads no camera and none of the Kepler streams it ignores (they cost data time)."""
+    info = json.loads((study / TASK / "data_z_v" / TASK / "meta" / "info.json").read_text())
+    observed = sorted(k for k in info["features"] if k.startswith("observation."))
+    assert observed == [ENV_STATE, "observation.state"]
+    assert info["features"][ENV_STATE]["shape"] == [KeplerEncoder.from_pretrained(study / TASK / "encoder" / "pretrained_model").config.dim]
+
+
+@pytest.mark.slow
 def test_rerun_resumes_without_redoing_a_stage(study):
     marks = sorted((study / TASK).glob("**/DONE.json"))
     before = {p: p.stat().st_mtime_ns for p in marks}
