@@ -43,9 +43,10 @@ def train_command(cfg: StudyConfig, policy: str, dataset: Path, encoder_dir: Pat
             f"--policy.device={cfg.device}", "--wandb.enable=false"]
 
 
-def samples_per_second(log: Path, batch_size: int) -> float | None:
-    """Training throughput from lerobot-train's own timers (update + data time per step), not wall time."""
-    timings = [(float(u), float(d)) for u, d in _TIMING.findall(log.read_text())]
+def samples_per_second(log: Path, batch_size: int, skip_first: bool = False) -> float | None:
+    """Training throughput from lerobot-train's own timers (update + data time per step), not wall time;
+    `skip_first` drops the first log window (warm-up: allocator, first video decoder open)."""
+    timings = [(float(u), float(d)) for u, d in _TIMING.findall(log.read_text())][1 if skip_first else 0:]
     if not timings:
         return None
     seconds = sum(u + d for u, d in timings) / len(timings)
