@@ -5,6 +5,9 @@ Split rules (paper, "Splits and filtering"):
   scene). A row is held out when its (cfg, task, user) group is marked held out in `splits.csv`
   (columns cfg, task, user, split; default: the splits.csv in the dataset folder's parent).
   `split` values "train" train; "test", "val", "heldout", "held_out", "eval" hold out.
+- Any LeRobot dataset may instead have an episode split: a `splits.csv` with columns dataset,
+  episode_index, split (and optionally group_key, the cluster of the bootstrap; default the episode),
+  as converters.metaworld writes. Its rows for the dataset (by folder name) must cover every episode.
 - Any other LeRobot dataset (or one without a splits file): rows are grouped by `group_key`
   (default `episode_index`, any per-row column works, e.g. `task_index`) and a group is held out
   when sha256("<dataset>/<key>=<value>") falls in the lowest `HASH_HELD_OUT_FRACTION` of the hash
@@ -39,6 +42,7 @@ TRAIN_LABELS = {"train"}
 HELD_OUT_LABELS = {"test", "val", "heldout", "held_out", "eval"}
 HASH_HELD_OUT_FRACTION = 0.3
 GROUP_COLUMNS = ("cfg", "task", "user")
+EPISODE_SPLIT_COLUMNS = ("dataset", "episode_index", "split")
 FPS_TOLERANCE = 0.02  # relative: 29.97 vs 30 passes, 10 vs 15 does not
 
 
@@ -107,13 +111,40 @@ def read_splits(path: Path) -> dict[tuple, bool]:
     missing = [c for c in (*GROUP_COLUMNS, "split") if c not in table.columns]
     if missing:
         raise ValueError(f"{path}: split file lacks columns {missing} (needs cfg, task, user, split)")
-    out = {}
-    for row in table.itertuples(index=False):
-        label = str(row.split).strip().lower()
-        if label not in TRAIN_LABELS | HELD_OUT_LABELS:
-            raise ValueError(f"{path}: unknown split {row.split!r}; use one of {sorted(TRAIN_LABELS | HELD_OUT_LABELS)}")
-        out[tuple(_id(getattr(row, c)) for c in GROUP_COLUMNS)] = label in HELD_OUT_LABELS
-    return out
+    return {tuple(_id(getattr(row, c)) for c in GROUP_COLUMNS): _split_label(path, row.split)
+            for row in table.itertuples(index=False)}
+
+
+def _split_label(path: Path, value) -> bool:
+    """A split label -> held out; a label outside TRAIN_LABELS | HELD_OUT_LABELS is named."""
+    label = str(value).strip().lower()
+    if label not in TRAIN_LABELS | HELD_OUT_LABELS:
+        raise ValueError(f"{path}: unknown split {value!r}; use one of {sorted(TRAIN_LABELS | HELD_OUT_LABELS)}")
+    return label in HELD_OUT_LABELS
+
+
+def is_episode_split(path: Path) -> bool:
+    """Whether `path` is an episode split file (its header has EPISODE_SPLIT_COLUMNS)."""
+    try:
+        header = pd.read_csv(path, nrows=0).columns
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
+        raise ValueError(f"{path}: cannot read split file ({err})") from err
+    return set(EPISODE_SPLIT_COLUMNS) <= set(header)
+
+
+def _episode_split(root: Path, episode_index: np.ndarray, split_file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(group labels [N], held_out [N]) from an episode split file's rows for dataset `root.name`."""
+    table = pd.read_csv(split_file)
+    table = table[table["dataset"].astype(str) == root.name]
+    if table.empty:
+        raise ValueError(f"{split_file}: no rows for dataset {root.name!r} (column dataset)")
+    held = {int(r.episode_index): _split_label(split_file, r.split) for r in table.itertuples()}
+    groups = dict(zip(table["episode_index"].astype(int), table["group_key"].astype(str))) if "group_key" in table else {}
+    episodes = episode_index.reshape(len(episode_index), -1)[:, 0].astype(int)
+    if missing := sorted(set(episodes.tolist()) - set(held)):
+        raise ValueError(f"{split_file}: no split for episode_index {missing[:5]} of {root}")
+    group = np.array([groups.get(e, f"episode_index={e}") for e in episodes])
+    return group, np.array([held[e] for e in episodes], dtype=bool)
 
 
 def _hash_fraction(text: str) -> float:
@@ -218,12 +249,16 @@ def load_dataset(root, split: str | Path | None = None, group_key: str = "episod
     split_file = Path(split) if split else root.parent / SPLITS_FILE
     if split and not split_file.is_file():
         raise FileNotFoundError(f"{split_file}: split file not found")
-    if (root / EPISODES_META).is_file() and split_file.is_file():
+    if split_file.is_file() and is_episode_split(split_file):
+        group, held_out = _episode_split(root, columns["episode_index"], split_file)
+        source = str(split_file)
+    elif (root / EPISODES_META).is_file() and split_file.is_file():
         group, held_out = _rh20t_split(root, columns["episode_index"], split_file)
         source = str(split_file)
     else:
         if split:
-            raise FileNotFoundError(f"{split_file} given as split, but {root / EPISODES_META} is missing")
+            raise FileNotFoundError(f"{split_file} given as split: not an episode split (columns {', '.join(EPISODE_SPLIT_COLUMNS)}), "
+                                    f"and {root / EPISODES_META} for its (cfg, task, user) groups is missing")
         if group_key not in columns:
             raise ValueError(f"{root}: group key {group_key!r} is not a per-row column ({sorted(columns)})")
         if (root / EPISODES_META).is_file():  # a converted dataset: its (cfg, task, user) groups, not episodes

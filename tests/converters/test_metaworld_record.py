@@ -19,7 +19,7 @@ from lerobot.datasets import LeRobotDataset
 from converters.metaworld.__main__ import main
 from converters.metaworld.env import SAWYER_JOINTS, KeplerMetaworldEnv
 from converters.metaworld.record import SEED_COLUMN, SUCCESS_COLUMN
-from lerobot_kepler.data.datasets import load_dataset
+from lerobot_kepler.data.datasets import hash_split, load_dataset
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.spec.robots import get_robot
 
@@ -89,8 +89,13 @@ def test_split_is_the_one_the_kepler_tools_use(recorded):
     table = pd.read_csv(recorded / "splits.csv")
     assert sorted(table["split"]) == ["test", "train"]  # 2 seed groups: one on each side
     probe = load_dataset(recorded / TASK)  # the split kepler-train / kepler-pretrain-backbone apply
+    assert probe.split_source == str(recorded / "splits.csv")  # read from the file, not recomputed
     held = {int(e): bool(h) for e, h in zip(probe.columns["episode_index"].ravel(), probe.held_out, strict=True)}
     assert {int(r.episode_index): r.split == "test" for r in table.itertuples()} == held
+    # The file's seed groups are the bootstrap's clusters; and it is the hash split the tools apply without it.
+    assert set(probe.group) == set(table["group_key"])
+    _, hashed = hash_split(TASK, "episode_index", probe.columns["episode_index"].ravel())
+    np.testing.assert_array_equal(hashed, probe.held_out)
 
 
 def test_sawyer_schema_limits_are_the_model_files():

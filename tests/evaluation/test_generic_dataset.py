@@ -38,3 +38,24 @@ def test_generic_dataset_gets_a_hash_split_and_state_force_targets(tmp_path):
     assert set(r2) == {"state", "force"}
     assert r2["force"] > 0.5  # the wrench is drawn as image brightness
     assert json.loads((tmp_path / "out" / "results.json").read_text()) == records
+
+
+def test_an_episode_split_file_is_applied_and_must_cover_every_episode(tmp_path):
+    import pandas as pd
+    import pytest
+
+    root = _generic_dataset(tmp_path / "generic")
+    held = [1, 4, 6]
+    table = pd.DataFrame({"dataset": "generic", "episode_index": range(8), "group_key": [f"g{e // 2}" for e in range(8)],
+                          "split": ["test" if e in held else "train" for e in range(8)]})
+    table.to_csv(tmp_path / "splits.csv", index=False)
+    data = load_dataset(root)
+    assert data.split_source == str(tmp_path / "splits.csv")
+    assert sorted(set(data.episode_index.ravel()[data.held_out].tolist())) == held
+    assert set(data.group) == {"g0", "g1", "g2", "g3"}  # the file's groups are the bootstrap's clusters
+    table[table.episode_index != 5].to_csv(tmp_path / "splits.csv", index=False)
+    with pytest.raises(ValueError, match=r"splits.csv: no split for episode_index \[5\]"):
+        load_dataset(root)
+    table.assign(dataset="other").to_csv(tmp_path / "splits.csv", index=False)
+    with pytest.raises(ValueError, match="no rows for dataset 'generic'"):
+        load_dataset(root)
