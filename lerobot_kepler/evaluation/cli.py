@@ -1,6 +1,7 @@
 """`kepler-probe`: probe frozen features of LeRobot datasets and write report.md + results.json.
 
     kepler-probe --dataset converted/ --features kepler:runs/kev01,ptvit,pca256 --out probe_out/
+    # a kepler:DIR feature brings its controls (shuffled:DIR, pixels) unless --no-controls
     kepler-probe --dataset converted/ --features kepler:runs/kev01,vo:runs/vo,spec_ur5=kepler:runs/ur5,ptvit,pca256 \\
         --experiments main,matrix --out probe_out/
 
@@ -41,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=positive_int, default=32)
     p.add_argument("--cache-dir", default=None, help="feature cache (default: OUT/cache)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-controls", action="store_true",
+                   help="do not add the controls a kepler:DIR feature is read against (its shuffled:DIR copy, pixels)")
     return p
 
 
@@ -69,6 +72,11 @@ def main(argv=None) -> int:
     def work() -> None:
         check_args(parser, args)
         from .api import probe
+        from .extractors import with_controls
+
+        if not args.no_controls and (features := with_controls(args.features)) != args.features:
+            print(f"{PROG}: controls added: {features[len(args.features) + 1:]} (--no-controls to leave them out)")
+            args.features = features
 
         records = probe(args.dataset, args.features, args.out, split=args.split, backbone=args.backbone,
                         experiments=args.experiments,

@@ -198,6 +198,19 @@ def feature_entries(text: str) -> list[tuple[str, str, str, str]]:
     return entries
 
 
+def with_controls(text: str) -> str:
+    """--features plus the controls every learning claim is read against, where they are missing: the
+    first unnamed Kepler encoder's weight-shuffled copy (`shuffled:DIR`) and the raw-pixel floor
+    (`pixels`). Unchanged when no unnamed `kepler:DIR` is given."""
+    entries = feature_entries(text)
+    kepler = [arg for _, name, kind, arg in entries if kind == "kepler" and not name]
+    if not kepler:
+        return text
+    kinds = {kind for _, _, kind, _ in entries}
+    extra = ([f"shuffled:{kepler[0]}"] if "shuffled" not in kinds else []) + (["pixels"] if "pixels" not in kinds else [])
+    return ",".join([text, *extra]) if extra else text
+
+
 def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extractor], list[str]]:
     """CLI --features -> (extractors, derived names: "pca256", or ("linhead-train", name, backbone)
     for a head still to train); see module docstring.

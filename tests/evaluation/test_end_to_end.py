@@ -39,6 +39,8 @@ def test_cli_report_numbers_are_results_json_numbers(tiny_converted_root, untrai
     for r in records:
         assert {"feature", "target", "robot", "metric", "value"} <= set(r)
     assert any(r["robot"] == "all" and r["metric"] == "r2" and r["feature"] == "kepler.z_v" for r in records)
+    # A kepler:DIR feature brings its controls: the weight-shuffled copy and the raw-pixel floor.
+    assert {"shuffled.z_v", "pixels"} <= {r["feature"] for r in records if r["metric"] == "r2"}
     allowed = set()
     for r in records:
         for key in ("value", "std", "se", "ci_low", "ci_high", "p"):

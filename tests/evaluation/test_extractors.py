@@ -63,3 +63,12 @@ def test_extract_streams_every_row_and_reuses_the_cache(tiny_converted_root, see
     assert sum(calls) == len(data)  # served from the cache
     np.testing.assert_array_equal(second["other.z_v#0"], first["kepler.z_v#0"])
     assert list(by_seed(second)) == ["bright", "other.z", "other.z_state", "other.z_v"]
+
+
+def test_a_kepler_feature_brings_its_shuffled_copy_and_the_pixel_floor():
+    from lerobot_kepler.evaluation.extractors import with_controls
+
+    assert with_controls("kepler:runs/a,ptvit") == "kepler:runs/a,ptvit,shuffled:runs/a,pixels"
+    assert with_controls("kepler:runs/a,shuffled:runs/b,pixels") == "kepler:runs/a,shuffled:runs/b,pixels"  # given: kept
+    assert with_controls("ptvit,pca256") == "ptvit,pca256"  # no encoder, no control
+    assert with_controls("spec=kepler:runs/a") == "spec=kepler:runs/a"  # a named role is some experiment's arm
