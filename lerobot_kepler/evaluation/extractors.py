@@ -147,7 +147,10 @@ class KeplerLatents(Extractor):
             "z_v": f"{name}.z_v", "z": f"{name}.z", "z_hide_v": f"{name}.z_state"}
         self.outputs = tuple(n + self.suffix for n in self.latent_names.values())
         digest = hashlib.sha256((self.directory / "model.safetensors").read_bytes()).hexdigest()[:16]
-        self.cache_key = f"kepler-{digest}-{'v' if vision_only else 'all'}" + (f"-shuffled{seed}" if shuffled else "")
+        # The backbone's key too: the same weights at another backbone precision (fp32, bf16, int8, or
+        # "auto" resolved on another CPU) give other tokens, so other latents.
+        self.cache_key = (f"kepler-{digest}-{backbone_key(self.backbone)[:12]}-{'v' if vision_only else 'all'}"
+                          + (f"-shuffled{seed}" if shuffled else ""))
 
     @torch.no_grad()
     def __call__(self, tokens, images, packet):

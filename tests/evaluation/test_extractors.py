@@ -72,3 +72,16 @@ def test_a_kepler_feature_brings_its_shuffled_copy_and_the_pixel_floor():
     assert with_controls("kepler:runs/a,shuffled:runs/b,pixels") == "kepler:runs/a,shuffled:runs/b,pixels"  # given: kept
     assert with_controls("ptvit,pca256") == "ptvit,pca256"  # no encoder, no control
     assert with_controls("spec=kepler:runs/a") == "spec=kepler:runs/a"  # a named role is some experiment's arm
+
+
+def test_the_same_weights_at_another_backbone_precision_never_share_a_cache_file(seed_dirs, tmp_path):
+    import json
+    import shutil
+
+    int8 = tmp_path / "int8"
+    shutil.copytree(seed_dirs / "seed0", int8)
+    config = json.loads((int8 / "config.json").read_text())
+    (int8 / "config.json").write_text(json.dumps({**config, "backbone_precision": "int8"}))
+    auto = KeplerLatents(seed_dirs / "seed0")  # "auto": bf16 or fp32, as this CPU allows
+    assert auto.cache_key != KeplerLatents(int8).cache_key  # same model.safetensors, other tokens
+    assert auto.cache_key == KeplerLatents(seed_dirs / "seed0").cache_key  # and stable otherwise
