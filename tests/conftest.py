@@ -8,6 +8,8 @@
 - `converted_root`: that corpus converted with `converters.rh20t.convert` (workers=1, fast
   encoder): `rh20t_cfg1` .. `rh20t_cfg7` (LeRobotDataset v3, repo ids `local/rh20t_cfgN`),
   `splits.csv`, `conversion_report.json`.
+- `single_process_cache`: the one-process feature cache (tiny ViT) of SHARDED in shards of SHARD_ROWS,
+  which every split run (torchrun ranks, datatrove tasks) must equal; `same_cache(a, b)` checks it.
 """
 
 from __future__ import annotations
@@ -84,3 +86,42 @@ def run_two_ranks(tmp_path):
         return out
 
     return run
+
+
+SHARDED = ("rh20t_cfg3", "rh20t_cfg6")  # 85 + 53 rows: 6 + 4 shards of SHARD_ROWS, several per video file
+SHARD_ROWS = 16
+SHARD_BATCH = 8
+
+
+@pytest.fixture(scope="session")
+def single_process_cache(converted_root, tmp_path_factory) -> Path:
+    """The one-process cache of SHARDED in shards of SHARD_ROWS: what every split run must equal."""
+    from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+    from lerobot_kepler.training.cache import cache_features
+
+    return cache_features([converted_root / n for n in SHARDED], tmp_path_factory.mktemp("single_cache"),
+                          KeplerEncoderConfig.tiny(), batch_size=SHARD_BATCH, shard_rows=SHARD_ROWS, progress=False)
+
+
+def _cache_files(cache: Path) -> list[str]:
+    return sorted(str(p.relative_to(cache)) for p in cache.rglob("*") if p.is_file())
+
+
+@pytest.fixture(scope="session")
+def same_cache():
+    """same_cache(a, b): the manifests, token shards and done flags equal byte for byte, rows.npz array for
+    array (np.savez stamps its zip entries with the time of writing)."""
+    import numpy as np
+
+    def check(cache: Path, expected: Path) -> None:
+        assert _cache_files(cache) == _cache_files(expected)
+        for name in _cache_files(expected):
+            if name.endswith(".npz"):
+                with np.load(cache / name) as got, np.load(expected / name) as want:
+                    assert got.files == want.files
+                    for k in want.files:
+                        assert np.array_equal(got[k], want[k]), (name, k)
+            else:
+                assert (cache / name).read_bytes() == (expected / name).read_bytes(), name
+
+    return check

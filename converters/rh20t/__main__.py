@@ -1,4 +1,9 @@
-"""CLI: python -m converters.rh20t --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1,3] [--fps 10] [--workers N] [--overwrite].
+"""CLI: python -m converters.rh20t --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1,3] [--fps 10] [--workers N] [--overwrite]
+       [--executor local|slurm|ray [--tasks N] [--cluster JSON]]
+
+With --executor the shards run as datatrove tasks (converters/rh20t/pipeline.py: N shards per
+configuration, default --workers; --workers of them at once with the local executor, as many as the cluster
+schedules with Slurm and Ray; --cluster holds the executor's settings, lerobot_kepler.data.executors).
 
 Bad input stops before any work with one line `python -m converters.rh20t: error: ...` (exit 2):
 a missing --src, counts < 1, configurations the source lacks, a read-only --out, an --out inside --src,
@@ -14,26 +19,14 @@ import json
 import logging
 import sys
 
+from converters.rh20t.guards import parse_configs
 from converters.rh20t.video import ENCODERS, quiet_ffmpeg
-from lerobot_kepler.cli_args import fail, positive_int, run_cli
+from lerobot_kepler.cli_args import fail, json_object, positive_int, run_cli
+from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
 
 # The conversion itself (pandas, LeRobot) is imported once the arguments parse: a typo costs no more than av.
 
 PROG = "python -m converters.rh20t"
-
-
-def parse_configs(text: str | None) -> list[int] | None:
-    if text is None:
-        return None
-    try:
-        cfgs = sorted({int(part) for part in text.split(",") if part.strip()})
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"wants comma-separated numbers 1..7, got {text!r}") from err
-    if not cfgs:
-        raise argparse.ArgumentTypeError(f"names no configuration, got {text!r} (e.g. --configs 1,3)")
-    if any(not 1 <= c <= 7 for c in cfgs):
-        raise argparse.ArgumentTypeError(f"wants numbers 1..7, got {text!r}")
-    return cfgs
 
 
 def print_skipped(report: dict, cfgs) -> int:
@@ -59,7 +52,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--encoder", choices=ENCODERS, default="fast", help="video encoder setting (default fast)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace a finished rh20t_cfgN of --out that was made from other inputs")
+    parser.add_argument("--executor", choices=EXECUTORS, help="run the shards as datatrove tasks on this executor")
+    parser.add_argument("--tasks", type=positive_int, help="shards (datatrove tasks) per configuration, with --executor (default --workers)")
+    parser.add_argument("--cluster", type=json_object, help='executor settings as JSON, e.g. {"partition": "cpu", "cpus_per_task": 4} '
+                        'or {"address": "auto"}')
     args = parser.parse_args(argv)
+    check_executor_args(parser, args.executor, args.tasks, args.cluster)
     logging.basicConfig(level=logging.WARNING)
     quiet_ffmpeg()
 
@@ -68,8 +66,16 @@ def main(argv: list[str] | None = None) -> int:
         from converters.rh20t.convert import convert, summary
         from converters.rh20t.scenes import find_scenes
 
-        report = convert(args.src, args.out, configs=args.configs, fps=args.fps, workers=args.workers,
-                         encoder=args.encoder, overwrite=args.overwrite)
+        if args.executor is None:
+            report = convert(args.src, args.out, configs=args.configs, fps=args.fps, workers=args.workers,
+                             encoder=args.encoder, overwrite=args.overwrite)
+        else:
+            from converters.rh20t.pipeline import run_pipeline
+
+            report = run_pipeline(args.src, args.out, args.tasks or args.workers, configs=args.configs, fps=args.fps,
+                                  executor=args.executor, workers=args.workers if args.executor == "local" else -1,
+                                  encoder=args.encoder,
+                                  overwrite=args.overwrite, **(args.cluster or {}))
         # This run's configurations (the report also lists earlier runs' ones).
         ran = set(args.configs) if args.configs else {parse_scene_name(p.name)["cfg"] for p in find_scenes(args.src)}
         converted = print_skipped(report, ran)

@@ -161,18 +161,25 @@ def plan_all(src: Path, configs: list[int] | None) -> dict[int, list[ScenePlan]]
     return dict(sorted(by_cfg.items()))
 
 
-def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: str = "fast", overwrite: bool = False) -> dict:
-    """Convert an RH20T tree; writes `<out>/rh20t_cfgN`, splits.csv, conversion_report.json; returns the report.
-
-    Refuses (before any work, see guards.py) to replace a finished dataset made from other inputs unless
-    `overwrite`; the report and splits.csv keep the configurations of earlier runs into the same `out`."""
-    src, out = Path(src), Path(out)
+def checked_plans(src: Path, out: Path, configs, fps: int, workers: int, encoder: str, overwrite: bool) -> dict[int, list[ScenePlan]]:
+    """The refusals before any work (guards.py), then every configuration's scene plans; shared by `convert`
+    and the datatrove pipeline (`workers`: its task count there)."""
     check_options(src, out, fps, workers)
     wanted = None if configs is None else [int(c) for c in configs]
     check_configs(src, wanted)
     plans_by_cfg = plan_all(src, wanted)
     refuse_replacing(out, {cfg: (_fingerprint(plans, fps, encoder), [p.name for p in plans])
                            for cfg, plans in plans_by_cfg.items()}, overwrite)
+    return plans_by_cfg
+
+
+def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: str = "fast", overwrite: bool = False) -> dict:
+    """Convert an RH20T tree; writes `<out>/rh20t_cfgN`, splits.csv, conversion_report.json; returns the report.
+
+    Refuses (before any work, see guards.py) to replace a finished dataset made from other inputs unless
+    `overwrite`; the report and splits.csv keep the configurations of earlier runs into the same `out`."""
+    src, out = Path(src), Path(out)
+    plans_by_cfg = checked_plans(src, out, configs, fps, workers, encoder, overwrite)
     with writer_lock(out, "python -m converters.rh20t"):
         for cfg in plans_by_cfg:
             (out / f".rh20t_cfg{cfg}.empty.json").unlink(missing_ok=True)

@@ -3,7 +3,10 @@ one task per shard writes its own LeRobotDataset, then one task merges them with
 `aggregate_datasets` and renames the result into place.
 
     python -m converters.rh20t.pipeline --src <RH20T> --out <dir> --tasks 64 \
-        [--executor local|slurm|ray] [--workers 8] [--configs 1,3] [--partition cpu]
+        [--executor local|slurm|ray] [--workers 8] [--configs 1,3] [--partition cpu] [--cluster JSON]
+
+`--cluster` holds the executor's settings (`lerobot_kepler.data.executors`: partition, time, cpus per
+task, Ray address, ...); task `rank` converts the shards `data.shards.owned_shards` gives it.
 
 The plan (scene order, camera choice, shard boundaries) is computed once here and stored in each
 configuration's partial folder, so every task agrees on it; shards are contiguous runs of scenes,
@@ -17,16 +20,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from datatrove.executor import LocalPipelineExecutor
 from datatrove.pipeline.base import PipelineStep
 
-from converters.rh20t.__main__ import parse_configs
-from converters.rh20t.convert import finish_config, load_job, plan_all, prepare_config, run_shard, write_report
+from converters.rh20t.guards import parse_configs
+from converters.rh20t.convert import checked_plans, finish_config, load_job, prepare_config, run_shard, write_report
 from converters.rh20t.video import ENCODERS, quiet_ffmpeg
+from lerobot_kepler.cli_args import json_object
+from lerobot_kepler.data.executors import check_cluster, make_executor
+from lerobot_kepler.data.outputs import writer_lock
+from lerobot_kepler.data.shards import owned_shards
 
 
 class ConvertShard(PipelineStep):
-    """datatrove step: task `rank` writes shard `rank` of one configuration."""
+    """datatrove step: task `rank` writes its shards of one configuration (one each when tasks = shards)."""
 
     name = "RH20T shard"
     type = "Converter"
@@ -37,11 +43,10 @@ class ConvertShard(PipelineStep):
 
     def run(self, data=None, rank: int = 0, world_size: int = 1):
         job = load_job(Path(self.partial))
-        if world_size != len(job.shards):
-            raise ValueError(f"{self.partial}: plan has {len(job.shards)} shards, executor runs {world_size} tasks")
-        result = run_shard(job, rank)
-        self.stat_update("scenes", value=len(result["scenes"]))
-        self.stat_update("episodes", value=len(result["episodes"]))
+        for shard in owned_shards(len(job.shards), rank, world_size):
+            result = run_shard(job, shard)
+            self.stat_update("scenes", value=len(result["scenes"]))
+            self.stat_update("episodes", value=len(result["episodes"]))
         yield from ()
 
 
@@ -60,33 +65,21 @@ class MergeShards(PipelineStep):
         yield from ()
 
 
-def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_dir: Path, depends=None, **cluster):
-    """A datatrove executor of `kind` ("local", "slurm", "ray") running `pipeline` over `tasks` ranks."""
-    # skip_completed=False: the shard markers decide what is done (datatrove logs can outlive the output)
-    common = {"pipeline": pipeline, "tasks": tasks, "logging_dir": str(logging_dir), "depends": depends,
-              "skip_completed": False}
-    if kind == "local":
-        return LocalPipelineExecutor(workers=workers, **common)
-    if kind == "slurm":
-        from datatrove.executor.slurm import SlurmPipelineExecutor
-
-        return SlurmPipelineExecutor(workers=workers, job_name=logging_dir.name, time=cluster.get("time", "08:00:00"),
-                                     partition=cluster["partition"], cpus_per_task=cluster.get("cpus_per_task", 4),
-                                     mem_per_cpu_gb=cluster.get("mem_per_cpu_gb", 4), **common)
-    if kind == "ray":
-        from datatrove.executor.ray import RayPipelineExecutor
-
-        return RayPipelineExecutor(workers=workers, cpus_per_task=cluster.get("cpus_per_task", 4), **common)
-    raise ValueError(f"unknown executor {kind!r}; choose local, slurm or ray")
-
-
 def run_pipeline(src, out, tasks: int, configs=None, fps: int = 10, executor: str = "local", workers: int = -1,
-                 encoder: str = "fast", logs_dir=None, **cluster) -> dict:
-    """Convert with datatrove; returns the conversion report (as `convert`)."""
+                 encoder: str = "fast", logs_dir=None, overwrite: bool = False, **cluster) -> dict:
+    """Convert with datatrove; returns the conversion report (as `convert`, with its refusals and its writer
+    lock; a Slurm launch holds the lock only until its jobs are submitted)."""
     src, out = Path(src), Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    logs_dir = Path(logs_dir) if logs_dir else out / ".datatrove_logs"
-    plans_by_cfg = plan_all(src, configs)
+    check_cluster(executor, cluster)
+    plans_by_cfg = checked_plans(src, out, configs, fps, tasks, encoder, overwrite)
+    with writer_lock(out, "python -m converters.rh20t.pipeline"):
+        _run_configs(plans_by_cfg, out, tasks, fps, executor, workers, encoder,
+                     Path(logs_dir) if logs_dir else out / ".datatrove_logs", cluster)
+        return write_report(src, out, fps, encoder, list(plans_by_cfg))
+
+
+def _run_configs(plans_by_cfg: dict, out: Path, tasks: int, fps: int, executor: str, workers: int, encoder: str,
+                 logs_dir: Path, cluster: dict) -> None:
     for cfg, plans in plans_by_cfg.items():
         job = prepare_config(plans, out, cfg, fps, tasks, encoder)
         if job is None:
@@ -97,7 +90,6 @@ def run_pipeline(src, out, tasks: int, configs=None, fps: int = 10, executor: st
         merge = make_executor(executor, [MergeShards(job.partial)], 1, 1,
                               logs_dir / f"{name}_{job.fingerprint[:12]}_merge", depends=shards, **cluster)
         merge.run()
-    return write_report(src, out, fps, encoder, list(plans_by_cfg))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -114,13 +106,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--logs-dir", default=None)
     parser.add_argument("--partition", default=None, help="slurm partition")
     parser.add_argument("--cpus-per-task", type=int, default=4)
+    parser.add_argument("--cluster", type=json_object, default={}, help="executor settings as JSON (overrides the two above)")
     args = parser.parse_args(argv)
-    if args.executor == "slurm" and not args.partition:
+    if args.executor == "slurm" and not (args.partition or args.cluster.get("partition")):
         parser.error("--executor slurm needs --partition")
-    quiet_ffmpeg()
-    cluster = {"cpus_per_task": args.cpus_per_task}
+    cluster = {"cpus_per_task": args.cpus_per_task} if args.executor != "local" else {}
     if args.partition:
         cluster["partition"] = args.partition
+    cluster.update(args.cluster)
+    try:
+        check_cluster(args.executor, cluster)
+    except ValueError as err:
+        parser.error(str(err))
+    quiet_ffmpeg()
     run_pipeline(args.src, args.out, args.tasks, configs=args.configs, fps=args.fps, executor=args.executor,
                  workers=args.workers, encoder=args.encoder, logs_dir=args.logs_dir, **cluster)
     return 0

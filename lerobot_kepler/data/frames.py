@@ -1,8 +1,8 @@
 """Decode a LeRobot dataset's camera frames once, sequentially, with PyAV.
 
 Random access through `LeRobotDataset.__getitem__` seeks per frame; a probe needs every frame
-once, so each mp4 file is decoded front to back and its frames are matched to the dataset rows
-whose time (episode `from_timestamp` + row `timestamp`) is nearest. A row without a decoded frame
+once, so each mp4 file is decoded front to back (from the keyframe before the first wanted row) and its
+frames are matched to the dataset rows whose time (episode `from_timestamp` + row `timestamp`) is nearest. A row without a decoded frame
 within `tolerance_s` raises, naming the file. Decoding runs ahead of the consumer on a background
 thread (`prefetch` batches), so a backbone consuming the batches overlaps with it.
 """
@@ -48,6 +48,11 @@ def _decode_matched(path: Path, times: np.ndarray, rows: np.ndarray, tolerance_s
     with container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
+        # Rows from the middle of a file (one shard of a sharded pass): start at the keyframe before
+        # them, not at the file's first frame. A frame decodes the same from there as from the start.
+        start = times[0] - 2 * tolerance_s
+        if start > 0 and stream.time_base is not None:
+            container.seek(int(start / stream.time_base), stream=stream, backward=True, any_frame=False)
         previous = None  # (time, frame [H, W, 3] uint8) of the last decoded frame
         q = 0
         for frame in _decoded(container, stream, path):

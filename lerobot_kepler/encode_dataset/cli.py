@@ -6,7 +6,8 @@ import argparse
 import logging
 
 from lerobot_kepler.cli_args import check_device, run_cli
-from lerobot_kepler.encode_dataset.plan import DEFAULT_FEATURE, PROG, make_plan
+from lerobot_kepler.data.shards import launch_rank
+from lerobot_kepler.encode_dataset.plan import DEFAULT_FEATURE, DEFAULT_SHARD_ROWS, PROG, make_plan
 from lerobot_kepler.spec.latents import EXPORTED
 
 
@@ -22,7 +23,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-cameras", action="store_true", help="leave the video features out, so training reads no video")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out, or an existing feature named by --as")
     p.add_argument("--batch-size", type=int, default=32, help="frames per encoder call (default 32; make_plan checks it)")
-    p.add_argument("--device", default="cpu", help="where the encoder runs (cpu, cuda, ...)")
+    p.add_argument("--device", default="cpu", help="where the encoder runs (cpu, cuda, ...; under torchrun cuda is each rank's LOCAL_RANK)")
+    p.add_argument("--shard-rows", type=int, default=DEFAULT_SHARD_ROWS,
+                   help=f"rows per unit of work; torchrun ranks split the shards (default {DEFAULT_SHARD_ROWS}; make_plan checks it)")
     return p
 
 
@@ -34,12 +37,14 @@ def main(argv: list[str] | None = None) -> int:
     def work() -> None:
         plan = make_plan(args.dataset, args.encoder, args.out, camera=args.camera, feature=args.feature,
                          latent=args.latent, drop_cameras=args.drop_cameras, overwrite=args.overwrite,
-                         revision=args.revision, batch_size=args.batch_size, device=args.device)
+                         revision=args.revision, batch_size=args.batch_size, device=args.device, shard_rows=args.shard_rows)
         check_device("--device", args.device)
         plans.append(plan)
         from lerobot_kepler.encode_dataset.run import run  # heavy imports only once the arguments are good
 
-        print(run(plan))
+        out = run(plan)
+        if launch_rank()[0] == 0:  # one line per run, not per rank
+            print(out)
 
     def resume() -> str:
         from lerobot_kepler.encode_dataset.run import resume_point

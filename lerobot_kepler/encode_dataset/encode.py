@@ -18,6 +18,7 @@ from tqdm import tqdm
 import lerobot_kepler
 from lerobot_kepler.model import hub
 from lerobot_kepler.data.frames import iter_frames
+from lerobot_kepler.data.shards import owned_shards, row_ranges
 from lerobot_kepler.encode_dataset.plan import EncodePlan
 from lerobot_kepler.encode_dataset.store import LatentStore
 from lerobot_kepler.processor_kepler import latent_of, needs_camera, required_streams
@@ -66,16 +67,23 @@ def load_encoder(plan: EncodePlan):
     return encoder, provenance
 
 
-def compute_latents(plan: EncodePlan, encoder, store: LatentStore, features: dict) -> None:
-    """Encode every row no part of `store` holds yet; each batch is persisted as it is done."""
+def compute_latents(plan: EncodePlan, encoder, store: LatentStore, features: dict, rank: int = 0, world: int = 1) -> None:
+    """Encode the rows no part of `store` holds yet, of the shards of `plan.shard_rows` rows that task `rank`
+    of `world` owns (data.shards); each batch is persisted as it is done. Batches never cross a shard, so
+    each row is encoded in the same batch by any number of ranks: the latents equal the one-process ones."""
     robot = get_robot(plan.robot_type) if plan.latent != "z_v" else None
     streams = required_streams(robot) if robot else []
     columns = read_columns(plan.dataset, [*ROW_COLUMNS, *streams], features)
-    todo = np.flatnonzero(~store.done())
-    if len(todo) < store.num_rows:
-        tqdm.write(f"resuming: {store.num_rows - len(todo)} of {store.num_rows} rows already encoded", file=sys.stderr)
-    with tqdm(total=store.num_rows, initial=store.num_rows - len(todo), desc=f"encode {plan.latent}", unit="frame") as bar:
-        for rows, frames in _batches(plan, columns, todo):
+    done = store.done()
+    shards = row_ranges(store.num_rows, plan.shard_rows)
+    mine = [shards[i] for i in owned_shards(len(shards), rank, world)]
+    todo = [start + np.flatnonzero(~done[start:stop]) for start, stop in mine]
+    total, left = sum(stop - start for start, stop in mine), sum(len(t) for t in todo)
+    if left < total:
+        tqdm.write(f"resuming: {total - left} of {total} rows already encoded", file=sys.stderr)
+    with tqdm(total=total, initial=total - left, desc=f"encode {plan.latent} [{rank + 1}/{world}]", unit="frame",
+              disable=rank > 0) as bar:
+        for rows, frames in (batch for shard_todo in todo if len(shard_todo) for batch in _batches(plan, columns, shard_todo)):
             images = None if frames is None else torch.from_numpy(frames).permute(0, 3, 1, 2).to(plan.device)
             state = {k: torch.from_numpy(columns[k][rows]) for k in streams}
             with torch.no_grad():

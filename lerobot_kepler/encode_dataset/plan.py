@@ -17,6 +17,7 @@ from lerobot_kepler.spec.robots import get_robot, known_robots
 PROG = "kepler-encode-dataset"
 CODEBASE_VERSION = "v3.0"
 DEFAULT_FEATURE = "observation.environment_state"
+DEFAULT_SHARD_ROWS = 4096  # rows per unit of work of one rank (encode.compute_latents)
 # Columns every LeRobot dataset has; a latent may not replace one.
 RESERVED = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
 
@@ -41,6 +42,7 @@ class EncodePlan:
     replaces_feature: bool  # the source already has `feature` (allowed with overwrite only)
     batch_size: int = 32
     device: str = "cpu"
+    shard_rows: int = DEFAULT_SHARD_ROWS
 
     @property
     def workdir(self) -> Path:
@@ -110,7 +112,7 @@ def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
 
 def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: str = DEFAULT_FEATURE,
               latent: str = "z_v", drop_cameras: bool = False, overwrite: bool = False, revision: str | None = None,
-              batch_size: int = 32, device: str = "cpu") -> EncodePlan:
+              batch_size: int = 32, device: str = "cpu", shard_rows: int = DEFAULT_SHARD_ROWS) -> EncodePlan:
     # Imported here, not at the top: they load torch, and the CLI parses its arguments before that.
     from lerobot_kepler.model import hub
     from lerobot_kepler.processor_kepler import needs_camera
@@ -120,6 +122,8 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
         raise UsageError(f"--latent {latent}: choose one of {sorted(EXPORTED)}")
     if batch_size < 1:
         raise UsageError(f"--batch-size {batch_size}: must be >= 1")
+    if shard_rows < 1:
+        raise UsageError(f"--shard-rows {shard_rows}: must be >= 1")
     info = _read_info(dataset)
     features = info["features"]
     camera = _pick_camera(dataset, features, camera) if needs_camera(latent) else None
@@ -135,4 +139,4 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
     except FileNotFoundError as err:
         raise UsageError(f"--encoder {err}") from err
     return EncodePlan(dataset, out, str(encoder), revision, camera, feature, latent, drop_cameras, overwrite,
-                      str(info.get("robot_type")), int(info["fps"]), replaces, batch_size, device)
+                      str(info.get("robot_type")), int(info["fps"]), replaces, batch_size, device, shard_rows)

@@ -1,8 +1,9 @@
 """Latents of an unfinished run, kept on disk so that a killed `kepler-encode-dataset` resumes.
 
 The work folder holds `run.json` (what the latents were computed from) and one safetensors part per
-encoded batch, `rows` [K] int64 + `latent` [K, d] float32. A part is written to a temporary name and
-renamed, so a kill leaves whole parts only, and a resumed run encodes just the rows no part holds.
+encoded batch, `rows` [K] int64 + `latent` [K, d] float32, named by its first row: the batches of all
+ranks of a launch are disjoint, so their parts never share a name. A part is written to a temporary name
+and renamed, so a kill leaves whole parts only, and a resumed run encodes just the rows no part holds.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class LatentStore:
 
     def write(self, rows: np.ndarray, latent: torch.Tensor) -> None:
         """Persist one batch: rows [K] into the dataset's row order, latent [K, d]."""
-        path = self.folder / f"part-{self._parts:06d}.safetensors"
+        path = self.folder / f"part-{int(rows[0]):012d}.safetensors"
         tmp = path.with_suffix(".tmp")
         with naming(tmp):  # a full disk names the part, and the parts before it stay whole
             save_file({"rows": torch.as_tensor(rows, dtype=torch.int64), "latent": latent.detach().float().cpu().contiguous()},

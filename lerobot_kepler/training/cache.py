@@ -10,17 +10,24 @@ Layout of a cache folder (one sub-folder per converted dataset):
                               ee [N,13,15] f32, ee_mask [N,13] bool, robot_id [N], ts [N],
                               episode_index, frame_index, held_out [N] bool, group [N] str, and the
                               raw state / TCP pose / force-torque columns (probe targets)
-    <dataset>/tokens-XXXXX.npy  patch tokens [rows of the shard, N_v, D_v] float16, memory-mapped
-    <dataset>/done-XXXXX.npy    [rows of the shard] bool: True once those rows' tokens are on disk
+    <dataset>/tokens-XXXXX.npy, done-XXXXX.npy (+ scales-XXXXX.npy for int8): the token shards (cache_shards.py)
 
-Frames are decoded front to back once per video file (`data.frames.iter_frames`: random
-access through LeRobotDataset seeks per frame). A killed run resumes: rows flagged done are not
-recomputed. A cache holds features of exactly one backbone; writing with another one is refused.
+A run has three steps: `prepare_cache` (one process: the manifest, rows.npz, the free-space check),
+`cache_shards` (every task: the shards `data.shards.owned_shards` gives it), `finalize_cache` (one
+process: checks that every row of every shard is done, then marks the datasets complete). `cache_features`
+runs them in one process, or across the ranks of a torchrun / accelerate launch (RANK, WORLD_SIZE:
+rank 0 prepares and finalizes, each rank fills its shards); `cache_pipeline.py` runs them as datatrove tasks.
+Any split gives the same cache, byte for byte, as one process (cache_shards.py says why).
 
-Faults: one writer at a time (`data.outputs.writer_lock` on the cache folder, taken only when something
-is left to compute, so runs reading a complete cache never wait); the free space is checked against the
-shards' size (rows x tokens x width x 2 bytes) before they are created, and the shards are preallocated,
-so a full disk is one error naming the file, never SIGBUS inside a mapped write.
+Frames are decoded front to back once per video file (`data.frames.iter_frames`). A killed run (any
+rank) resumes: rows flagged done are not recomputed, whatever the new task count. A cache holds features
+of exactly one backbone and one token dtype; writing with another one is refused.
+
+Faults: one writer at a time (`data.outputs.writer_lock` on the cache folder, held by the process that
+prepares, taken only when something is left to compute, so runs reading a complete cache never wait);
+the free space is checked against the shards' size before they are created, and the shards are
+preallocated, so a full disk is one error naming the file, never SIGBUS inside a mapped write. A rank
+that fails hands its error to every rank (`data.shards.on_all_ranks`), so none waits forever for it.
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ import contextlib
 import json
 import logging
 import os
-from dataclasses import dataclass
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -41,9 +48,10 @@ from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
-from lerobot_kepler.data.frames import iter_frames
-from lerobot_kepler.data.outputs import check_space, naming, preallocate, writer_lock
+from lerobot_kepler.data.outputs import check_space, naming, writer_lock
+from lerobot_kepler.data.shards import launch_rank, on_all_ranks, owned_shards, process_group, row_ranges
 from lerobot_kepler.spec.packet import build_packet
+from lerobot_kepler.training.cache_shards import TOKEN_DTYPES, TokenShard, fill_shard, token_bytes
 
 logger = logging.getLogger(__name__)
 
@@ -51,10 +59,13 @@ CACHE_FORMAT = "kepler-feature-cache"
 CACHE_VERSION = 1
 MANIFEST = "manifest.json"
 ROWS_FILE = "rows.npz"
-TOKEN_DTYPE = np.float16
-DEFAULT_SHARD_ROWS = 16384  # 16384 x 196 x 768 x 2 B ~ 4.9 GB per ViT-B/16 shard
+DEFAULT_TOKEN_DTYPE = "float16"
+DEFAULT_SHARD_ROWS = 16384  # 16384 x 196 x 768 x 2 B ~ 4.9 GB per ViT-B/16 fp16 shard
 PACKET_KEYS = ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts")
 TARGET_COLUMNS = (kf.STATE, kf.TCP_POSE, kf.FORCE_TORQUE)
+# The ranks wait for each other twice: while rank 0 prepares (rows.npz of every dataset) and until the
+# slowest rank has filled its shards. Both can take hours on a corpus like RH20T; torch's default is 30 min.
+COLLECTIVE_TIMEOUT = timedelta(hours=12)
 
 
 def backbone_identity(backbone) -> dict:
@@ -82,12 +93,12 @@ def read_manifest(cache_dir: str | Path) -> dict:
     return manifest
 
 
-def _open_manifest(cache_dir: Path, identity: dict, num_tokens: int, vision_dim: int) -> dict:
-    """The cache's manifest, created on first use; refuses a cache made by another backbone."""
+def _open_manifest(cache_dir: Path, identity: dict, token_shape: list[int], token_dtype: str) -> dict:
+    """The cache's manifest, created on first use; refuses a cache made by another backbone or in another dtype."""
     if not (cache_dir / MANIFEST).is_file():
         cache_dir.mkdir(parents=True, exist_ok=True)
         manifest = {"format": CACHE_FORMAT, "version": CACHE_VERSION, "backbone": identity,
-                    "token_dtype": np.dtype(TOKEN_DTYPE).name, "token_shape": [num_tokens, vision_dim], "datasets": {}}
+                    "token_dtype": token_dtype, "token_shape": token_shape, "datasets": {}}
         _write_json_atomic(cache_dir / MANIFEST, manifest)
         return manifest
     manifest = read_manifest(cache_dir)
@@ -97,8 +108,11 @@ def _open_manifest(cache_dir: Path, identity: dict, num_tokens: int, vision_dim:
             f"(weights {manifest['backbone']['weights_hash'][:12]}, precision {manifest['backbone'].get('precision', 'fp32')}), refusing to add tokens of {identity['name']} "
             f"(weights {identity['weights_hash'][:12]}, precision {identity['precision']}); use another cache folder"
         )
-    if manifest["token_shape"] != [num_tokens, vision_dim]:
-        raise ValueError(f"{cache_dir / MANIFEST}: token shape {manifest['token_shape']} != [{num_tokens}, {vision_dim}]")
+    if manifest["token_dtype"] != token_dtype:
+        raise ValueError(f"{cache_dir / MANIFEST}: cache holds {manifest['token_dtype']} tokens, refusing to add "
+                         f"{token_dtype} ones (--token-dtype); use another cache folder")
+    if manifest["token_shape"] != token_shape:
+        raise ValueError(f"{cache_dir / MANIFEST}: token shape {manifest['token_shape']} != {token_shape}")
     return manifest
 
 
@@ -123,58 +137,14 @@ def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
     return fields
 
 
-@dataclass
-class _Shards:
-    """Row -> (shard, offset) for one dataset's token shards."""
-
-    folder: Path
-    num_rows: int
-    shard_rows: int
-    num_tokens: int
-    vision_dim: int
-
-    def ranges(self) -> list[tuple[int, int]]:
-        return [(s, min(s + self.shard_rows, self.num_rows)) for s in range(0, self.num_rows, self.shard_rows)]
-
-    def paths(self, i: int) -> tuple[Path, Path]:
-        return self.folder / f"tokens-{i:05d}.npy", self.folder / f"done-{i:05d}.npy"
-
-    def missing_bytes(self) -> int:
-        """Bytes the shards still need on disk: new shards in full, existing ones their unallocated blocks."""
-        need = 0
-        for i, (start, stop) in enumerate(self.ranges()):
-            # + one block per file for the .npy header and the rounding of the last block
-            full = (stop - start) * (self.num_tokens * self.vision_dim * np.dtype(TOKEN_DTYPE).itemsize + 1) + 2 * 4096
-            have = sum(p.stat().st_blocks * 512 for p in self.paths(i) if p.is_file())
-            need += max(0, full - have)
-        return need
-
-    def open(self, mode: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Memory maps of every shard's tokens and done flags ("w+" creates missing ones, preallocated)."""
-        tokens, done = [], []
-        for i, (start, stop) in enumerate(self.ranges()):
-            tok_path, done_path = self.paths(i)
-            if mode == "r" or tok_path.is_file():
-                for path in (tok_path, done_path) if mode != "r" else ():
-                    preallocate(path, path.stat().st_size)  # a shard made sparse by an older run or a failed one
-                tokens.append(np.load(tok_path, mmap_mode="r" if mode == "r" else "r+"))
-                done.append(np.load(done_path, mmap_mode="r" if mode == "r" else "r+"))
-            else:
-                shape = (stop - start, self.num_tokens, self.vision_dim)
-                # done flags first: a tokens file on disk always has its flags file beside it
-                with naming(done_path):
-                    flags = np.lib.format.open_memmap(done_path, mode="w+", dtype=bool, shape=(stop - start,))
-                with naming(tok_path):
-                    shard = np.lib.format.open_memmap(tok_path, mode="w+", dtype=TOKEN_DTYPE, shape=shape)
-                for path in (done_path, tok_path):
-                    preallocate(path, path.stat().st_size)
-                tokens.append(shard)
-                done.append(flags)
-        return tokens, done
+def dataset_shards(cache_dir: str | Path, manifest: dict, name: str) -> list[TokenShard]:
+    """The token shards of one cached dataset, in row order."""
+    num_tokens, vision_dim = manifest["token_shape"]
+    return [TokenShard(Path(cache_dir) / name, i, start, stop, num_tokens, vision_dim, manifest["token_dtype"])
+            for i, (start, stop) in enumerate(manifest["datasets"][name]["shards"])]
 
 
-def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size: int, shard_rows: int,
-               progress: bool) -> None:
+def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int) -> None:
     name = root.name
     entry = manifest["datasets"].get(name)
     if entry is not None and Path(entry["root"]) != root.resolve():
@@ -191,74 +161,145 @@ def _cache_one(root: Path, cache_dir: Path, manifest: dict, backbone, batch_size
         with naming(tmp):
             np.savez(tmp, **fields)
         os.replace(tmp, folder / ROWS_FILE)
-    num_tokens, vision_dim = manifest["token_shape"]
-    shards = _Shards(folder, len(probe_dataset), entry["shard_rows"] if entry else shard_rows, num_tokens, vision_dim)
-    manifest["datasets"][name] = entry = {
+    shard_rows = entry["shard_rows"] if entry else shard_rows  # a resumed cache keeps its shard boundaries
+    manifest["datasets"][name] = {
         "root": str(root.resolve()), "robot_type": probe_dataset.robot_type, "num_rows": len(probe_dataset),
-        "shard_rows": shards.shard_rows, "shards": shards.ranges(), "split_source": probe_dataset.split_source,
-        "complete": False,
+        "shard_rows": shard_rows, "shards": row_ranges(len(probe_dataset), shard_rows),
+        "split_source": probe_dataset.split_source, "complete": False,
     }
     _write_json_atomic(cache_dir / MANIFEST, manifest)
-    check_space(folder, shards.missing_bytes(), f"the token shards of {name} ({len(probe_dataset)} rows x {num_tokens} "
-                f"tokens x {vision_dim} x {np.dtype(TOKEN_DTYPE).itemsize} bytes)")
-    tokens, done = shards.open("w+")
-    todo = len(probe_dataset) - sum(int(d.sum()) for d in done)
-    bar = tqdm(total=len(probe_dataset), initial=len(probe_dataset) - todo, desc=f"cache {name}", unit="frame",
-               disable=not progress)
-    video_key = kf.IMAGE if kf.IMAGE in probe_dataset.video_keys else probe_dataset.video_keys[0]
-    columns = probe_dataset.columns
-    for rows, frames in iter_frames(root, video_key, columns["episode_index"], columns["timestamp"],
-                                    batch_size=batch_size, fps=probe_dataset.fps):
-        shard_of, offset = rows // shards.shard_rows, rows % shards.shard_rows
-        pending = ~np.array([done[s][o] for s, o in zip(shard_of, offset)])
-        if not pending.any():
-            continue  # resumed: these rows were written before the kill
-        out = backbone(torch.from_numpy(frames[pending])).cpu().numpy().astype(TOKEN_DTYPE)
-        if not np.isfinite(out).all():
-            raise ValueError(f"{root}: backbone tokens overflow {np.dtype(TOKEN_DTYPE).name} for rows {rows[pending][:5]}")
-        for token, s, o in zip(out, shard_of[pending], offset[pending]):
-            tokens[s][o] = token
-        for s in np.unique(shard_of[pending]):
-            tokens[s].flush()  # tokens reach the disk before their done flags do
-        for s, o in zip(shard_of[pending], offset[pending]):
-            done[s][o] = True
-        for d in done:
-            d.flush()
-        bar.update(int(pending.sum()))
+    num_tokens, vision_dim = manifest["token_shape"]
+    check_space(folder, sum(s.missing_bytes() for s in dataset_shards(cache_dir, manifest, name)),
+                f"the token shards of {name} ({len(probe_dataset)} rows x "
+                f"{token_bytes(manifest['token_dtype'], num_tokens, vision_dim)} bytes of {manifest['token_dtype']} tokens)")
+
+
+def prepare_cache(roots: list[Path], cache_dir: Path, identity: dict, token_shape: list[int], shard_rows: int,
+                  token_dtype: str) -> dict:
+    """Step 1, one process: the manifest (checked against the backbone and dtype), every dataset's rows.npz
+    and shard plan, the free-space check. Returns the manifest."""
+    manifest = _open_manifest(cache_dir, identity, token_shape, token_dtype)
+    for root in roots:
+        _prepare_one(root, cache_dir, manifest, shard_rows)
+    return manifest
+
+
+def shard_plan(cache_dir: Path, roots: list[Path]) -> list[tuple[Path, TokenShard, bool]]:
+    """Every shard of `roots` in one order all tasks compute alike: (dataset root, shard, dataset complete)."""
+    manifest = read_manifest(cache_dir)
+    return [(root, shard, manifest["datasets"][root.name]["complete"])
+            for root in roots for shard in dataset_shards(cache_dir, manifest, root.name)]
+
+
+def cache_shards(cache_dir: str | Path, roots: list[Path], backbone, rank: int = 0, world: int = 1,
+                 batch_size: int = 32, progress: bool = True) -> int:
+    """Step 2, task `rank` of `world`: fill the shards it owns; returns the number of rows it wrote."""
+    plan = shard_plan(Path(cache_dir), roots)
+    mine = [(root, shard) for root, shard, complete in (plan[i] for i in owned_shards(len(plan), rank, world)) if not complete]
+    bar = tqdm(total=sum(s.rows for _, s in mine), initial=sum(s.done_rows() for _, s in mine),
+               desc=f"cache {Path(cache_dir).name} [{rank + 1}/{world}]", unit="frame", disable=not progress)
+    written, loaded = 0, {}
+    for root, shard in mine:
+        if root not in loaded:
+            loaded = {root: load_dataset(root)}  # one dataset's columns at a time
+        ds = loaded[root]
+        video_key = kf.IMAGE if kf.IMAGE in ds.video_keys else ds.video_keys[0]
+        written += fill_shard(shard, root, video_key, ds.columns["episode_index"], ds.columns["timestamp"], ds.fps,
+                              backbone, batch_size, bar)
     bar.close()
-    if not all(d.all() for d in done):
-        raise ValueError(f"{root}: {sum(int((~d).sum()) for d in done)} rows got no decoded frame")
-    entry["complete"] = True
-    _write_json_atomic(cache_dir / MANIFEST, manifest)
+    logger.info("feature cache %s: task %d of %d wrote %d rows (%d shards)", cache_dir, rank, world, written, len(mine))
+    return written
 
 
-def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_size: int = 32,
-                   shard_rows: int = DEFAULT_SHARD_ROWS, progress: bool = True) -> Path:
-    """Compute `backbone`'s patch tokens for every frame of the converted datasets at `dataset_paths`
-    (dataset folders or folders of them) into `cache_dir`; resumable. Returns `cache_dir`.
-
-    `backbone`: a `KeplerEncoderConfig` (its backbone fields are used; None = the paper's ViT-B/16), or an
-    object with `forward(images [B,3,H,W] uint8) -> [B, N_v, D_v]`, `.name`, `.image_size`,
-    `.weights_hash()` such as `lerobot_kepler.model.backbone.FrozenViTBackbone`."""
-    if backbone is None or isinstance(backbone, KeplerEncoderConfig):
-        backbone = FrozenViTBackbone(backbone or KeplerEncoderConfig())
+def finalize_cache(cache_dir: str | Path, roots: list[Path]) -> None:
+    """Step 3, one process: mark the datasets complete once every row of every shard is flagged done."""
     cache_dir = Path(cache_dir)
+    manifest = read_manifest(cache_dir)
+    missing = {}
+    for root, shard, complete in shard_plan(cache_dir, roots):
+        if not complete and not shard.is_done():
+            missing[root.name] = missing.get(root.name, 0) + shard.rows - shard.done_rows()
+    pending = [r.name for r in roots if not manifest["datasets"][r.name]["complete"]]
+    for name in pending:
+        manifest["datasets"][name]["complete"] = name not in missing
+    if pending:
+        _write_json_atomic(cache_dir / MANIFEST, manifest)
+    if missing:
+        raise ValueError(f"{cache_dir}: rows not cached yet {missing} (a task failed or was killed); "
+                         "rerun the same command to resume")
+
+
+def load_backbone(backbone):
+    """A backbone from a `KeplerEncoderConfig` (None = the paper's ViT-B/16), or `backbone` itself."""
+    if backbone is None or isinstance(backbone, KeplerEncoderConfig):
+        return FrozenViTBackbone(backbone or KeplerEncoderConfig())
+    return backbone
+
+
+def to_launch_device(backbone):
+    """`backbone` on this process's GPU when it has one: a torchrun rank's LOCAL_RANK, a datatrove task's
+    first visible one (Slurm and Ray set CUDA_VISIBLE_DEVICES per task). Frames are moved by the backbone."""
+    if torch.cuda.is_available():
+        backbone.to(f"cuda:{int(os.environ.get('LOCAL_RANK', '0') or 0)}")
+    return backbone
+
+
+def token_shape(backbone) -> list[int]:
+    probe = backbone(torch.zeros(1, 3, backbone.image_size, backbone.image_size, dtype=torch.uint8))
+    return [int(probe.shape[1]), int(probe.shape[2])]
+
+
+def resolve_token_dtype(cache_dir: Path, token_dtype: str | None) -> str:
+    """`token_dtype` checked; None = the existing cache's, else DEFAULT_TOKEN_DTYPE."""
+    if token_dtype is None:
+        token_dtype = read_manifest(cache_dir)["token_dtype"] if (cache_dir / MANIFEST).is_file() else DEFAULT_TOKEN_DTYPE
+    if token_dtype not in TOKEN_DTYPES:
+        raise ValueError(f"token_dtype (--token-dtype) must be one of {TOKEN_DTYPES}, got {token_dtype!r}")
+    return token_dtype
+
+
+def dataset_roots(dataset_paths) -> list[Path]:
     roots = find_datasets([Path(p) for p in dataset_paths])
     names = [r.name for r in roots]
     if len(set(names)) != len(names):
         raise ValueError(f"dataset folder names must be unique within one cache, got {names}")
-    probe = backbone(torch.zeros(1, 3, backbone.image_size, backbone.image_size, dtype=torch.uint8))
-    # A complete cache is only read: no lock, so any number of runs may share it.
-    lock = contextlib.nullcontext() if _complete(cache_dir, roots) else writer_lock(cache_dir, "feature-cache writer")
-    with lock:
-        manifest = _open_manifest(cache_dir, backbone_identity(backbone), int(probe.shape[1]), int(probe.shape[2]))
-        for root in roots:
-            _cache_one(root, cache_dir, manifest, backbone, batch_size, shard_rows, progress)
+    return roots
+
+
+def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_size: int = 32,
+                   shard_rows: int = DEFAULT_SHARD_ROWS, progress: bool = True, token_dtype: str | None = None) -> Path:
+    """Compute `backbone`'s patch tokens for every frame of the converted datasets at `dataset_paths`
+    (dataset folders or folders of them) into `cache_dir`; resumable. Returns `cache_dir`. Under torchrun /
+    accelerate every rank calls it: the ranks split the shards (module docstring).
+
+    `backbone`: a `KeplerEncoderConfig` (its backbone fields are used; None = the paper's ViT-B/16), or an
+    object with `forward(images [B,3,H,W] uint8) -> [B, N_v, D_v]`, `.name`, `.image_size`,
+    `.weights_hash()` such as `lerobot_kepler.model.backbone.FrozenViTBackbone`.
+    `token_dtype`: one of TOKEN_DTYPES (cache_shards.py); None = the existing cache's (so that training reads
+    a cache of any dtype), else DEFAULT_TOKEN_DTYPE."""
+    cache_dir = Path(cache_dir)
+    token_dtype = resolve_token_dtype(cache_dir, token_dtype)
+    backbone = load_backbone(backbone)
+    roots = dataset_roots(dataset_paths)
+    shape = token_shape(backbone)
+    rank, world = launch_rank()
+    with process_group(world, COLLECTIVE_TIMEOUT), contextlib.ExitStack() as lock:
+        complete = is_complete(cache_dir, roots)
+
+        def prepare() -> None:
+            if rank == 0:
+                if not complete:  # a complete cache is only read: no lock, so any number of runs may share it
+                    lock.enter_context(writer_lock(cache_dir, "feature-cache writer"))
+                prepare_cache(roots, cache_dir, backbone_identity(backbone), shape, shard_rows, token_dtype)
+
+        on_all_ranks(world, prepare)
+        on_all_ranks(world, lambda: cache_shards(cache_dir, roots, backbone, rank, world, batch_size, progress and rank == 0))
+        on_all_ranks(world, lambda: rank == 0 and finalize_cache(cache_dir, roots))
     logger.info("feature cache %s: %.0f bytes per frame", cache_dir, bytes_per_frame(cache_dir))
     return cache_dir
 
 
-def _complete(cache_dir: Path, roots: list[Path]) -> bool:
+def is_complete(cache_dir: Path, roots: list[Path]) -> bool:
     """Whether every dataset of `roots` is already complete in the cache (nothing to write)."""
     try:
         entries = read_manifest(cache_dir)["datasets"]
@@ -279,20 +320,21 @@ def resume_point(cache_dir: str | Path) -> str:
 
 
 def bytes_per_frame(cache_dir: str | Path) -> float:
-    """Bytes on disk per cached frame (tokens + packet fields + flags), over the whole cache."""
+    """Bytes on disk per cached frame (tokens + scales + packet fields + flags), over the whole cache."""
     manifest = read_manifest(cache_dir)
     rows = sum(d["num_rows"] for d in manifest["datasets"].values())
     size = sum(p.stat().st_size for name in manifest["datasets"] for p in (Path(cache_dir) / name).iterdir())
     return size / max(rows, 1)
 
 
-def open_dataset(cache_dir: str | Path, name: str) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
-    """One complete cached dataset -> (row fields, token shard memory maps [rows, N_v, D_v] fp16)."""
+def open_dataset(cache_dir: str | Path, name: str) -> tuple[dict[str, np.ndarray], list]:
+    """One complete cached dataset -> (row fields, per shard its tokens [rows, N_v, D_v]: the fp16 memory map,
+    or for bf16 / int8 caches a `cache_shards.DecodedShard` whose `[rows]` gives float32)."""
     cache_dir = Path(cache_dir)
-    entry = read_manifest(cache_dir)["datasets"].get(name)
+    manifest = read_manifest(cache_dir)
+    entry = manifest["datasets"].get(name)
     if entry is None or not entry["complete"]:
         raise ValueError(f"{cache_dir}: dataset {name!r} is {'not cached' if entry is None else 'incomplete; rerun kepler-cache'}")
     with np.load(cache_dir / name / ROWS_FILE, allow_pickle=False) as rows:
         fields = {k: rows[k] for k in rows.files}
-    tokens, _ = _Shards(cache_dir / name, entry["num_rows"], entry["shard_rows"], 0, 0).open("r")
-    return fields, tokens
+    return fields, [shard.reader() for shard in dataset_shards(cache_dir, manifest, name)]

@@ -1,9 +1,13 @@
 """`kepler-cache`: precompute the frozen backbone's patch tokens of converted datasets (see cache.py).
 
     kepler-cache --dataset out/rh20t --cache cache/vitb16 [--backbone NAME_OR_WEIGHTS] [--backbone-arch ARCH]
+        [--token-dtype float16|bfloat16|int8]
+    torchrun --nproc_per_node N $(which kepler-cache) ...     # the N ranks split the token shards
+    kepler-cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]   # datatrove tasks (cache_pipeline.py)
 
-Resumable: rerun the same command after a kill. Prints the cache's bytes per frame. One writer per cache
-folder (a second one is refused, naming the first); training runs that only read the cache stay allowed.
+Resumable: rerun the same command after a kill (of any rank; the rerun may use another process count).
+Prints the cache's bytes per frame. One writer per cache folder (a second one is refused, naming the
+first); training runs that only read the cache stay allowed.
 """
 
 from __future__ import annotations
@@ -12,7 +16,10 @@ import argparse
 import logging
 
 from lerobot_kepler.cli_args import json_object, positive_int, run_cli
+from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
 from lerobot_kepler.training.cli import backbone_fields
+
+TOKEN_DTYPES = ("float16", "bfloat16", "int8")  # cache_shards.TOKEN_DTYPES (tests/training/test_cache_dist.py checks), kept here: it imports torch
 
 PROG = "kepler-cache"
 
@@ -28,20 +35,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backbone-kwargs", type=json_object)
     p.add_argument("--tiny", action="store_true", help="the KeplerEncoderConfig.tiny() backbone")
     p.add_argument("--batch-size", type=positive_int, default=32, help="frames per backbone forward")
-    p.add_argument("--shard-rows", type=positive_int, help="rows per token shard (default cache.DEFAULT_SHARD_ROWS)")
+    p.add_argument("--shard-rows", type=positive_int, help="rows per token shard, the unit of work of one task (default cache.DEFAULT_SHARD_ROWS)")
+    p.add_argument("--token-dtype", choices=TOKEN_DTYPES,
+                   help="stored token dtype: float16, bfloat16, or int8 with one scale per token (default: the existing "
+                        "cache's, else float16)")
+    p.add_argument("--executor", choices=EXECUTORS, help="run the shards as datatrove tasks on this executor (default: this "
+                   "process, or the ranks of a torchrun launch)")
+    p.add_argument("--tasks", type=positive_int, help="datatrove tasks (with --executor; default 2)")
+    p.add_argument("--workers", type=int, default=-1, help="datatrove tasks running at once (with --executor; -1: all)")
+    p.add_argument("--cluster", type=json_object, help='executor settings as JSON, e.g. {"partition": "gpu", "gpus_per_task": 1} '
+                   'or {"address": "auto"} (lerobot_kepler.data.executors.CLUSTER_KEYS)')
     return p
 
 
 def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
-    a = build_parser().parse_args(argv)
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    check_executor_args(parser, a.executor, a.tasks, a.cluster)
 
     def work() -> None:
         from lerobot_kepler.data.datasets import find_datasets
         from lerobot_kepler.data.outputs import refuse_inside
+        from lerobot_kepler.data.shards import launch_rank
         from lerobot_kepler.model.backbone import FrozenViTBackbone
         from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-        from lerobot_kepler.training.cache import DEFAULT_SHARD_ROWS, bytes_per_frame, cache_features
+        from lerobot_kepler.training.cache import DEFAULT_SHARD_ROWS, bytes_per_frame, cache_features, to_launch_device
 
         fields = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
         if a.backbone_kwargs is not None:
@@ -49,9 +68,18 @@ def main(argv=None) -> int:
         config = KeplerEncoderConfig.tiny(**fields) if a.tiny else KeplerEncoderConfig(**fields)
         find_datasets(a.dataset)  # before the backbone loads
         refuse_inside(a.cache, "--cache", {"--dataset": a.dataset})
-        cache_features(a.dataset, a.cache, FrozenViTBackbone(config), batch_size=a.batch_size,
-                       shard_rows=a.shard_rows or DEFAULT_SHARD_ROWS)
-        print(f"{a.cache}: {bytes_per_frame(a.cache):.0f} bytes per frame")
+        options = {"batch_size": a.batch_size, "shard_rows": a.shard_rows or DEFAULT_SHARD_ROWS, "token_dtype": a.token_dtype}
+        if a.executor is not None:
+            from lerobot_kepler.training.cache_pipeline import run_cache_pipeline
+
+            run_cache_pipeline(a.dataset, a.cache, config, a.executor, a.tasks or 2, a.workers, **options, **(a.cluster or {}))
+            if a.executor == "slurm":
+                print(f"{a.cache}: slurm jobs submitted; they complete the cache (logs in {a.cache}.datatrove_logs)")
+                return
+        else:
+            cache_features(a.dataset, a.cache, to_launch_device(FrozenViTBackbone(config)), **options)
+        if launch_rank()[0] == 0:  # one line per run, not per rank
+            print(f"{a.cache}: {bytes_per_frame(a.cache):.0f} bytes per frame")
 
     def resume() -> str:
         from lerobot_kepler.training.cache import resume_point

@@ -5,7 +5,8 @@ batch 256, 40 epochs, d=256, M=8, L=2, 8 heads, frozen ViT-B/16. One or many con
 train one embodiment-agnostic encoder; only train groups of the split are used (held-out rows are
 read for the RankMe monitor only). Multi-process (DDP) runs through Hugging Face accelerate:
 `accelerate launch --num_processes N -m lerobot_kepler.training.cli ...` (or torchrun); the
-batch size is the global batch and every loss term is its global-batch value (objective.py).
+batch size is the global batch and every loss term is its global-batch value (objective.py). The
+feature cache is filled by all ranks together, each its share of the shards (training/cache.py).
 
 Speed (bench/training.py): each step is `training.step.train_step` (bf16 autocast where native, fused
 AdamW); batches are gathered from the memory-mapped cache on a background thread (`data.prefetch`,
@@ -33,13 +34,14 @@ from pathlib import Path
 import numpy as np
 import torch
 from accelerate import Accelerator
+from accelerate.utils import InitProcessGroupKwargs
 
 from lerobot_kepler.model.backbone import PRECISIONS, resolve_precision
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.model.predictors import save_predictors
-from lerobot_kepler.training.cache import cache_features
+from lerobot_kepler.training.cache import COLLECTIVE_TIMEOUT, cache_features
 from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
 from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
 from lerobot_kepler.training.health import heldout_health, sample_rows
@@ -133,7 +135,9 @@ def _fingerprint(cfg: TrainConfig) -> dict:
 
 def train(cfg: TrainConfig) -> Path:
     """Train an encoder; returns <out>/pretrained_model (loadable with KeplerEncoder.from_pretrained)."""
-    accelerator = Accelerator(cpu=not torch.cuda.is_available())
+    # The ranks wait for each other inside the caching, for as long as the slowest rank's shards take.
+    accelerator = Accelerator(cpu=not torch.cuda.is_available(),
+                              kwargs_handlers=[InitProcessGroupKwargs(timeout=COLLECTIVE_TIMEOUT)])
     out = Path(cfg.out)
     check_out(out, _fingerprint(cfg), cfg.resume, cfg.overwrite)  # before any work: never lose a finished run
     out.mkdir(parents=True, exist_ok=True)
@@ -146,8 +150,8 @@ def train(cfg: TrainConfig) -> Path:
     objective = (ViewsObjective if cfg.variant == "vision_only_views" else KeplerObjective)(encoder.fuser, cfg.objective)
     cache_dir = Path(cfg.cache) if cfg.cache else out / "feature_cache"
     encoder.backbone.to(accelerator.device)  # caching runs the backbone on the accelerator when there is one
-    with accelerator.main_process_first():
-        cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress and accelerator.is_main_process)
+    # Every rank caches its share of the token shards (cache.py); all ranks leave it with the cache complete.
+    cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress)
     rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
     train_rows = _train_rows(cfg, rows)
     heldout = sample_rows(rows.select(held_out=True, robots=cfg.robots), cfg.rankme_rows, cfg.seed)

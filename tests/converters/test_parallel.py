@@ -46,3 +46,27 @@ def test_executors_are_selectable(tmp_path):
     assert isinstance(slurm, SlurmPipelineExecutor) and slurm.tasks == 4
     with pytest.raises(ValueError, match="unknown executor"):
         make_executor("dask", step, 1, 1, tmp_path / "x")
+
+
+@pytest.mark.slow
+def test_cli_executor_flag_runs_the_datatrove_pipeline(rh20t_root, converted_root, same_dataset, tmp_path, capsys):
+    from converters.rh20t.__main__ import main
+
+    out = tmp_path / "out"
+    assert main(["--src", str(rh20t_root), "--out", str(out), "--configs", "4", "--executor", "local", "--tasks", "2", "--workers", "2"]) == 0
+    same_dataset(out / "rh20t_cfg4", converted_root / "rh20t_cfg4")
+    assert len(list((out / ".datatrove_logs").glob("rh20t_cfg4_*_shards/completions/*"))) == 2
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--tasks", "2"], "--tasks and --cluster go with --executor local|slurm|ray"),
+    (["--executor", "slurm", "--cluster", '{"cpus_per_task": 4}'], "--cluster: the slurm executor needs a partition"),
+    (["--executor", "local", "--cluster", '{"address": "auto"}'], "--cluster: ['address'] are no settings of the local executor"),
+])
+def test_cli_executor_flags_are_one_line_errors_before_any_work(argv, message, rh20t_root, tmp_path, capsys):
+    from converters.rh20t.__main__ import main
+
+    with pytest.raises(SystemExit):
+        main(["--src", str(rh20t_root), "--out", str(tmp_path / "out"), *argv])
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

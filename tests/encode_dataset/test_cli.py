@@ -53,6 +53,7 @@ def schemaless_root(franka_root, tmp_path_factory) -> Path:
     ("out inside dataset", ["--out", "{franka}/encoded"], ["--out", "outside --dataset"]),
     ("out exists", ["--out", "{tmp}"], ["--out", "already exists", "--overwrite"]),
     ("batch size", ["--batch-size", "0"], ["--batch-size 0"]),
+    ("shard rows", ["--shard-rows", "0"], ["--shard-rows 0"]),
 ])
 def test_bad_arguments_are_one_line_errors_before_work(case, argv, names, franka_root, schemaless_root, encoder_dir, tmp_path, capsys):
     two_cams = tmp_path / "two_cams"

@@ -60,25 +60,25 @@ def test_a_cache_that_does_not_fit_is_refused_then_resumes_once_space_is_freed(m
 
 
 def test_shards_are_preallocated_so_a_full_disk_fails_at_allocation_naming_the_file(capped):
-    from lerobot_kepler.training.cache import _Shards
+    from lerobot_kepler.training.cache_shards import TokenShard
 
     folder = capped(256 * KIB)
-    shards = _Shards(folder, num_rows=64, shard_rows=64, num_tokens=64, vision_dim=192)  # 1.5 MiB of tokens
+    shard = TokenShard(folder, 0, 0, 64, num_tokens=64, vision_dim=192, dtype="float16")  # 1.5 MiB of tokens
     with pytest.raises(NoSpaceError, match="tokens-00000.npy: no space left") as err:
-        shards.open("w+")
+        shard.open("r+")
     assert str(folder / "tokens-00000.npy") in str(err.value)
 
 
 def test_a_failed_preallocation_names_the_shard_simulated(tmp_path, monkeypatch):
     """Where no tmpfs can be mounted: the OS's ENOSPC answer to posix_fallocate, through the same code."""
-    from lerobot_kepler.training.cache import _Shards
+    from lerobot_kepler.training.cache_shards import TokenShard
 
     def full(fd, offset, length):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(os, "posix_fallocate", full)
     with pytest.raises(NoSpaceError, match="done-00000.npy: no space left"):
-        _Shards(tmp_path, num_rows=8, shard_rows=8, num_tokens=4, vision_dim=8).open("w+")
+        TokenShard(tmp_path, 0, 0, 8, num_tokens=4, vision_dim=8, dtype="float16").open("r+")
 
 
 def test_a_write_that_finds_the_disk_full_names_its_file(capped):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -94,6 +95,32 @@ train(TrainConfig(datasets=[{str(converted_root)!r}], out={str(out)!r}, cache={s
     single = [json.loads(line)["loss"] for line in (reference_run / "train_log.jsonl").read_text().splitlines()]
     double = [json.loads(line)["loss"] for line in (out / "train_log.jsonl").read_text().splitlines()]
     assert np.allclose(single, double, rtol=1e-4)
+
+
+def test_two_processes_cache_their_shares_of_the_shards_then_train_like_one(train_config, converted_root, tiny_cache, tmp_path,
+                                                                            run_two_ranks):
+    """No cache yet: both ranks fill shards (one dataset each here: one shard per dataset), the cache equals
+    the one-process one, and training on it gives the one-process weights (fp32, as the test above)."""
+    datasets = [str(converted_root / n) for n in ("rh20t_cfg3", "rh20t_cfg6")]
+    out, reference_run = tmp_path / "ddp", tmp_path / "single"
+    cfg = train_config(out, datasets=datasets, cache=None, epochs=1, precision="fp32")
+    train(train_config(reference_run, datasets=datasets, epochs=1, precision="fp32"))
+    logs = run_two_ranks(f"""
+import logging, os
+logging.basicConfig(filename=os.path.join(OUT, f"rank{{os.environ['RANK']}}.log"), level=logging.INFO)
+from lerobot_kepler.training.trainer import TrainConfig, train
+train(TrainConfig(datasets={datasets!r}, out={str(out)!r}, tiny=True, epochs=1, batch_size={cfg.batch_size},
+                  progress=False, precision="fp32"))
+""", timeout=600)
+    for rank in (0, 1):
+        written = re.findall(rf"task {rank} of 2 wrote (\d+) rows", (logs / f"rank{rank}.log").read_text())
+        assert len(written) == 1 and int(written[0]) > 0, rank
+    for name in ("rh20t_cfg3", "rh20t_cfg6"):
+        shard = f"{name}/tokens-00000.npy"
+        assert (out / "feature_cache" / shard).read_bytes() == (tiny_cache / shard).read_bytes(), name
+    expected, ddp = _weights(reference_run), _weights(out)
+    for k in expected:
+        assert torch.allclose(expected[k], ddp[k], atol=1e-4, rtol=1e-3), k
 
 
 def test_auto_precision_is_fp32_for_tiny_runs_and_the_hardware_rule_otherwise():
