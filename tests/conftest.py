@@ -57,6 +57,12 @@ def _free_port() -> int:
 
 
 @pytest.fixture
+def free_port() -> int:
+    """A free local TCP port for a launch's rendezvous."""
+    return _free_port()
+
+
+@pytest.fixture
 def run_two_ranks(tmp_path):
     """run_two_ranks(code) runs `code` in 2 fresh Python processes with RANK / WORLD_SIZE / MASTER_*
     set (the env:// rendezvous torchrun and accelerate use); `OUT` in the code is a shared folder."""

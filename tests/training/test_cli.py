@@ -54,3 +54,22 @@ def test_image_size_reaches_the_encoder_config_so_the_demos_64_px_backbone_train
     assert parse_args(base).encoder_config().image_size == 224
     with pytest.raises(SystemExit):
         parse_args(base + ["--image-size", "0"])
+
+
+@pytest.mark.slow
+def test_the_readme_cpu_launch_line_runs_two_processes(converted_root, tiny_cache, tmp_path, free_port):
+    """`accelerate launch --num_processes 2` alone starts one process on a machine without a GPU; with
+    `--multi_gpu` (accelerate's torchrun launcher, whatever the device) it starts two, on the CPU."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    accelerate = str(Path(sys.executable).with_name("accelerate"))
+    proc = subprocess.run([accelerate, "launch", "--multi_gpu", "--num_processes", "2", "--main_process_port", str(free_port),
+                           "-m", "lerobot_kepler.training.cli", "--dataset", str(converted_root), "--cache", str(tiny_cache),
+                           "--out", str(tmp_path / "run"), "--tiny", "--epochs", "1", "--batch-size", "32", "--no-progress"],
+                          capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert ", 2 processes," in proc.stderr + proc.stdout
+    assert (tmp_path / "run" / "pretrained_model" / "model.safetensors").is_file()
