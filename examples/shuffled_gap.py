@@ -10,6 +10,7 @@ raw-pixel floor on the same held-out episodes (paired cluster bootstrap):
 |---|---|
 | `base` | nothing: 10 epochs, d=64, SIGReg weight 0.05 (the study's encoder recipe) |
 | `epochs40` | 40 epochs |
+| `epochs80` | 80 epochs |
 | `sigreg25` | 40 epochs, SIGReg weight 0.25 (prediction 0.75) |
 | `raw_targets` | 40 epochs, targets not batch-standardised (target_norm none) |
 | `d256` | 40 epochs, d=256 (the paper's width) |
@@ -37,11 +38,12 @@ BATCH = 64
 CELLS = {
     "base": (10, {}, {}),
     "epochs40": (40, {}, {}),
+    "epochs80": (80, {}, {}),
     "sigreg25": (40, {}, {"sigreg_weight": 0.25, "pred_weight": 0.75}),
     "raw_targets": (40, {}, {"target_norm": "none"}),
     "d256": (40, {"dim": 256}, {}),
 }
-REFERENCE = {"epochs40": "base", "sigreg25": "epochs40", "raw_targets": "epochs40", "d256": "epochs40"}
+REFERENCE = {"epochs40": "base", "epochs80": "epochs40", "sigreg25": "epochs40", "raw_targets": "epochs40", "d256": "epochs40"}
 PAIRS = (("kepler.z_v - shuffled.z_v", "z_v - shuffled"), ("kepler.z_v - pixels", "z_v - pixels"))
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 from examples.shuffled_gap import BACKBONE, CELLS, REFERENCE, cell_config
 from lerobot_kepler.evaluation.matching import differences
 
-CHANGED = {"epochs40": {"epochs"}, "sigreg25": {"objective.sigreg_weight", "objective.pred_weight"},
+CHANGED = {"epochs40": {"epochs"}, "epochs80": {"epochs"}, "sigreg25": {"objective.sigreg_weight", "objective.pred_weight"},
            "raw_targets": {"objective.target_norm"}, "d256": {"encoder.dim"}}
 
 
