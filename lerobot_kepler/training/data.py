@@ -28,6 +28,9 @@ class CachedRows:
     def __init__(self, cache_dir: str | Path, names: list[str]):
         manifest = read_manifest(cache_dir)
         self.names = list(names)
+        # bf16 and int8 shards decode to float32 (cache_shards.DecodedShard): those are never gathered
+        # through float16, whose range bf16 tokens may exceed and which would round int8 tokens twice.
+        self.float16 = manifest.get("token_dtype", "float16") == "float16"
         self.shard_rows = [manifest["datasets"][n]["shard_rows"] for n in self.names]
         fields, self.tokens = [], []
         for name in self.names:
@@ -72,11 +75,12 @@ class CachedRows:
         """Packet of `rows`: vision_tokens [B, N_v, D_v] in `dtype` and the packet fields as tensors.
 
         `state_masked`: the vision-only control, whose motor and ee streams are permanently invalid.
-        `dtype`: the training step's (training.step.token_dtype); bf16 is cast once from the fp16 cache.
+        `dtype`: the training step's (training.step.token_dtype), cast once from the cache's tokens (an fp16
+        cache is gathered as fp16, a bf16 or int8 one as its decoded fp32).
         `pin`: gather into page-locked memory and copy to `device` without blocking (a CUDA device)."""
         packet = {k: torch.from_numpy(self.fields[k][rows]) for k in PACKET_KEYS}
-        if dtype == torch.float32:
-            packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows))
+        if dtype == torch.float32 or not self.float16:
+            packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows)).to(dtype)
         else:
             packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows, np.float16)).to(dtype)
         if pin:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 import pytest
 
 from lerobot_kepler.data.shards import owned_shards
@@ -124,6 +125,10 @@ def test_bf16_and_int8_tokens_stay_within_their_rounding_of_fp16(converted_root,
     # error per token relative to the token's largest value: what a per-token int8 scale bounds
     error = np.abs(got - expected).max(-1) / np.abs(expected).max(-1)
     assert error.max() < tolerance and error.mean() > 0
+    # A bf16 training step gets the decoded tokens rounded once to bf16, never through fp16 (whose range
+    # bf16 tokens may exceed, and which would round int8's decoded values twice).
+    bf16 = rows.batch(np.arange(len(rows)), dtype=torch.bfloat16)["vision_tokens"]
+    assert torch.equal(bf16, torch.from_numpy(got).to(torch.bfloat16))
     ratio = bytes_per_frame(cache) / bytes_per_frame(single_process_cache)
     assert (0.50 < ratio < 0.55) if dtype == "int8" else (0.99 < ratio < 1.01)
     cache_features([converted_root / name], cache, KeplerEncoderConfig.tiny(), progress=False)  # as kepler-train: any dtype
