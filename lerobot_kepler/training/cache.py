@@ -93,6 +93,17 @@ def read_manifest(cache_dir: str | Path) -> dict:
     return manifest
 
 
+def check_identity(cache_dir: Path, manifest: dict, identity: dict) -> None:
+    """Refuse tokens of another backbone, weights or precision than the manifest's. Every task that writes
+    checks its own backbone: "auto" precision resolves per machine (a login node and a GPU node differ)."""
+    if manifest["backbone"] != identity:
+        raise ValueError(
+            f"{Path(cache_dir) / MANIFEST}: cache holds tokens of backbone {manifest['backbone']['name']} "
+            f"(weights {manifest['backbone']['weights_hash'][:12]}, precision {manifest['backbone'].get('precision', 'fp32')}), refusing to add tokens of {identity['name']} "
+            f"(weights {identity['weights_hash'][:12]}, precision {identity['precision']}); use another cache folder"
+        )
+
+
 def _open_manifest(cache_dir: Path, identity: dict, token_shape: list[int], token_dtype: str) -> dict:
     """The cache's manifest, created on first use; refuses a cache made by another backbone or in another dtype."""
     if not (cache_dir / MANIFEST).is_file():
@@ -102,12 +113,7 @@ def _open_manifest(cache_dir: Path, identity: dict, token_shape: list[int], toke
         _write_json_atomic(cache_dir / MANIFEST, manifest)
         return manifest
     manifest = read_manifest(cache_dir)
-    if manifest["backbone"] != identity:
-        raise ValueError(
-            f"{cache_dir / MANIFEST}: cache holds tokens of backbone {manifest['backbone']['name']} "
-            f"(weights {manifest['backbone']['weights_hash'][:12]}, precision {manifest['backbone'].get('precision', 'fp32')}), refusing to add tokens of {identity['name']} "
-            f"(weights {identity['weights_hash'][:12]}, precision {identity['precision']}); use another cache folder"
-        )
+    check_identity(cache_dir, manifest, identity)
     if manifest["token_dtype"] != token_dtype:
         raise ValueError(f"{cache_dir / MANIFEST}: cache holds {manifest['token_dtype']} tokens, refusing to add "
                          f"{token_dtype} ones (--token-dtype); use another cache folder")
@@ -195,6 +201,8 @@ def cache_shards(cache_dir: str | Path, roots: list[Path], backbone, rank: int =
                  batch_size: int = 32, progress: bool = True) -> int:
     """Step 2, task `rank` of `world`: fill the shards it owns; returns the number of rows it wrote."""
     plan = shard_plan(Path(cache_dir), roots)
+    if any(not complete for _, _, complete in plan):
+        check_identity(Path(cache_dir), read_manifest(cache_dir), backbone_identity(backbone))
     mine = [(root, shard) for root, shard, complete in (plan[i] for i in owned_shards(len(plan), rank, world)) if not complete]
     bar = tqdm(total=sum(s.rows for _, s in mine), initial=sum(s.done_rows() for _, s in mine),
                desc=f"cache {Path(cache_dir).name} [{rank + 1}/{world}]", unit="frame", disable=not progress)

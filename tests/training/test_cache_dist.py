@@ -111,6 +111,18 @@ def test_finalize_refuses_until_every_task_has_filled_its_shards(converted_root,
     same_cache(cache, single_process_cache)
 
 
+def test_a_task_whose_backbone_resolves_another_precision_is_refused(converted_root, tmp_path):
+    """The launcher prepared the manifest with its backbone; a task on another machine where "auto" resolves
+    otherwise (here int8 against fp32) must not write its tokens into that cache."""
+    roots, cache = [converted_root / SHARDED[0]], tmp_path / "cache"
+    launcher = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="fp32"))
+    prepare_cache(roots, cache, backbone_identity(launcher), token_shape(launcher), SHARD_ROWS, "float16")
+    task = FrozenViTBackbone(KeplerEncoderConfig.tiny(backbone_precision="int8"))
+    with pytest.raises(ValueError, match=r"precision fp32\), refusing to add tokens of .*precision int8"):
+        cache_shards(cache, roots, task, 0, 1, SHARD_BATCH, progress=False)
+    assert cache_shards(cache, roots, launcher, 0, 1, SHARD_BATCH, progress=False) > 0
+
+
 # bf16 keeps 8 significant bits (unit roundoff 2^-8), fp16 11; int8 rounds to half a step of absmax / 127
 @pytest.mark.parametrize(("dtype", "tolerance"), [("bfloat16", 2**-8 + 2**-11), ("int8", 0.5 / 127 + 2**-11)])
 def test_bf16_and_int8_tokens_stay_within_their_rounding_of_fp16(converted_root, single_process_cache, tmp_path, dtype, tolerance):
