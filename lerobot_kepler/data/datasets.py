@@ -233,6 +233,16 @@ def check_fps(root: Path, fps: float, columns: dict, video_keys: list[str]) -> N
             raise ValueError(f"{info}: fps {fps:g} disagrees with {videos[0]}, which runs at {float(rate):.4g} fps")
 
 
+def split_fingerprint(root: str | Path) -> str:
+    """sha256 of what decides the default split of `root` (its parent's splits.csv, if any, and whether it
+    has the RH20T sidecar): a cache whose rows were split under another fingerprint re-reads the split."""
+    root = Path(root)
+    split_file = root.parent / SPLITS_FILE
+    digest = hashlib.sha256(split_file.read_bytes() if split_file.is_file() else b"no split file")
+    digest.update(b"sidecar" if (root / EPISODES_META).is_file() else b"no sidecar")
+    return digest.hexdigest()
+
+
 def load_dataset(root, split: str | Path | None = None, group_key: str = "episode_index") -> ProbeDataset:
     """Read one dataset's numeric columns and assign its split (see module docstring)."""
     root = Path(root)

@@ -47,7 +47,7 @@ from lerobot_kepler.spec import features as kf
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
-from lerobot_kepler.data.datasets import find_datasets, load_dataset
+from lerobot_kepler.data.datasets import find_datasets, load_dataset, split_fingerprint
 from lerobot_kepler.data.outputs import check_space, naming, writer_lock
 from lerobot_kepler.data.shards import launch_rank, on_all_ranks, owned_shards, process_group, row_ranges
 from lerobot_kepler.spec.packet import build_packet
@@ -150,28 +150,44 @@ def dataset_shards(cache_dir: str | Path, manifest: dict, name: str) -> list[Tok
             for i, (start, stop) in enumerate(manifest["datasets"][name]["shards"])]
 
 
+def _write_rows(folder: Path, fields: dict[str, np.ndarray]) -> None:
+    tmp = folder / "rows.tmp.npz"
+    with naming(tmp):
+        np.savez(tmp, **fields)
+    os.replace(tmp, folder / ROWS_FILE)
+
+
 def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int) -> None:
     name = root.name
     entry = manifest["datasets"].get(name)
     if entry is not None and Path(entry["root"]) != root.resolve():
         raise ValueError(f"{cache_dir / MANIFEST}: dataset name {name!r} already cached from {entry['root']}, not {root}")
-    if entry is not None and entry["complete"]:
+    fingerprint = split_fingerprint(root)
+    if entry is not None and entry["complete"] and entry.get("split_fingerprint") == fingerprint:
         logger.info("feature cache: %s already complete", name)
         return
     probe_dataset = load_dataset(root)  # the evaluation's split rules: training sees the same groups
     folder = cache_dir / name
     folder.mkdir(exist_ok=True)
     if not (folder / ROWS_FILE).is_file():
-        fields = _row_fields(probe_dataset)
-        tmp = folder / "rows.tmp.npz"
-        with naming(tmp):
-            np.savez(tmp, **fields)
-        os.replace(tmp, folder / ROWS_FILE)
+        _write_rows(folder, _row_fields(probe_dataset))
+    elif entry is not None and entry.get("split_fingerprint") != fingerprint:
+        # The tokens do not depend on the split, the rows' held_out and group do: re-read them, so that
+        # training never sees rows the probe now holds out.
+        with np.load(folder / ROWS_FILE, allow_pickle=False) as rows:
+            fields = dict(rows)
+        fields.update(held_out=probe_dataset.held_out, group=probe_dataset.group.astype(str))
+        _write_rows(folder, fields)
+        logger.info("feature cache: %s: its split changed (%s), held-out rows re-read", name, probe_dataset.split_source)
+    if entry is not None and entry["complete"]:
+        manifest["datasets"][name].update(split_source=probe_dataset.split_source, split_fingerprint=fingerprint)
+        _write_json_atomic(cache_dir / MANIFEST, manifest)
+        return
     shard_rows = entry["shard_rows"] if entry else shard_rows  # a resumed cache keeps its shard boundaries
     manifest["datasets"][name] = {
         "root": str(root.resolve()), "robot_type": probe_dataset.robot_type, "num_rows": len(probe_dataset),
         "shard_rows": shard_rows, "shards": row_ranges(len(probe_dataset), shard_rows),
-        "split_source": probe_dataset.split_source, "complete": False,
+        "split_source": probe_dataset.split_source, "split_fingerprint": fingerprint, "complete": False,
     }
     _write_json_atomic(cache_dir / MANIFEST, manifest)
     num_tokens, vision_dim = manifest["token_shape"]

@@ -82,3 +82,31 @@ def test_resume_recomputes_only_rows_not_flagged_done(tiny_cache, converted_root
     _, tokens = open_dataset(cache, "rh20t_cfg6")
     assert np.array_equal(tokens[0][10:30], complete[10:30])
     assert (tokens[0][0] == 7.0).all()
+
+
+def test_a_changed_split_file_is_reread_by_a_complete_cache_without_recomputing_tokens(converted_root, tmp_path):
+    """Editing splits.csv after caching must not let training see rows the probe now holds out."""
+    import shutil
+
+    import pandas as pd
+
+    from lerobot_kepler.data.datasets import load_dataset
+    from lerobot_kepler.training.data import CachedRows
+
+    data = tmp_path / "converted"
+    shutil.copytree(converted_root / "rh20t_cfg6", data / "rh20t_cfg6")
+    shutil.copy2(converted_root / "splits.csv", data / "splits.csv")
+    backbone = FrozenViTBackbone(KeplerEncoderConfig.tiny())
+    cache = cache_features([data / "rh20t_cfg6"], tmp_path / "cache", backbone, progress=False)
+    before = CachedRows(cache, ["rh20t_cfg6"]).fields["held_out"]
+    tokens = sorted((cache / "rh20t_cfg6").glob("tokens-*.npy"))
+    stamps = [p.stat().st_mtime_ns for p in tokens]
+    splits = pd.read_csv(data / "splits.csv")
+    cfg6 = splits["cfg"] == 6
+    splits.loc[cfg6, "split"] = splits.loc[cfg6, "split"].map({"train": "test", "test": "train"})
+    splits.to_csv(data / "splits.csv", index=False)
+    cache_features([data / "rh20t_cfg6"], cache, backbone, progress=False)
+    after = CachedRows(cache, ["rh20t_cfg6"]).fields["held_out"]
+    np.testing.assert_array_equal(after, ~before)
+    np.testing.assert_array_equal(after, load_dataset(data / "rh20t_cfg6").held_out)
+    assert [p.stat().st_mtime_ns for p in tokens] == stamps  # the tokens were kept
