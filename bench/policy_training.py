@@ -31,7 +31,10 @@ SIZES = (64, 128, 224)
 def _train(cfg: StudyConfig, policy: str, dataset: Path, work: Path, tag: str) -> float:
     log = work / "logs" / f"train_{tag}.log"
     stages.run_cli(policies.train_command(cfg, policy, dataset, None, work / "runs" / tag), log)
-    return policies.samples_per_second(log, cfg.batch_size, skip_first=True)
+    rate = policies.samples_per_second(log, cfg.batch_size, skip_first=True)
+    if rate is None:
+        raise RuntimeError(f"{log}: no timed log window after the warm-up one; give more steps")
+    return rate
 
 
 def run(sizes=SIZES, episodes: int = 3, steps: int = 40, tiny: bool = False) -> dict:

@@ -22,7 +22,7 @@ TARGETS = ("motor", "ee")
 
 
 def copy_at(encoder: Path, folder: Path, precision: str) -> Path:
-    shutil.rmtree(folder, ignore_errors=True)
+    shutil.rmtree(folder, ignore_errors=True)  # main() refused an existing one without --overwrite
     shutil.copytree(encoder, folder)
     config = json.loads((folder / "config.json").read_text())
     (folder / "config.json").write_text(json.dumps({**config, "backbone_precision": precision}, indent=2))
@@ -35,7 +35,11 @@ def main(argv=None) -> int:
     p.add_argument("--dataset", type=Path, default=Path("demo_out/lerobot"))
     p.add_argument("--out", type=Path, default=Path("demo_out/int8_probe"))
     p.add_argument("--n-boot", type=int, default=1000)
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier run's copies and probe in --out")
     args = p.parse_args(argv)
+    taken = [args.out / name for name in (*PRECISIONS, "probe") if (args.out / name).exists()]
+    if taken and not args.overwrite:
+        p.error(f"--out {args.out}: {taken[0]} exists (pass --overwrite to replace it)")
     if not (args.encoder / "config.json").is_file():
         p.error(f"--encoder {args.encoder}: no config.json (run `make demo` first, or name a pretrained_model folder)")
     from lerobot_kepler.evaluation import probe

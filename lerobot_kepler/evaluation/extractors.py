@@ -210,7 +210,9 @@ def with_controls(text: str) -> str:
     if not kepler:
         return text
     kinds = {kind for _, _, kind, _ in entries}
-    extra = ([f"shuffled:{kepler[0]}"] if "shuffled" not in kinds else []) + (["pixels"] if "pixels" not in kinds else [])
+    names = {name or kind for _, name, kind, _ in entries}  # a NAME=... may already use a control's name
+    extra = ([f"shuffled:{kepler[0]}"] if not {"shuffled"} & (kinds | names) else []) + \
+        (["pixels"] if not {"pixels"} & (kinds | names) else [])
     return ",".join([text, *extra]) if extra else text
 
 

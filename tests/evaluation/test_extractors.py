@@ -72,6 +72,7 @@ def test_a_kepler_feature_brings_its_shuffled_copy_and_the_pixel_floor():
     assert with_controls("kepler:runs/a,shuffled:runs/b,pixels") == "kepler:runs/a,shuffled:runs/b,pixels"  # given: kept
     assert with_controls("ptvit,pca256") == "ptvit,pca256"  # no encoder, no control
     assert with_controls("spec=kepler:runs/a") == "spec=kepler:runs/a"  # a named role is some experiment's arm
+    assert with_controls("kepler:runs/a,pixels=ptvit") == "kepler:runs/a,pixels=ptvit,shuffled:runs/a"  # name taken
 
 
 def test_the_same_weights_at_another_backbone_precision_never_share_a_cache_file(seed_dirs, tmp_path):
