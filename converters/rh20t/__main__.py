@@ -76,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
                                   executor=args.executor, workers=args.workers if args.executor == "local" else -1,
                                   encoder=args.encoder,
                                   overwrite=args.overwrite, **(args.cluster or {}))
+            if report is None:  # Slurm: the jobs are queued; their output is not there yet
+                print(f"{PROG}: Slurm jobs submitted (logs in {args.out}/.datatrove_logs/); once they have run, rerun "
+                      f"this command to write {args.out}/conversion_report.json and splits.csv")
+                return 0
         # This run's configurations (the report also lists earlier runs' ones).
         ran = set(args.configs) if args.configs else {parse_scene_name(p.name)["cfg"] for p in find_scenes(args.src)}
         converted = print_skipped(report, ran)

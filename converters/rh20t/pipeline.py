@@ -68,13 +68,16 @@ class MergeShards(PipelineStep):
 def run_pipeline(src, out, tasks: int, configs=None, fps: int = 10, executor: str = "local", workers: int = -1,
                  encoder: str = "fast", logs_dir=None, overwrite: bool = False, **cluster) -> dict:
     """Convert with datatrove; returns the conversion report (as `convert`, with its refusals and its writer
-    lock; a Slurm launch holds the lock only until its jobs are submitted)."""
+    lock). A Slurm launch returns once its jobs are submitted, holding the lock only until then, and returns
+    None: no report can be written before the jobs have run (rerun the command after them to write it)."""
     src, out = Path(src), Path(out)
     check_cluster(executor, cluster)
     plans_by_cfg = checked_plans(src, out, configs, fps, tasks, encoder, overwrite)
     with writer_lock(out, "python -m converters.rh20t.pipeline"):
         _run_configs(plans_by_cfg, out, tasks, fps, executor, workers, encoder,
                      Path(logs_dir) if logs_dir else out / ".datatrove_logs", cluster)
+        if executor == "slurm":
+            return None
         return write_report(src, out, fps, encoder, list(plans_by_cfg))
 
 
