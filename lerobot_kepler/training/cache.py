@@ -260,11 +260,17 @@ def load_backbone(backbone):
     return backbone
 
 
-def to_launch_device(backbone):
-    """`backbone` on this process's GPU when it has one: a torchrun rank's LOCAL_RANK, a datatrove task's
-    first visible one (Slurm and Ray set CUDA_VISIBLE_DEVICES per task). Frames are moved by the backbone."""
+def to_launch_device(backbone, task: int | None = None):
+    """`backbone` on this process's GPU when it has one: a torchrun rank's LOCAL_RANK; a datatrove task's
+    first visible one where Slurm or Ray set CUDA_VISIBLE_DEVICES per task, else (the local executor sets
+    neither) GPU `task` modulo the GPUs, so local tasks spread over them. Frames are moved by the backbone."""
     if torch.cuda.is_available():
-        backbone.to(f"cuda:{int(os.environ.get('LOCAL_RANK', '0') or 0)}")
+        local_rank = os.environ.get("LOCAL_RANK")
+        if local_rank is not None or task is None or "CUDA_VISIBLE_DEVICES" in os.environ:
+            index = int(local_rank or 0)
+        else:
+            index = task % torch.cuda.device_count()
+        backbone.to(f"cuda:{index}")
     return backbone
 
 

@@ -43,7 +43,7 @@ class CacheShards(PipelineStep):
         self.cache_dir, self.roots, self.config, self.batch_size = str(cache_dir), [str(r) for r in roots], config, batch_size
 
     def run(self, data=None, rank: int = 0, world_size: int = 1):
-        backbone = to_launch_device(FrozenViTBackbone(_config(self.config)))
+        backbone = to_launch_device(FrozenViTBackbone(_config(self.config)), task=rank)
         rows = cache_shards(self.cache_dir, [Path(r) for r in self.roots], backbone, rank, world_size, self.batch_size, progress=False)
         self.stat_update("rows", value=rows)
         yield from ()
