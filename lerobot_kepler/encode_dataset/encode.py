@@ -69,21 +69,24 @@ def load_encoder(plan: EncodePlan):
 
 def compute_latents(plan: EncodePlan, encoder, store: LatentStore, features: dict, rank: int = 0, world: int = 1) -> None:
     """Encode the rows no part of `store` holds yet, of the shards of `plan.shard_rows` rows that task `rank`
-    of `world` owns (data.shards); each batch is persisted as it is done. Batches never cross a shard, so
-    each row is encoded in the same batch by any number of ranks: the latents equal the one-process ones."""
+    of `world` owns (data.shards); each batch is persisted as it is done. Batches are cut from a shard's
+    full row list, never across a shard and never from the pending rows alone, so each row is encoded in the
+    same batch by any number of ranks and after any resume: the latents equal the one-process ones."""
     robot = get_robot(plan.robot_type) if plan.latent != "z_v" else None
     streams = required_streams(robot) if robot else []
     columns = read_columns(plan.dataset, [*ROW_COLUMNS, *streams], features)
     done = store.done()
     shards = row_ranges(store.num_rows, plan.shard_rows)
     mine = [shards[i] for i in owned_shards(len(shards), rank, world)]
-    todo = [start + np.flatnonzero(~done[start:stop]) for start, stop in mine]
-    total, left = sum(stop - start for start, stop in mine), sum(len(t) for t in todo)
+    todo = [np.arange(start, stop) for start, stop in mine if not done[start:stop].all()]
+    total, left = sum(stop - start for start, stop in mine), int(sum((~done[t]).sum() for t in todo))
     if left < total:
         tqdm.write(f"resuming: {total - left} of {total} rows already encoded", file=sys.stderr)
     with tqdm(total=total, initial=total - left, desc=f"encode {plan.latent} [{rank + 1}/{world}]", unit="frame",
               disable=rank > 0) as bar:
-        for rows, frames in (batch for shard_todo in todo if len(shard_todo) for batch in _batches(plan, columns, shard_todo)):
+        for rows, frames in (batch for shard in todo for batch in _batches(plan, columns, shard)):
+            if done[rows].all():  # persisted before a kill (a batch is written whole or not at all)
+                continue
             images = None if frames is None else torch.from_numpy(frames).permute(0, 3, 1, 2).to(plan.device)
             state = {k: torch.from_numpy(columns[k][rows]) for k in streams}
             with torch.no_grad():
