@@ -110,12 +110,18 @@ class TokenShard:
     def open(self, mode: str) -> dict[str, np.ndarray]:
         """Memory maps of the shard's files; "r+" creates a missing shard, preallocated."""
         paths = self.paths()
+        shapes = {"done": ((self.rows,), bool), "scales": ((self.rows, self.num_tokens), np.float32),
+                  "tokens": ((self.rows, self.num_tokens, self.vision_dim), _STORED[self.dtype])}
         if mode == "r" or paths["tokens"].is_file():
             for path in paths.values() if mode != "r" else ():
                 preallocate(path, path.stat().st_size)  # a shard made sparse by an older run or a failed one
-            return {k: np.load(p, mmap_mode=mode) for k, p in paths.items()}
-        shapes = {"done": ((self.rows,), bool), "scales": ((self.rows, self.num_tokens), np.float32),
-                  "tokens": ((self.rows, self.num_tokens, self.vision_dim), _STORED[self.dtype])}
+            maps = {k: np.load(p, mmap_mode=mode) for k, p in paths.items()}
+            for key, found in maps.items():  # a dataset re-converted, or a manifest of another dtype, since
+                shape, dtype = shapes[key]
+                if found.shape != shape or found.dtype != np.dtype(dtype):
+                    raise ValueError(f"{paths[key]}: holds {found.dtype} {list(found.shape)}, the cache plan needs "
+                                     f"{np.dtype(dtype)} {list(shape)}; the dataset or the cache changed since: use another cache folder")
+            return maps
         maps = {}
         for key in ("done", "scales", "tokens"):  # done flags first: a tokens file always has its flags beside it
             if key in paths:

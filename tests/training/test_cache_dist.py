@@ -174,3 +174,14 @@ def test_shards_starting_mid_video_decode_the_frames_of_a_front_to_back_pass(sin
         assert len(sharded) > 1
         np.testing.assert_allclose(np.concatenate([np.asarray(s, dtype=np.float32) for s in sharded]),
                                    np.asarray(whole[0], dtype=np.float32), atol=1e-3, rtol=0)
+
+
+def test_a_shard_file_that_no_longer_fits_the_plan_is_named(tmp_path):
+    """Shard files of a dataset re-converted with another row count, or read under another dtype, are refused."""
+    from lerobot_kepler.training.cache_shards import TokenShard
+
+    TokenShard(tmp_path, 0, 0, 16, 4, 8, "float16").open("r+")
+    with pytest.raises(ValueError, match=r"tokens-00000.npy: holds float16 \[16, 4, 8\], the cache plan needs float16 \[20, 4, 8\]"):
+        TokenShard(tmp_path, 0, 0, 20, 4, 8, "float16").open("r+")
+    with pytest.raises(ValueError, match="the cache plan needs uint16"):
+        TokenShard(tmp_path, 0, 0, 16, 4, 8, "bfloat16").open("r")
