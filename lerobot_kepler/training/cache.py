@@ -214,11 +214,13 @@ def shard_plan(cache_dir: Path, roots: list[Path]) -> list[tuple[Path, TokenShar
 
 
 def cache_shards(cache_dir: str | Path, roots: list[Path], backbone, rank: int = 0, world: int = 1,
-                 batch_size: int = 32, progress: bool = True) -> int:
-    """Step 2, task `rank` of `world`: fill the shards it owns; returns the number of rows it wrote."""
+                 batch_size: int = 32, progress: bool = True, identity: dict | None = None) -> int:
+    """Step 2, task `rank` of `world`: fill the shards it owns; returns the number of rows it wrote.
+    `identity`: this process's backbone_identity(backbone) when the caller has it (hashing ViT-B's weights
+    takes seconds), else computed here."""
     plan = shard_plan(Path(cache_dir), roots)
     if any(not complete for _, _, complete in plan):
-        check_identity(Path(cache_dir), read_manifest(cache_dir), backbone_identity(backbone))
+        check_identity(Path(cache_dir), read_manifest(cache_dir), identity or backbone_identity(backbone))
     mine = [(root, shard) for root, shard, complete in (plan[i] for i in owned_shards(len(plan), rank, world)) if not complete]
     bar = tqdm(total=sum(s.rows for _, s in mine), initial=sum(s.done_rows() for _, s in mine),
                desc=f"cache {Path(cache_dir).name} [{rank + 1}/{world}]", unit="frame", disable=not progress)
@@ -315,15 +317,17 @@ def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_si
     rank, world = launch_rank()
     with process_group(world, COLLECTIVE_TIMEOUT), contextlib.ExitStack() as lock:
         complete = is_complete(cache_dir, roots)
+        identity = None if complete else backbone_identity(backbone)  # one weights hash per process
 
         def prepare() -> None:
             if rank == 0:
                 if not complete:  # a complete cache is only read: no lock, so any number of runs may share it
                     lock.enter_context(writer_lock(cache_dir, "feature-cache writer"))
-                prepare_cache(roots, cache_dir, backbone_identity(backbone), shape, shard_rows, token_dtype)
+                prepare_cache(roots, cache_dir, identity or backbone_identity(backbone), shape, shard_rows, token_dtype)
 
         on_all_ranks(world, prepare)
-        on_all_ranks(world, lambda: cache_shards(cache_dir, roots, backbone, rank, world, batch_size, progress and rank == 0))
+        on_all_ranks(world, lambda: cache_shards(cache_dir, roots, backbone, rank, world, batch_size, progress and rank == 0,
+                                                 identity=identity))
         on_all_ranks(world, lambda: rank == 0 and finalize_cache(cache_dir, roots))
     logger.info("feature cache %s: %.0f bytes per frame", cache_dir, bytes_per_frame(cache_dir))
     return cache_dir
