@@ -56,11 +56,13 @@ def run(sizes=SIZES, episodes: int = 3, steps: int = 40, tiny: bool = False) -> 
             rates[f"act_images_{size}px"] = _train(cfg, "act_images", demos[size], work, f"images_{size}")
         rates["act_z_v"].append(_train(cfg, "act_z_v", z_v_root, work, "z_v_last"))
 
+    # Figures from the rates as recorded (rounded), so that every ratio in the JSON follows from its numbers.
+    rates = {k: [round(x, 2) for x in v] if isinstance(v, list) else round(v, 2) for k, v in rates.items()}
     z_v = sum(rates["act_z_v"]) / 2
     figures = [{"what": f"ACT train samples/s, z_v + state vs images {size}px + state",
                 "figure": f"{z_v:.1f}", "reference": f"{rates[f'act_images_{size}px']:.1f}",
                 "ratio": f"{z_v / rates[f'act_images_{size}px']:.2f}x"} for size in sizes]
     return {"task": TASK, "episodes": episodes, "steps": steps, "batch_size": cfg.batch_size, "act_args": cfg.act_args(),
-            "samples_per_s": {k: [round(x, 2) for x in v] if isinstance(v, list) else round(v, 2) for k, v in rates.items()},
+            "samples_per_s": rates,
             # The one-time cost z_v's rate does not include: the kepler-encode-dataset run (process start included).
             "encode_wall_s": round(encoded["seconds"], 1), "encoded_frames": encoded["rows"], "figures": figures}
