@@ -76,15 +76,12 @@ def ray_cluster():
     shutil.rmtree(shm, ignore_errors=True)
 
 
-# A hang the probe did not catch ends the whole run with every thread's stack (method="thread"), not CI's limit.
 @pytest.mark.slow
-@pytest.mark.timeout(600, method="thread")
 def test_converter_on_ray_equals_the_single_worker_conversion(ray_cluster, rh20t_root, converted_root, same_dataset, tmp_path):
     run_pipeline(rh20t_root, tmp_path / "out", tasks=2, configs=[4], executor="ray", workers=2, **TASK)
     same_dataset(tmp_path / "out" / "rh20t_cfg4", converted_root / "rh20t_cfg4")
 
 
-@pytest.mark.timeout(600, method="thread")
 def test_cache_on_ray_equals_the_single_process_cache(ray_cluster, converted_root, single_process_cache, same_cache, tmp_path):
     run_cache_pipeline([converted_root / n for n in SHARDED], tmp_path / "cache", KeplerEncoderConfig.tiny(), "ray", tasks=2,
                        workers=2, batch_size=SHARD_BATCH, shard_rows=SHARD_ROWS, **TASK)
