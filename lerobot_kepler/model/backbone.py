@@ -36,12 +36,18 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 PRECISIONS = {"bf16": torch.bfloat16, "fp32": torch.float32}
 
 
+def avx512_kernels() -> bool:
+    """Whether torch's CPU kernels run AVX-512 in this process: the CPU has it and ATEN_CPU_CAPABILITY does not
+    hold the process lower (ATEN_CPU_CAPABILITY=avx2 runs an AVX2 machine's kernels, e.g. to measure them)."""
+    return torch.backends.cpu.get_cpu_capability() == "AVX512"
+
+
 def native_bf16() -> bool:
     """Whether this machine multiplies bf16 matrices natively: CUDA compute capability >= 8.0 when a GPU
-    is present (where the model will run), else CPU AMX or AVX512-BF16."""
+    is present (where the model will run), else CPU AMX or AVX512-BF16 with AVX-512 kernels enabled."""
     if torch.cuda.is_available():
         return torch.cuda.get_device_capability() >= (8, 0)
-    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    return avx512_kernels() and bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
 
 
 def _machine() -> str:
@@ -83,7 +89,8 @@ def resolve_precision(precision: str) -> str:
     if precision not in PRECISIONS:
         raise ValueError(f"backbone_precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
     if precision == "bf16" and not native_bf16():
-        need = "compute capability >= 8.0" if torch.cuda.is_available() else "the CPU flag amx_bf16 or avx512_bf16"
+        need = ("compute capability >= 8.0" if torch.cuda.is_available()
+                else "the CPU flag amx_bf16 or avx512_bf16, with AVX-512 kernels (ATEN_CPU_CAPABILITY unset or avx512)")
         raise ValueError(f"precision 'bf16' is not native on this machine ({_machine()}): needs {need}; "
                          "use 'auto', which picks fp32 here, or 'fp32'")
     return precision
@@ -138,9 +145,10 @@ class Bf16Linear(nn.Linear):
         return F.gelu(out) if self.gelu else out
 
 
-# Without VNNI, x86 int8 kernels multiply-add u8 x s8 pairs into saturating int16 (vpmaddubsw): 8-bit
+# Without AVX512-VNNI, x86 int8 kernels multiply-add u8 x s8 pairs into saturating int16 (vpmaddubsw): 8-bit
 # activations overflow it (8.7% error on one linear, measured on an AVX2-only CPU model), 7-bit ones cannot.
-REDUCE_RANGE = not torch.cpu._is_vnni_supported()
+# AVX2 kernels saturate even on a CPU with VNNI, so 8 bits only where AVX-512 kernels run.
+REDUCE_RANGE = not (avx512_kernels() and torch.cpu._is_vnni_supported())
 
 
 class Int8Linear(nn.Linear):

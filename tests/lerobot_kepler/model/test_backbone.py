@@ -1,6 +1,9 @@
 from pathlib import Path
 
 import copy
+import os
+import subprocess
+import sys
 
 import pytest
 import timm
@@ -74,11 +77,24 @@ def test_auto_precision_is_bf16_exactly_where_bf16_matmul_is_native():
     cpuinfo = Path("/proc/cpuinfo")
     if not torch.cuda.is_available() and cpuinfo.is_file():  # an independent reading of the CPU flags
         flags = set(cpuinfo.read_text().split())
-        assert native_bf16() == bool({"amx_bf16", "avx512_bf16"} & flags)
+        avx512 = torch.backends.cpu.get_cpu_capability() == "AVX512"  # ATEN_CPU_CAPABILITY may hold kernels lower
+        assert native_bf16() == (avx512 and bool({"amx_bf16", "avx512_bf16"} & flags))
     assert resolve_precision("auto") == ("bf16" if native_bf16() else "fp32")
     assert FrozenViTBackbone(KeplerEncoderConfig.tiny()).precision == resolve_precision("auto")
     with pytest.raises(ValueError, match="backbone_precision must be"):
         resolve_precision("fp16")
+
+
+def test_a_process_held_to_avx2_kernels_gets_fp32_and_7_bit_int8_activations():
+    """ATEN_CPU_CAPABILITY=avx2 runs an AVX2 machine's kernels on any x86 CPU: no bf16 there (oneDNN's packed
+    bf16 linear needs AVX-512), and int8 must keep activations to 7 bits (AVX2's saturating int16 sums)."""
+    code = ("from lerobot_kepler.model import backbone as b; import torch; "
+            "print(torch.backends.cpu.get_cpu_capability(), b.native_bf16(), b.resolve_precision('auto'), b.REDUCE_RANGE)")
+    env = {**os.environ, "ATEN_CPU_CAPABILITY": "avx2"}
+    got = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
+    if got[0] != "AVX2":
+        pytest.skip(f"this CPU's kernels cannot be held to AVX2 (capability {got[0]})")
+    assert got[1:] == ["False", "fp32", "True"]
 
 
 # bf16-only code paths run where bf16 is native; elsewhere the request must fail early and clearly.
