@@ -11,6 +11,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import multiprocess
+from datatrove.executor.ray import RayPipelineExecutor
+
 EXECUTORS = ("local", "slurm", "ray")
 CLUSTER_KEYS = {
     "local": set(),
@@ -43,6 +46,21 @@ def check_executor_args(parser, executor: str | None, tasks: int | None, cluster
             parser.error(str(err))
 
 
+class SpawningRayExecutor(RayPipelineExecutor):
+    """datatrove's Ray executor, whose tasks start their rank processes by spawn instead of fork.
+
+    Each Ray task runs its ranks in a `multiprocess` pool made inside the Ray worker, forked by default.
+    A fork copies the worker's memory but none of its gRPC threads, so a lock one of them held stays held
+    in the child: the rank then blocks forever, its copies of the worker's sockets keep every Ray process's
+    gRPC pollers spinning, and the run hangs with the CPUs busy (seen in a full `make test`). Ray hands each
+    task this executor by unpickling it in the worker before the pool is made, so that is where the
+    default start method is switched."""
+
+    def __setstate__(self, state: dict) -> None:
+        multiprocess.set_start_method("spawn", force=True)
+        self.__dict__.update(state)
+
+
 def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_dir: Path, depends=None, **cluster):
     """A datatrove executor of `kind` ("local", "slurm", "ray") running `pipeline` over `tasks` ranks."""
     check_cluster(kind, cluster)
@@ -63,8 +81,7 @@ def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_d
         return SlurmPipelineExecutor(workers=workers, job_name=Path(logging_dir).name, time=cluster.get("time", "08:00:00"),
                                      partition=cluster["partition"], **resources, **extra, **common)
     import ray
-    from datatrove.executor.ray import RayPipelineExecutor
 
     if not ray.is_initialized():  # the caller's cluster (a test's ray.init) is used as it is
         ray.init(address=cluster.get("address"))
-    return RayPipelineExecutor(workers=workers, **resources, **common)
+    return SpawningRayExecutor(workers=workers, **resources, **common)
