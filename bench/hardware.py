@@ -14,6 +14,8 @@ from pathlib import Path
 
 import torch
 
+# Environment variables that hold torch's CPU kernels below what the CPU has (bench/avx2.sh sets all four).
+ISA_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS", "FBGEMM_ENABLE_INSTRUCTIONS")
 FLAG_PATTERN = re.compile(r"^(avx2|avx512\w*|amx\w*|avx_vnni\w*|fma|f16c)$")
 GEMM_SIZE = 2048
 
@@ -35,7 +37,8 @@ def cpu_flags() -> list[str]:
 
 def describe() -> dict:
     return {"cpu_model": cpu_model(), "cpu_flags": cpu_flags(), "cpus": os.cpu_count(), "threads": torch.get_num_threads(),
-            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), "platform": platform.platform(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "isa_caps": {k: os.environ[k] for k in ISA_CAPS if k in os.environ}, "platform": platform.platform(),
             "torch": torch.__version__, "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
 
 
@@ -56,9 +59,9 @@ def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, 
 
 def peaks() -> dict:
     """fp32 GEMM GFLOP/s on the CPU always; bf16 where it is native; the same on the GPU when there is one."""
-    from lerobot_kepler.model.backbone import native_bf16
+    from lerobot_kepler.model.backbone import avx512_kernels, native_bf16
 
-    cpu_bf16 = bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    cpu_bf16 = avx512_kernels() and bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
     out = {"cpu_fp32_gflops": round(gemm_gflops(torch.float32), 1),
            "cpu_bf16_gflops": round(gemm_gflops(torch.bfloat16), 1) if cpu_bf16 else None, "gemm_size": GEMM_SIZE}
     if torch.cuda.is_available():

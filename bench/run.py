@@ -4,11 +4,13 @@ Each module `bench/<name>.py` with a `run() -> dict` is a bench (found by listin
 new bench is picked up without editing this file); ratios are measured side by side inside one run
 because absolute times on shared 2-core machines are noisy. A result may list `figures`: rows of
 {"what", "figure", "reference", "ratio"} (each figure beside its reference); summary.md tabulates
-those of every recorded result. `python -m bench.run encoder` runs one.
+those of every recorded result. `python -m bench.run encoder` runs one; `--results DIR` writes elsewhere
+(bench/avx2.sh: the same benches with torch's kernels held to AVX2).
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import json
 import pkgutil
@@ -32,18 +34,18 @@ def machine() -> dict:
     return {**hardware.describe(), "peak": hardware.peaks()}
 
 
-def summary_table() -> str:
-    """Markdown: one row per figure of every recorded result (bench/results/*.json) that lists `figures`."""
+def summary_table(results: Path = RESULTS) -> str:
+    """Markdown: one row per figure of every recorded result (results/*.json) that lists `figures`."""
     lines = ["| bench | what | figure | reference | ratio |", "|---|---|---|---|---|"]
-    for path in sorted(RESULTS.glob("*.json")):
+    for path in sorted(results.glob("*.json")):
         name, result = path.stem, json.loads(path.read_text())
         for row in result.get("figures", []):
             lines.append(f"| {name} | {row['what']} | {row['figure']} | {row['reference']} | {row['ratio']} |")
     return "\n".join(lines) + "\n"
 
 
-def main(names: list[str]) -> int:
-    RESULTS.mkdir(parents=True, exist_ok=True)
+def main(names: list[str], results: Path = RESULTS) -> int:
+    results.mkdir(parents=True, exist_ok=True)
     failed = []
     described = machine()  # once, before the benches load the cores
     print(json.dumps(described, indent=2), flush=True)
@@ -58,15 +60,23 @@ def main(names: list[str]) -> int:
             continue
         result["machine"] = described
         result["wall_s"] = round(time.time() - started, 1)
-        path = RESULTS / f"{name}.json"
+        path = results / f"{name}.json"
         path.write_text(json.dumps(result, indent=2) + "\n")
         print(json.dumps(result, indent=2))
         print(f"-> {path}")
-    table = summary_table()
-    (RESULTS / "summary.md").write_text(table)
+    table = summary_table(results)
+    (results / "summary.md").write_text(table)
     print(table)
     return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    parser = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("names", nargs="*", help=f"benches to run (default all: {', '.join(bench_names())})")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="folder for <name>.json and summary.md")
+    args = parser.parse_args()
+    unknown = sorted(set(args.names) - set(bench_names()))
+    if unknown:
+        parser.error(f"unknown bench {unknown}; choose from {bench_names()}")
+    sys.exit(main(args.names, args.results))

@@ -1,0 +1,36 @@
+"""bench/avx2.sh holds torch's kernels to AVX2 on any x86 CPU, and every results JSON says so (hardware.describe)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_avx2_script_caps_every_kernel_library_and_the_description_records_it():
+    script = (ROOT / "bench/avx2.sh").read_text()
+    caps = dict(re.findall(r"(\w+)=(\w+)", script.split("export", 1)[1].splitlines()[0]))
+    code = ("import json; from bench import hardware; "
+            "print(json.dumps({**hardware.describe(), 'bf16_peak': hardware.peaks()['cpu_bf16_gflops']}))")
+    got = json.loads(subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, **caps},
+                                    capture_output=True, text=True, check=True).stdout)
+    assert got["isa_caps"] == caps and set(caps) == {"ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA",
+                                                     "MKL_ENABLE_INSTRUCTIONS", "FBGEMM_ENABLE_INSTRUCTIONS"}
+    if got["torch_cpu_capability"] != "AVX2":
+        pytest.skip(f"this CPU's kernels cannot be held to AVX2 (capability {got['torch_cpu_capability']})")
+    assert got["bf16_peak"] is None  # no bf16 GEMM peak is measured where bf16 is not native to the kernels
+
+
+def test_an_unknown_bench_name_is_one_line_before_any_bench_runs(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "bench.run", "--results", str(tmp_path), "encodr"], cwd=ROOT,
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and done.stderr.strip().splitlines()[-1].startswith(
+        "python -m bench.run: error: unknown bench ['encodr']")
+    assert not any(tmp_path.iterdir())
