@@ -51,10 +51,9 @@ class SpawningRayExecutor(RayPipelineExecutor):
 
     Each Ray task runs its ranks in a `multiprocess` pool made inside the Ray worker, forked by default.
     A fork copies the worker's memory but none of its gRPC threads, so a lock one of them held stays held
-    in the child: the rank then blocks forever, its copies of the worker's sockets keep every Ray process's
-    gRPC pollers spinning, and the run hangs with the CPUs busy (seen in a full `make test`). Ray hands each
-    task this executor by unpickling it in the worker before the pool is made, so that is where the
-    default start method is switched."""
+    in the child (Ray advises against forking its workers); in one full `make test` both forked ranks sat
+    idle after their shard was written and never returned. Ray hands each task this executor by unpickling
+    it in the worker before the pool is made, so that is where the default start method is switched."""
 
     def __setstate__(self, state: dict) -> None:
         multiprocess.set_start_method("spawn", force=True)
