@@ -4,7 +4,9 @@ Two sets of synthetic RH20T scenes (converters.rh20t.synth), each converted in t
 (after a warm-up conversion, so imports and codec set-up are paid before any timing), one worker:
 - short: many short scenes (24 x 50 frames, 320x180): per-scene and per-episode fixed costs dominate;
 - camera: camera-like scenes (3 x 200 frames, 640x360): the synthetic render plus a static texture
-  and per-frame sensor noise (`camera_like`), the content a real camera's encoder has to carry.
+  and per-frame sensor noise (`camera_like`), the content a real camera's encoder has to carry;
+- camera_moving: a second textured corpus of the same size: a finer texture that pans about 1.5 px a
+  frame (a camera that moves, so every block changes from frame to frame), plus the same sensor noise.
 The reference is the straightforward path (`straightforward`): scene by scene, decode, `add_frame`,
 `save_episode` with LeRobot 0.6.1's defaults (a PNG per frame, libsvtav1 crf 30 preset 12 at
 `save_episode`), through the converter's own reader, so values are the same. The figure is
@@ -29,18 +31,23 @@ import numpy as np
 
 REFERENCE = "straightforward"
 DEFAULT = "fast"
-SETS = {  # name: (scenes, frames per scene, (W, H), camera-like content, runs of the reference and the default)
-    "short": (24, 50, (320, 180), False, 3),  # short runs are the noisier ones on a shared machine
-    "camera": (3, 200, (640, 360), True, 2),
+SETS = {  # name: (scenes, frames per scene, (W, H), camera-like texture or None, runs of the reference and the default)
+    "short": (24, 50, (320, 180), None, 3),  # short runs are the noisier ones on a shared machine
+    "camera": (3, 200, (640, 360), "static", 2),
+    "camera_moving": (3, 200, (640, 360), "moving", 2),
 }
-TARGETS = {"short": 2.0, "camera": 5.0}
+TARGETS = {"short": 2.0, "camera": 5.0, "camera_moving": 5.0}
+TEXTURES = {  # name: ((grain px, grey levels) octaves, pan in px per frame (x, y))
+    "static": (((2, 6.0), (8, 8.0), (32, 10.0)), (0.0, 0.0)),
+    "moving": (((1, 5.0), (3, 8.0), (12, 10.0)), (1.5, 0.5)),
+}
 MAX_SIZE_RATIO = 1.5
 
 
-def camera_like(scene_dir: Path, seed: int) -> None:
-    """Rewrite each camera's color.mp4 of a synthetic scene as camera-like footage: a static texture
-    (Gaussian noise at 2, 8 and 32 px grain, 6/8/10 grey levels) over the render, and independent
-    sensor noise (sigma 3 levels) in every frame. Same frame count and timestamps."""
+def camera_like(scene_dir: Path, seed: int, texture: str = "static") -> None:
+    """Rewrite each camera's color.mp4 of a synthetic scene as camera-like footage: a texture (Gaussian
+    noise octaves, TEXTURES[texture]) over the render, shifted by the texture's pan every frame, and
+    independent sensor noise (sigma 3 levels) in every frame. Same frame count and timestamps."""
     import av
 
     from converters.rh20t.reader import decode_frames
@@ -53,15 +60,20 @@ def camera_like(scene_dir: Path, seed: int) -> None:
             fps, size = float(stream.average_rate), (stream.width, stream.height)
         frames, _ = decode_frames(mp4, size)
         h, w = frames.shape[1:3]
-        texture = np.zeros((h, w, 3))
-        for grain, level in ((2, 6.0), (8, 8.0), (32, 10.0)):
-            coarse = rng.normal(0.0, level, size=(-(-h // grain), -(-w // grain), 3))
-            texture += coarse.repeat(grain, axis=0).repeat(grain, axis=1)[:h, :w]
-        noisy = [np.clip(f + texture + rng.normal(0.0, 3.0, size=f.shape), 0, 255).astype(np.uint8) for f in frames]
+        octaves, (vx, vy) = TEXTURES[texture]
+        pad_h, pad_w = h + int(np.ceil(vy * len(frames))), w + int(np.ceil(vx * len(frames)))  # room to pan
+        canvas = np.zeros((pad_h, pad_w, 3))
+        for grain, level in octaves:
+            coarse = rng.normal(0.0, level, size=(-(-pad_h // grain), -(-pad_w // grain), 3))
+            canvas += coarse.repeat(grain, axis=0).repeat(grain, axis=1)[:pad_h, :pad_w]
+        noisy = []
+        for t, f in enumerate(frames):
+            y, x = int(vy * t), int(vx * t)
+            noisy.append(np.clip(f + canvas[y:y + h, x:x + w] + rng.normal(0.0, 3.0, size=f.shape), 0, 255).astype(np.uint8))
         write_mp4(mp4, noisy, fps)
 
 
-def make_scenes(src: Path, scenes: int, frames: int, size: tuple[int, int], camera: bool) -> None:
+def make_scenes(src: Path, scenes: int, frames: int, size: tuple[int, int], camera: str | None) -> None:
     from converters.rh20t.synth import SceneSpec, generate_scene
     from converters.rh20t.synth.scene import EXTERNAL_SERIALS
 
@@ -72,7 +84,7 @@ def make_scenes(src: Path, scenes: int, frames: int, size: tuple[int, int], came
         folder = generate_scene(src, SceneSpec(cfg=1, task=1, user=1, scene=k + 1, n_frames=frames,
                                                image_size=size, seed=k, cameras=cameras))
         if camera:
-            camera_like(folder, seed=k)
+            camera_like(folder, seed=k, texture=camera)
 
 
 def psnr(root: Path, cameras: list[Path], samples: int = 30) -> float:
@@ -148,7 +160,8 @@ def timed_convert(src: Path, out: Path, encoder: str) -> dict:
             "psnr_db": round(psnr(root, cameras), 2)}
 
 
-def run_set(tmp: Path, name: str, scenes: int, frames: int, size: tuple[int, int], camera: bool, repeats: int) -> dict:
+def run_set(tmp: Path, name: str, scenes: int, frames: int, size: tuple[int, int], camera: str | None,
+            repeats: int) -> dict:
     from converters.rh20t.video import ENCODERS
 
     src = tmp / name / "src"
@@ -179,7 +192,7 @@ def run_set(tmp: Path, name: str, scenes: int, frames: int, size: tuple[int, int
 def figure_row(name: str, r: dict) -> dict:
     """The set's summary row: the converter's frames/s, MB and PSNR beside the reference's."""
     what = (f"{r['scenes']} x {r['frames_per_scene']} frames, {r['image_size'][0]}x{r['image_size'][1]}"
-            f"{', camera-like' if r['camera_like'] else ''}: converter vs straightforward LeRobot default path")
+            f"{', camera-like (' + r['camera_like'] + ' texture)' if r['camera_like'] else ''}: converter vs straightforward LeRobot default path")
 
     def cells(x: dict) -> str:
         return f"{x['frames_per_s']} frames/s, {x['video_mb']} MB, {x['psnr_db']} dB"
@@ -195,22 +208,19 @@ def run(quick: bool = False) -> dict:
     sets = {k: (max(2, v[0] // 4), max(20, v[1] // 4), v[2], v[3], 1) for k, v in SETS.items()} if quick else SETS
     with tempfile.TemporaryDirectory(prefix="bench_rh20t_") as tmp:
         tmp = Path(tmp)
-        make_scenes(tmp / "warm/src", 1, 20, (320, 180), True)
+        make_scenes(tmp / "warm/src", 1, 20, (320, 180), "static")
         for encoder in (REFERENCE, DEFAULT):  # imports, codec initialisation
             timed_convert(tmp / "warm/src", tmp / "warm" / encoder, encoder)
         result = {name: run_set(tmp, name, *spec) for name, spec in sets.items()}
-    camera = result["camera"]
     result["encoders"] = ENCODER_SETTINGS
     result["reference"] = ("straightforward: scene by scene decode, add_frame, save_episode, LeRobot 0.6.1 defaults "
                            "(PNG frames, libsvtav1 preset 12 crf 30 g 2 at save_episode), no overlap, one process")
     result["max_size_ratio"] = MAX_SIZE_RATIO
     result["figures"] = [figure_row(name, result[name]) for name in sets]
-    result["targets_met"] = {
-        "short_speedup": result["short"]["speedup"] >= TARGETS["short"],
-        "camera_speedup": camera["speedup"] >= TARGETS["camera"],
-        "camera_size": camera["size_ratio"] <= MAX_SIZE_RATIO,
-        "camera_psnr": camera["psnr_gain_db"] >= 0,
-    }
+    result["targets_met"] = {f"{name}_speedup": result[name]["speedup"] >= TARGETS[name] for name in sets}
+    for name in (n for n in sets if SETS[n][3]):  # camera-like content: at most 1.5x the size, no lower PSNR
+        result["targets_met"][f"{name}_size"] = result[name]["size_ratio"] <= MAX_SIZE_RATIO
+        result["targets_met"][f"{name}_psnr"] = result[name]["psnr_gain_db"] >= 0
     return result
 
 
