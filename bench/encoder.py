@@ -123,6 +123,11 @@ def _one_thread_cpu_s(fns: dict, repeats: int) -> dict:
 
 
 @torch.no_grad()
+def _ratio(a: float, b: float) -> float | None:
+    """a / b to 2 places; None where b is 0 (the default runs fp32 where bf16 is not native: its error is 0)."""
+    return round(a / b, 2) if b else None
+
+
 def _fraction(rate: float, flop_per_image: float, peak: dict, precision: str) -> float | None:
     """Throughput as a fraction of this machine's GEMM peak in the precision it multiplies in (int8 against
     the fp32 peak: no int8 GEMM peak is measured)."""
@@ -188,7 +193,7 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
             {"what": f"backbone img/s, default ({default.precision}) vs timm fp32 forward_features",
              "figure": round(rate["default"], 2), "reference": round(rate["timm_fp32"], 2), "ratio": round(speedup, 2)},
             {"what": "backbone token rel. Frobenius error vs fp32 (worst frame; pure bf16 in reference column)",
-             "figure": round(error, 5), "reference": round(pure_error, 5), "ratio": round(error / pure_error, 2)},
+             "figure": round(error, 5), "reference": round(pure_error, 5), "ratio": _ratio(error, pure_error)},
             {"what": "backbone img per CPU-s on 1 thread (load-robust), default vs timm fp32 forward_features",
              "figure": round(batch / min(one["default"]), 2), "reference": round(batch / min(one["timm_fp32"]), 2),
              "ratio": round(min(one["timm_fp32"]) / min(one["default"]), 2)},
@@ -198,7 +203,7 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
              "figure": round(batch / min(one["int8"]), 2), "reference": round(batch / min(one["timm_fp32"]), 2),
              "ratio": round(min(one["timm_fp32"]) / min(one["int8"]), 2)},
             {"what": "backbone token rel. Frobenius error vs fp32 (worst frame), int8 (default's in reference column)",
-             "figure": round(int8_error, 5), "reference": round(error, 5), "ratio": round(int8_error / error, 2)},
+             "figure": round(int8_error, 5), "reference": round(error, 5), "ratio": _ratio(int8_error, error)},
             {"what": "backbone fraction of the measured GEMM peak, default (its precision's peak) vs timm fp32 (fp32 peak)",
              "figure": _fraction(rate["default"], flop_per_image, peak, default.precision),
              "reference": _fraction(rate["timm_fp32"], flop_per_image, peak, "fp32"), "ratio": None},
