@@ -31,8 +31,9 @@ def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encode
     assert run.stdout.strip() == str(tmp_path / "ranks")  # printed once, by rank 0
     assert not (tmp_path / ".ranks.kepler-encode").exists()
     assert _files(tmp_path / "ranks") == _files(tmp_path / "single")  # every file, latents included, byte for byte
-    # and the shard size changes the batches only: the latents stay those of the default run
+    # and the shard size changes the batches only: the latents stay those of the default run, up to the rounding
+    # of a bf16 backbone, whose kernels differ with the batch size (7.4e-5 seen on the crf-24 frames, AMX)
     table = "data/chunk-000/file-000.parquet"
     got, default = (np.stack(pq.read_table(root / table).column(ENV_FEATURE).to_numpy(zero_copy_only=False))
                     for root in (tmp_path / "ranks", cfg1_encoded))
-    np.testing.assert_allclose(got, default, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(got, default, atol=5e-4, rtol=0)
