@@ -59,9 +59,9 @@ def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, 
 
 def peaks() -> dict:
     """fp32 GEMM GFLOP/s on the CPU always; bf16 where it is native; the same on the GPU when there is one."""
-    from lerobot_kepler.model.backbone import avx512_kernels, native_bf16
+    from lerobot_kepler.model.backbone import cpu_native_bf16, native_bf16
 
-    cpu_bf16 = avx512_kernels() and bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    cpu_bf16 = cpu_native_bf16()
     out = {"cpu_fp32_gflops": round(gemm_gflops(torch.float32), 1),
            "cpu_bf16_gflops": round(gemm_gflops(torch.bfloat16), 1) if cpu_bf16 else None, "gemm_size": GEMM_SIZE}
     if torch.cuda.is_available():

@@ -42,12 +42,17 @@ def avx512_kernels() -> bool:
     return torch.backends.cpu.get_cpu_capability() == "AVX512"
 
 
+def cpu_native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 matrices natively: AMX or AVX512-BF16, with AVX-512 kernels enabled."""
+    return avx512_kernels() and bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
 def native_bf16() -> bool:
     """Whether this machine multiplies bf16 matrices natively: CUDA compute capability >= 8.0 when a GPU
-    is present (where the model will run), else CPU AMX or AVX512-BF16 with AVX-512 kernels enabled."""
+    is present (where the model will run), else `cpu_native_bf16`."""
     if torch.cuda.is_available():
         return torch.cuda.get_device_capability() >= (8, 0)
-    return avx512_kernels() and bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    return cpu_native_bf16()
 
 
 def _machine() -> str:
