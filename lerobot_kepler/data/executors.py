@@ -9,10 +9,13 @@ address (a running cluster's, e.g. "auto" on one of its nodes; without it `ray.i
 
 from __future__ import annotations
 
+import os
+import random
+import time
 from pathlib import Path
 
-import multiprocess
-from datatrove.executor.ray import RayPipelineExecutor
+from datatrove.executor import ray as ray_executor
+from datatrove.utils.stats import PipelineStats
 
 EXECUTORS = ("local", "slurm", "ray")
 CLUSTER_KEYS = {
@@ -46,18 +49,36 @@ def check_executor_args(parser, executor: str | None, tasks: int | None, cluster
             parser.error(str(err))
 
 
-class SpawningRayExecutor(RayPipelineExecutor):
-    """datatrove's Ray executor, whose tasks start their rank processes by spawn instead of fork.
+class InProcessRankWorker(ray_executor.RankWorker):
+    """datatrove's Ray actor, running its ranks in the actor's own process instead of a pool forked inside it.
 
-    Each Ray task runs its ranks in a `multiprocess` pool made inside the Ray worker, forked by default.
-    A fork copies the worker's memory but none of its gRPC threads, so a lock one of them held stays held
-    in the child (Ray advises against forking its workers); in one full `make test` both forked ranks sat
-    idle after their shard was written and never returned. Ray hands each task this executor by unpickling
-    it in the worker before the pool is made, so that is where the default start method is switched."""
+    datatrove's actor makes a `multiprocess` pool per task. Ray advises against forking its workers (a fork
+    copies a gRPC lock held by another thread: in one full `make test` both forked ranks sat idle forever after
+    their shard was written), and with spawned pool processes the pool's watcher thread still spun at full CPU
+    in another (load 120 on 2 cores, CI out of its 90 minutes). An actor already is a process of its own, one
+    per task (tasks_per_job=1, datatrove's default), so the pool adds only that risk."""
 
-    def __setstate__(self, state: dict) -> None:
-        multiprocess.set_start_method("spawn", force=True)
-        self.__dict__.update(state)
+    def run_for_rank(self, executor_ref, ranks: list[int], node_ips: list[str], node_idx: int) -> PipelineStats:
+        os.environ["RAY_NODELIST"], os.environ["RAY_NODEID"] = ",".join(node_ips), str(node_idx)
+        node_rank = -1 if executor_ref.nodes_per_task == 1 else node_idx
+        first = 0 if executor_ref.log_first else 1  # datatrove's rank ids: 0 is the one that logs to the console
+        for rank_id, rank in enumerate(ranks, start=first):
+            time.sleep(random.randint(0, executor_ref.randomize_start_duration))
+            executor_ref._run_for_rank(rank, rank_id, node_rank=node_rank)
+        return PipelineStats()  # as datatrove's: the stats are merged from the ranks' files
+
+
+class InProcessRayExecutor(ray_executor.RayPipelineExecutor):
+    """datatrove's Ray executor with InProcessRankWorker as its actor. datatrove looks the actor class up as
+    a global of its module when it submits a task, so it is swapped there for the length of a run only."""
+
+    def run(self):
+        default = ray_executor.RankWorker
+        ray_executor.RankWorker = InProcessRankWorker
+        try:
+            return super().run()
+        finally:
+            ray_executor.RankWorker = default
 
 
 def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_dir: Path, depends=None, **cluster):
@@ -83,4 +104,4 @@ def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_d
 
     if not ray.is_initialized():  # the caller's cluster (a test's ray.init) is used as it is
         ray.init(address=cluster.get("address"))
-    return SpawningRayExecutor(workers=workers, **resources, **common)
+    return InProcessRayExecutor(workers=workers, **resources, **common)

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
-import subprocess
 import sys
 import textwrap
 
@@ -26,6 +24,7 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.training.cache_pipeline import run_cache_pipeline
 
 from ..conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
+from .bounded import run_bounded
 
 TASK = {"cpus_per_task": 1, "mem_per_cpu_gb": 1}  # 2 tasks at once on the 2-CPU cluster
 # a fixed object store, so the cluster needs the same memory on any machine (the default takes 30% of RAM)
@@ -47,17 +46,11 @@ PROBE = textwrap.dedent(f"""
 def ray_cannot_run_here(temp_dir: str | None) -> str | None:
     """Why a local Ray cluster (its files under temp_dir, None: Ray's default) cannot run a task on this machine
     within PROBE_SECONDS, or None if it can."""
-    child = subprocess.Popen([sys.executable, "-c", PROBE, *([temp_dir] if temp_dir else [])], text=True,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             start_new_session=True)  # its own group, so Ray's processes die with it
-    try:
-        out, _ = child.communicate(timeout=PROBE_SECONDS)
-    except subprocess.TimeoutExpired:
-        os.killpg(child.pid, signal.SIGKILL)
-        child.communicate()
+    code, out = run_bounded([sys.executable, "-c", PROBE, *([temp_dir] if temp_dir else [])], PROBE_SECONDS)
+    if code is None:
         return f"ray.init and one task did not finish within {PROBE_SECONDS} s"
-    if child.returncode:
-        return f"the probe exited {child.returncode}: {out.strip().splitlines()[-1] if out.strip() else 'no output'}"
+    if code:
+        return f"the probe exited {code}: {out.strip().splitlines()[-1] if out.strip() else 'no output'}"
     return None
 
 

@@ -1,26 +1,23 @@
-"""The Ray executor's tasks must not fork their rank processes from the Ray worker (a fork can catch a gRPC
-thread holding a lock: the rank blocks forever and Ray's pollers spin). Ray hands the executor to each task
-by unpickling it in the worker, which switches the worker's start method to spawn before datatrove makes
-its pool. The cluster runs themselves are tests/converters/test_ray.py."""
+"""The Ray executor's actors run their ranks in their own process: datatrove's actor forks (or spawns) a
+`multiprocess` pool inside the Ray worker, which hung the suite twice (a fork caught a gRPC lock; a spawned
+pool's watcher thread spun at full CPU). Here the actor is called as the plain class Ray wraps, without a
+cluster; the cluster runs themselves are tests/converters/test_ray.py."""
 
 from __future__ import annotations
 
-import pickle
-import subprocess
-import sys
-import textwrap
+import os
 
-from lerobot_kepler.data.executors import SpawningRayExecutor
+from lerobot_kepler.data.executors import InProcessRankWorker, InProcessRayExecutor
 
 
-def test_unpickling_the_ray_executor_makes_the_process_spawn_its_children(tmp_path):
-    executor = SpawningRayExecutor(pipeline=[], tasks=1, workers=1, logging_dir=str(tmp_path / "logs"))
-    (tmp_path / "executor.pkl").write_bytes(pickle.dumps(executor))
-    code = textwrap.dedent(f"""
-        import pickle, multiprocess
-        before = multiprocess.get_start_method()
-        pickle.loads(open({str(tmp_path / "executor.pkl")!r}, "rb").read())  # as a Ray worker receives it
-        print(before, multiprocess.get_start_method())
-    """)
-    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert got[1] == "spawn" != got[0]  # the platform default (fork on Linux) is replaced
+def test_the_ray_actor_runs_each_rank_in_its_own_process_and_marks_it_done(tmp_path):
+    def record_pid(data, rank: int = 0, world_size: int = 1):
+        (tmp_path / f"rank{rank}.pid").write_text(str(os.getpid()))
+        yield from ()
+
+    executor = InProcessRayExecutor(pipeline=[record_pid], tasks=2, workers=1, logging_dir=str(tmp_path / "logs"))
+    InProcessRankWorker().run_for_rank(executor, ranks=[0, 1], node_ips=["127.0.0.1"], node_idx=0)
+    assert [int((tmp_path / f"rank{r}.pid").read_text()) for r in (0, 1)] == [os.getpid()] * 2  # no pool process
+    assert executor.get_incomplete_ranks(range(2)) == []  # datatrove's completion markers, as its own actor writes
+    assert os.environ["RAY_NODELIST"] == "127.0.0.1"
+
