@@ -6,9 +6,11 @@ LeRobotDataset writer:
   encodes the PNGs with libsvtav1 (crf 30, g=2, preset 12).
 - "fast" (the converter's default): `streaming_encoding=True` feeds frames straight to a PyAV
   encoder thread (no PNG round trip) and libx264 `preset=ultrafast`, crf 23, g=2 (LeRobot's
-  keyframe interval, so random access stays cheap when training). On camera-like 640x360 footage
-  (texture + sensor noise) crf 23 gives about LeRobot's default size at a higher PSNR, several
-  times faster than SVT-AV1 (bench/converter.py; crf 18 gave files 2-3x larger).
+  keyframe interval, so random access stays cheap when training), with CABAC entropy coding put
+  back (ultrafast turns it off): it is lossless, so the decoded frames are bit-identical to
+  ultrafast's, and the files are about 8% smaller. On camera-like 640x360 footage (texture +
+  sensor noise) crf 23 gives about LeRobot's default size at a higher PSNR, several times faster
+  than SVT-AV1 (bench/converter.py; crf 18 gave files 2-3x larger).
 - "av1": streaming, with LeRobot's own codec settings (libsvtav1 crf 30, g=2, preset 12): the
   default's files and quality without the PNG round trip, slower than "fast".
 The streamed settings run through converters/rh20t/streaming.py (LeRobot's streaming encoder with
@@ -26,7 +28,7 @@ import av
 import numpy as np
 
 ENCODER_SETTINGS = {  # name: what it does (bench/converter.py records it beside its figures)
-    "fast": "streaming, libx264 ultrafast crf 23 g 2",
+    "fast": "streaming, libx264 ultrafast + CABAC, crf 23 g 2",
     "baseline": "LeRobot 0.6.1 default: PNG frames, libsvtav1 preset 12 crf 30 g 2 at save_episode",
     "av1": "streaming, libsvtav1 preset 12 crf 30 g 2 (LeRobot's codec settings, no PNG)",
 }
@@ -35,7 +37,7 @@ ENCODERS = tuple(ENCODER_SETTINGS)
 # frames faster than any encoder, so the queue must hold a whole episode.
 STREAMING_QUEUE_FRAMES = 1 << 20
 _STREAMING_CODECS = {
-    "fast": {"vcodec": "h264", "preset": "ultrafast", "crf": 23, "g": 2},
+    "fast": {"vcodec": "h264", "preset": "ultrafast", "crf": 23, "g": 2, "extra_options": {"coder": 1}},  # coder 1: CABAC
     "av1": {"vcodec": "libsvtav1", "preset": 12, "crf": 30, "g": 2},
 }
 

@@ -48,3 +48,34 @@ def test_encoder_settings(scene, tmp_path, columns_of, frames_of):
             np.testing.assert_array_equal(columns[encoder][name], values, err_msg=f"{encoder}: {name}")
     for encoder in ENCODERS:
         assert image_stats[encoder] == image_stats["baseline"], encoder
+
+
+def test_the_fast_settings_cabac_shrinks_the_files_and_leaves_every_decoded_frame_as_ultrafasts(tmp_path):
+    """"fast" is x264 ultrafast with CABAC put back: a lossless change of the entropy coder, so the frames (and
+    every test's inputs) stay those of plain ultrafast while the files shrink."""
+    from fractions import Fraction
+
+    from converters.rh20t.video import create_kwargs
+
+    rng = np.random.default_rng(0)
+    texture = rng.integers(0, 256, (96, 320, 3), dtype=np.uint8)
+    clip = [np.roll(texture, 2 * t, axis=1)[:, :160] for t in range(16)]  # a panning texture, 160x96
+    fast = create_kwargs("fast")["rgb_encoder"].get_codec_options(as_strings=True)
+    plain = {k: v for k, v in fast.items() if k != "coder"}
+    assert fast["coder"] == "1" and fast["preset"] == "ultrafast"
+
+    def encode(options: dict, path) -> np.ndarray:
+        with av.open(str(path), "w") as out:
+            stream = out.add_stream("h264", 10, options=options)
+            stream.pix_fmt, stream.height, stream.width = "yuv420p", 96, 160
+            for i, image in enumerate(clip):
+                frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+                frame.pts, frame.time_base = i, Fraction(1, 10)
+                out.mux(stream.encode(frame))
+            out.mux(stream.encode())
+        with av.open(str(path)) as src:
+            return np.stack([f.to_ndarray(format="rgb24") for f in src.decode(video=0)])
+
+    with_cabac, without = encode(fast, tmp_path / "cabac.mp4"), encode(plain, tmp_path / "cavlc.mp4")
+    assert np.array_equal(with_cabac, without)
+    assert (tmp_path / "cabac.mp4").stat().st_size < 0.97 * (tmp_path / "cavlc.mp4").stat().st_size
