@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+import torch
 
 from .conftest import SHARD
 
@@ -23,7 +24,12 @@ def _files(root: Path) -> dict[str, str]:
 
 def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encoder_dir, cfg1_encoded, encode, tmp_path):
     args = ["--dataset", str(converted_root / SHARD), "--encoder", str(encoder_dir), "--batch-size", "8", "--shard-rows", SHARD_ROWS]
-    encode(*args, "--out", tmp_path / "single")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as each rank below: fp32 kernels may split sums by thread count (AVX2 oneDNN does)
+    try:
+        encode(*args, "--out", tmp_path / "single")
+    finally:
+        torch.set_num_threads(threads)
     run = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                           "-m", "lerobot_kepler.encode_dataset.cli", *args, "--out", str(tmp_path / "ranks")],
                          env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
