@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
-import torch
 
 from .conftest import SHARD
 
@@ -22,17 +21,16 @@ def _files(root: Path) -> dict[str, str]:
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encoder_dir, cfg1_encoded, encode, tmp_path):
+def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encoder_dir, cfg1_encoded, tmp_path):
     args = ["--dataset", str(converted_root / SHARD), "--encoder", str(encoder_dir), "--batch-size", "8", "--shard-rows", SHARD_ROWS]
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as each rank below: fp32 kernels may split sums by thread count (AVX2 oneDNN does)
-    try:
-        encode(*args, "--out", tmp_path / "single")
-    finally:
-        torch.set_num_threads(threads)
+    one_thread = dict(os.environ, OMP_NUM_THREADS="1")  # torchrun's per-rank default, for the reference too:
+    # fp32 kernels may split their sums by thread count (with AVX2 kernels the last bits moved)
+    cli = ["-m", "lerobot_kepler.encode_dataset.cli", *map(str, args)]
+    single = subprocess.run([sys.executable, *cli, "--out", str(tmp_path / "single")], env=one_thread,
+                            capture_output=True, text=True, timeout=300)
+    assert single.returncode == 0, single.stderr[-4000:]
     run = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                          "-m", "lerobot_kepler.encode_dataset.cli", *args, "--out", str(tmp_path / "ranks")],
-                         env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
+                          *cli, "--out", str(tmp_path / "ranks")], env=one_thread, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-4000:]
     assert run.stdout.strip() == str(tmp_path / "ranks")  # printed once, by rank 0
     assert not (tmp_path / ".ranks.kepler-encode").exists()
