@@ -129,9 +129,10 @@ def _ratio(a: float, b: float) -> float | None:
 
 
 def _fraction(rate: float, flop_per_image: float, peak: dict, precision: str) -> float | None:
-    """Throughput as a fraction of this machine's GEMM peak in the precision it multiplies in (int8 against
-    the fp32 peak: no int8 GEMM peak is measured)."""
-    return hardware.fraction_of_peak(rate, flop_per_image, peak.get(f"cpu_{'bf16' if precision == 'bf16' else 'fp32'}_gflops"))
+    """Throughput as a fraction of this machine's peak in the precision it multiplies in (int8: the rate of
+    the backbone's own int8 linear on a square GEMM, `hardware.int8_gops`)."""
+    key = {"bf16": "cpu_bf16_gflops", "int8": "cpu_int8_gops"}.get(precision, "cpu_fp32_gflops")
+    return hardware.fraction_of_peak(rate, flop_per_image, peak.get(key))
 
 
 def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
@@ -164,6 +165,8 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         error, pure_error = _rel_error(tokens, reference), _rel_error(pure_bf16_tokens(), reference)
         compiled_error = _rel_error(compiled(images), reference)
         int8_error = _rel_error(int8(images), reference)
+        # one activation scale per batch: a frame's int8 tokens alone vs among the batch (why auto skips int8)
+        int8_batch_change = _rel_error(int8(images), torch.cat([int8(frame[None]) for frame in images]))
         flop_per_image = hardware.forward_flop(timm_tokens) / batch
 
         def fuser_only(vision_tokens):
@@ -204,6 +207,11 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
              "ratio": round(min(one["timm_fp32"]) / min(one["int8"]), 2)},
             {"what": "backbone token rel. Frobenius error vs fp32 (worst frame), int8 (default's in reference column)",
              "figure": round(int8_error, 5), "reference": round(error, 5), "ratio": _ratio(int8_error, error)},
+            {"what": "int8 tokens of a frame in its batch vs alone, rel. Frobenius change (worst frame), vs its error",
+             "figure": round(int8_batch_change, 5), "reference": round(int8_error, 5), "ratio": _ratio(int8_batch_change, int8_error)},
+            {"what": "backbone fraction of the measured peak, int8 (int8 linear's rate) vs timm fp32 (fp32 GEMM peak)",
+             "figure": _fraction(rate["int8"], flop_per_image, peak, "int8"),
+             "reference": _fraction(rate["timm_fp32"], flop_per_image, peak, "fp32"), "ratio": None},
             {"what": "backbone fraction of the measured GEMM peak, default (its precision's peak) vs timm fp32 (fp32 peak)",
              "figure": _fraction(rate["default"], flop_per_image, peak, default.precision),
              "reference": _fraction(rate["timm_fp32"], flop_per_image, peak, "fp32"), "ratio": None},
@@ -223,7 +231,8 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
             "gflop_per_image": round(flop_per_image / 1e9, 2), "peak": peak,
             "int8": {"frames_per_s": round(rate["int8"], 2), "speedup_vs_timm_fp32": round(rate["int8"] / rate["timm_fp32"], 2),
                      "one_thread_speedup_vs_timm_fp32": round(min(one["timm_fp32"]) / min(one["int8"]), 2),
-                     "token_rel_error": round(int8_error, 5), "target_speedup_avx2": 1.8},
+                     "token_rel_error": round(int8_error, 5), "batch_vs_alone_rel_change": round(int8_batch_change, 5),
+                     "fraction_of_int8_peak": _fraction(rate["int8"], flop_per_image, peak, "int8"), "target_speedup_avx2": 1.8},
             "compiled": {"frames_per_s": round(rate["compiled"], 2), "speedup_vs_timm_fp32": round(rate["compiled"] / rate["timm_fp32"], 2),
                          "token_rel_error": round(compiled_error, 5), "first_call_compile_s": round(compile_s, 1)},
             f"batch_{USER_BATCH}": {"default_frames_per_s": round(USER_BATCH / min(user["default"]), 2),

@@ -57,13 +57,34 @@ def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, 
     return 2 * size**3 / best / 1e9
 
 
+@torch.no_grad()
+def int8_gops(size: int = GEMM_SIZE, repeats: int = 5) -> float | None:
+    """Best-of-`repeats` rate of the backbone's own int8 kernel (`Int8Linear`: dynamic activation quantization,
+    int8 GEMM, fp32 out) on a [size, size] input and weight, in 2 size^3 operations per call; None without
+    a quantized engine. The ceiling of `backbone_precision="int8"`, as the fp32 GEMM is fp32's."""
+    from lerobot_kepler.model.backbone import Int8Linear, int8_engine
+
+    if int8_engine() is None:
+        return None
+    linear, x = Int8Linear(torch.nn.Linear(size, size)), torch.randn(size, size)
+    best = float("inf")
+    for _ in range(repeats + 1):  # the first call packs the weight
+        tic = time.perf_counter()
+        linear(x)
+        best = min(best, time.perf_counter() - tic)
+    return 2 * size**3 / best / 1e9
+
+
 def peaks() -> dict:
-    """fp32 GEMM GFLOP/s on the CPU always; bf16 where it is native; the same on the GPU when there is one."""
+    """fp32 GEMM GFLOP/s on the CPU always; bf16 where it is native; the int8 linear's rate; the same
+    fp32 / bf16 figures on the GPU when there is one."""
     from lerobot_kepler.model.backbone import cpu_native_bf16, native_bf16
 
     cpu_bf16 = cpu_native_bf16()
+    int8 = int8_gops()
     out = {"cpu_fp32_gflops": round(gemm_gflops(torch.float32), 1),
-           "cpu_bf16_gflops": round(gemm_gflops(torch.bfloat16), 1) if cpu_bf16 else None, "gemm_size": GEMM_SIZE}
+           "cpu_bf16_gflops": round(gemm_gflops(torch.bfloat16), 1) if cpu_bf16 else None,
+           "cpu_int8_gops": None if int8 is None else round(int8, 1), "gemm_size": GEMM_SIZE}
     if torch.cuda.is_available():
         out["gpu_fp32_gflops"] = round(gemm_gflops(torch.float32, "cuda", 8192), 1)
         out["gpu_bf16_gflops"] = round(gemm_gflops(torch.bfloat16, "cuda", 8192), 1) if native_bf16() else None

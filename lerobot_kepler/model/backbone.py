@@ -17,6 +17,7 @@ import hashlib
 import logging
 import platform
 import re
+from contextlib import contextmanager
 from pathlib import Path
 
 import timm
@@ -64,18 +65,42 @@ def _machine() -> str:
     return f"CPU {models[0].strip() if models else platform.processor() or platform.machine()}"
 
 
+# oneDNN first: its dynamic int8 linear ran a ViT-B/16 backbone at 1.56x timm fp32 against 1.52x for
+# "x86" (fbgemm) with torch's kernels held to AVX2, and at 3.02x against 1.84x with AVX-512 VNNI + AMX (same
+# token error; bench/encoder.py, README Benchmarks).
+INT8_ENGINES = ("onednn", "x86", "fbgemm")
+
+
 def int8_engine() -> str | None:
-    """torch's quantized CPU engine for dynamic int8 linears ("x86" = fbgemm + oneDNN, or "fbgemm"), or None."""
+    """torch's fastest quantized CPU engine for dynamic int8 linears in this build (`INT8_ENGINES`), or None."""
     engines = torch.backends.quantized.supported_engines
-    return next((e for e in ("x86", "fbgemm") if e in engines), None)
+    return next((e for e in INT8_ENGINES if e in engines), None)
+
+
+@contextmanager
+def _quantized_engine(engine: str):
+    """torch's quantized engine set to `engine` while the weight is packed: the packed object carries its
+    engine's kernels from then on, so the process-wide setting is put back at once."""
+    before = torch.backends.quantized.engine
+    torch.backends.quantized.engine = engine
+    try:
+        yield
+    finally:
+        torch.backends.quantized.engine = before
 
 
 def resolve_backbone_precision(precision: str) -> str:
     """The backbone's precision: `resolve_precision`'s rule, plus the opt-in "int8" (dynamic int8 linears,
-    for CPUs without native bf16; never chosen by "auto", see README Benchmarks for its error and probe R^2)."""
+    for CPUs without native bf16; README Benchmarks has its speed, token error and probe R^2).
+
+    "auto" never picks int8, although its probe R^2 change is within the bootstrap SE: its activations share
+    one scale per batch, so a frame's tokens move with its batch-mates (4.3% relative between a frame alone
+    and in a batch of 8 under AVX2 kernels, more than int8's own 3.8% error against fp32). A policy trained
+    on a cache made at batch 32 would see other inputs at batch 1 in closed loop. One scale per token
+    removes that but left at most 1.24x timm fp32 under AVX2 kernels, against 1.56x (README Benchmarks)."""
     if precision == "int8":
         if int8_engine() is None:
-            raise ValueError(f"backbone_precision 'int8' needs torch's x86/fbgemm quantized engine, which this torch build "
+            raise ValueError(f"backbone_precision 'int8' needs one of torch's quantized engines {INT8_ENGINES}, which this torch build "
                              f"lacks (engines: {torch.backends.quantized.supported_engines}); use 'auto' or 'fp32'")
         return "int8"
     if precision not in ("auto", *PRECISIONS):
@@ -158,8 +183,9 @@ REDUCE_RANGE = not (avx512_kernels() and torch.cpu._is_vnni_supported())
 
 class Int8Linear(nn.Linear):
     """A frozen nn.Linear that multiplies in int8 on CPU: fp32 input [..., in] -> fp32 [..., out], with the
-    weight quantized per output channel (symmetric, once, then kept packed for torch's x86/fbgemm kernels)
-    and the activations quantized per batch at run time (dynamic quantization). Same parameter names and
+    weight quantized per output channel (symmetric, once, then kept packed for `int8_engine()`'s kernels)
+    and the activations quantized per call at run time (dynamic quantization: one scale for the whole batch,
+    so a frame's tokens depend on its batch-mates, see `resolve_backbone_precision`). Same parameter names and
     fp32 values as the nn.Linear it replaces, so state dicts load into it unchanged; the packed copy is
     rebuilt whenever the weight changes. Off the CPU, or with autograd, it is plain F.linear in fp32.
 
@@ -183,7 +209,8 @@ class Int8Linear(nn.Linear):
             scale = (w.abs().amax(dim=1).clamp_min(1e-12) / 127).double()
             q = torch.quantize_per_channel(w, scale, torch.zeros_like(scale, dtype=torch.long), 0, torch.qint8)
             bias = None if self.bias is None else self.bias.detach()
-            self._packed = (key, torch.ops.quantized.linear_prepack(q, bias))
+            with _quantized_engine(int8_engine()):
+                self._packed = (key, torch.ops.quantized.linear_prepack(q, bias))
         return self._packed[1]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -18,7 +18,8 @@ def test_the_avx2_script_caps_every_kernel_library_and_the_description_records_i
     script = (ROOT / "bench/avx2.sh").read_text()
     caps = dict(re.findall(r"(\w+)=(\w+)", script.split("export", 1)[1].splitlines()[0]))
     code = ("import json; from bench import hardware; "
-            "print(json.dumps({**hardware.describe(), 'bf16_peak': hardware.peaks()['cpu_bf16_gflops']}))")
+            "peak = hardware.peaks(); "
+            "print(json.dumps({**hardware.describe(), 'bf16_peak': peak['cpu_bf16_gflops'], 'int8_peak': peak['cpu_int8_gops']}))")
     got = json.loads(subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, **caps},
                                     capture_output=True, text=True, check=True).stdout)
     assert got["isa_caps"] == caps and set(caps) == {"ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA",
@@ -26,6 +27,7 @@ def test_the_avx2_script_caps_every_kernel_library_and_the_description_records_i
     if got["torch_cpu_capability"] != "AVX2":
         pytest.skip(f"this CPU's kernels cannot be held to AVX2 (capability {got['torch_cpu_capability']})")
     assert got["bf16_peak"] is None  # no bf16 GEMM peak is measured where bf16 is not native to the kernels
+    assert got["int8_peak"] > 0  # the int8 backbone's ceiling is: its own linear's rate
 
 
 def test_an_unknown_bench_name_is_one_line_before_any_bench_runs(tmp_path):
