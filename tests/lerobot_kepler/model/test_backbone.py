@@ -191,7 +191,7 @@ def test_auto_tokens_of_a_frame_do_not_depend_on_its_batch_mates_and_int8_ones_d
     """Why "auto" never picks int8: a policy's frames arrive one at a time in closed loop but were cached
     32 at a time. Auto's tokens (bf16 or fp32) of a frame are the same alone and in a batch with a bright
     outlier frame; int8's move, since its activations share one dynamic scale per batch."""
-    images = torch.randint(60, 180, (4, 3, 64, 64), dtype=torch.uint8)
+    images = torch.randint(60, 180, (4, 3, 64, 64), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
     images[3] = 255  # a blown-out frame widens the batch's activation range
     # measured: auto 0 (bit-identical) here; int8 0.9% (AVX-512 VNNI, 8-bit activations), 1.8% (AVX2, 7-bit)
     for precision, apart in (("auto", lambda change: change < 1e-5), ("int8", lambda change: change > 3e-3)):
