@@ -42,19 +42,25 @@ def describe() -> dict:
             "torch": torch.__version__, "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
 
 
-def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, repeats: int = 5) -> float:
-    """Best-of-`repeats` rate of one [size, size] @ [size, size] matmul in `dtype`: 2 size^3 FLOP per call."""
-    a, b = (torch.randn(size, size, device=device).to(dtype) for _ in range(2))
+def _best_ops_per_s(call, ops: float, repeats: int, device: str = "cpu") -> float:
+    """`ops` / the best of `repeats` + 1 calls, in G per second: the first warms up the kernel and its caches
+    (and packs an int8 weight), so the best is a later one. CUDA is synchronised around each call."""
     best = float("inf")
-    for _ in range(repeats + 1):  # the first call warms up the kernel and its caches
+    for _ in range(repeats + 1):
         if device == "cuda":
             torch.cuda.synchronize()
         tic = time.perf_counter()
-        a @ b
+        call()
         if device == "cuda":
             torch.cuda.synchronize()
         best = min(best, time.perf_counter() - tic)
-    return 2 * size**3 / best / 1e9
+    return ops / best / 1e9
+
+
+def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, repeats: int = 5) -> float:
+    """Best-of-`repeats` rate of one [size, size] @ [size, size] matmul in `dtype`: 2 size^3 FLOP per call."""
+    a, b = (torch.randn(size, size, device=device).to(dtype) for _ in range(2))
+    return _best_ops_per_s(lambda: a @ b, 2 * size**3, repeats, device)
 
 
 @torch.no_grad()
@@ -67,12 +73,7 @@ def int8_gops(size: int = GEMM_SIZE, repeats: int = 5) -> float | None:
     if int8_engine() is None:
         return None
     linear, x = Int8Linear(torch.nn.Linear(size, size)), torch.randn(size, size)
-    best = float("inf")
-    for _ in range(repeats + 1):  # the first call packs the weight
-        tic = time.perf_counter()
-        linear(x)
-        best = min(best, time.perf_counter() - tic)
-    return 2 * size**3 / best / 1e9
+    return _best_ops_per_s(lambda: linear(x), 2 * size**3, repeats)
 
 
 def peaks() -> dict:
