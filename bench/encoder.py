@@ -164,9 +164,10 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         compile_s = _time(compiled, images)
         error, pure_error = _rel_error(tokens, reference), _rel_error(pure_bf16_tokens(), reference)
         compiled_error = _rel_error(compiled(images), reference)
-        int8_error = _rel_error(int8(images), reference)
+        int8_tokens = int8(images)
+        int8_error = _rel_error(int8_tokens, reference)
         # one activation scale per batch: a frame's int8 tokens alone vs among the batch (why auto skips int8)
-        int8_batch_change = _rel_error(int8(images), torch.cat([int8(frame[None]) for frame in images]))
+        int8_batch_change = _rel_error(int8_tokens, torch.cat([int8(frame[None]) for frame in images]))
         flop_per_image = hardware.forward_flop(timm_tokens) / batch
 
         def fuser_only(vision_tokens):
