@@ -66,8 +66,8 @@ def _machine() -> str:
 
 
 # oneDNN first: its dynamic int8 linear ran a ViT-B/16 backbone at 1.56x timm fp32 against 1.52x for
-# "x86" (fbgemm) with torch's kernels held to AVX2, and at 3.02x against 1.84x with AVX-512 VNNI + AMX (same
-# token error; bench/encoder.py, README Benchmarks).
+# "x86" (fbgemm) with torch's kernels held to AVX2, and at 2.9-3.0x against 1.84x with AVX-512 VNNI + AMX
+# (same token error; README Benchmarks says which run gave each).
 INT8_ENGINES = ("onednn", "x86", "fbgemm")
 
 
