@@ -12,7 +12,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench clean
+.PHONY: install demo test test-fast test-isa bench clean
 
 $(STAMP): pyproject.toml policies_stub/pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null || \
@@ -44,6 +44,12 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q -m "not slow"
+
+# The suite under the three CPU kernel paths (native, bf16 without AMX, AVX2): bench/kernel_paths.py, which
+# writes bench/results/test_isa.json and runs a path once when the CPU gives two paths the same kernels.
+test-isa: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m bench.kernel_paths
 
 bench: $(STAMP)
 	$(PY) -m bench.run

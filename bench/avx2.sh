@@ -7,5 +7,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-export ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2 FBGEMM_ENABLE_INSTRUCTIONS=AVX2
+# the caps are bench/kernel_paths.py's "avx2" path (the one list of them)
+export $("$PY" -m bench.kernel_paths --env avx2)
 exec "$PY" -m bench.run --results bench/results/avx2_kernels "$@"

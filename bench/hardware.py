@@ -14,8 +14,10 @@ from pathlib import Path
 
 import torch
 
-# Environment variables that hold torch's CPU kernels below what the CPU has (bench/avx2.sh sets all four).
-ISA_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS", "FBGEMM_ENABLE_INSTRUCTIONS")
+from bench.kernel_paths import PATHS
+
+# Environment variables that hold torch's CPU kernels below what the CPU has (the avx2 path sets all four).
+ISA_CAPS = tuple(PATHS["avx2"])
 FLAG_PATTERN = re.compile(r"^(avx2|avx512\w*|amx\w*|avx_vnni\w*|fma|f16c)$")
 GEMM_SIZE = 2048
 
