@@ -46,7 +46,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
 # The suite under the three CPU kernel paths (native, bf16 without AMX, AVX2): bench/kernel_paths.py, which
-# writes bench/results/test_isa.json and runs a path once when the CPU gives two paths the same kernels.
+# writes bench/results/test_isa/<CPU kind>.json and runs a path once when the CPU gives two paths the same kernels.
 test-isa: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m bench.kernel_paths

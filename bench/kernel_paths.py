@@ -1,5 +1,6 @@
 """The three CPU kernel paths users' machines run, reproduced on this one by capping torch's kernel libraries, and
-`make test-isa`: the test suite under each path, results in bench/results/test_isa.json.
+`make test-isa`: the test suite under each path, results in bench/results/test_isa/<CPU kind>.json (the kind is
+the native path's oneDNN ISA: avx2, avx512_core_bf16, avx512_core_amx, ...), one file per kind of machine run.
 
 | path | caps | whose CPUs run it |
 |---|---|---|
@@ -26,7 +27,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "bench" / "results" / "test_isa.json"
+RESULTS = REPO / "bench" / "results" / "test_isa"
 PATHS = {
     "native": {},
     "avx512_bf16": {"ONEDNN_MAX_CPU_ISA": "AVX512_CORE_BF16"},
@@ -82,12 +83,29 @@ def run_suite(path: str, pytest_args: list[str]) -> dict:
     return {"returncode": proc.returncode, "summary": summary_line("".join(tail)), "pytest_s": round(time.time() - tic, 1)}
 
 
+def readme_table(record: dict) -> str:
+    """Markdown: one row per path of a test_isa/<kind>.json record (README's kernel-paths block renders each)."""
+    machine = record["machine"]
+    lines = [f"`{record['command']}` at {record['commit'][:7]} on {machine['cpu_model']} ({machine['cpus']} cores, "
+             f"torch {machine['torch']}):", "", "| path | caps | kernels (aten / oneDNN / MKL / fbgemm) | result | pytest |",
+             "|---|---|---|---|---|"]
+    for path, entry in record["paths"].items():
+        caps = " ".join(f"`{k}={v}`" for k, v in entry["caps"].items()) or "none"
+        used = " / ".join(entry["kernels"][k] for k in ("aten", "onednn", "mkl", "fbgemm"))
+        if "same_kernels_as" in entry:
+            result, took = f"not run: the same kernels as {entry['same_kernels_as']} on this CPU", ""
+        else:
+            result, took = entry["summary"] or f"exit {entry['returncode']}, no summary", f"{entry['pytest_s'] / 60:.1f} min"
+        lines.append(f"| {path} | {caps} | {used} | {result} | {took} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.kernel_paths", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", choices=sorted(PATHS), help="print this path's caps as VAR=value words and exit")
     parser.add_argument("--paths", nargs="+", choices=list(PATHS), default=list(PATHS), help="paths to run (default all)")
-    parser.add_argument("--results", type=Path, default=RESULTS, help=f"results JSON (default {RESULTS.relative_to(REPO)})")
+    parser.add_argument("--results", type=Path, default=RESULTS, help=f"folder of the results JSONs (default {RESULTS.relative_to(REPO)})")
     parser.add_argument("pytest_args", nargs="*", default=["-q", "--timeout=900"], help="pytest's arguments (default -q --timeout=900)")
     args = parser.parse_args(argv)
     if args.env:
@@ -111,8 +129,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"== {path}: {used}", flush=True)
             entry.update(run_suite(path, args.pytest_args))
         record["paths"][path] = entry
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(record, indent=2) + "\n")
+    kind = kernels("native", flags)["onednn"].lower()
+    args.results.mkdir(parents=True, exist_ok=True)
+    (args.results / f"{kind}.json").write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps({p: e.get("summary", e.get("same_kernels_as")) for p, e in record["paths"].items()}, indent=1))
     return 1 if any(e.get("returncode", 0) for e in record["paths"].values()) else 0
 

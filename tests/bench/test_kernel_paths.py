@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from bench import hardware
-from bench.kernel_paths import kernels, onednn_isa, summary_line
+from bench.kernel_paths import kernels, onednn_isa, readme_table, summary_line
 
 ROOT = Path(__file__).resolve().parents[2]
 SAPPHIRE_RAPIDS = {"avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile"}
@@ -38,11 +38,13 @@ def test_the_avx2_path_runs_avx2_kernels_in_every_library_on_this_cpu():
 
 def test_the_suite_runs_once_per_distinct_kernel_path_and_the_json_records_each(tmp_path):
     (tmp_path / "test_one.py").write_text("import os\n\ndef test_caps_reach_the_run():\n    assert os.environ.get('ATEN_CPU_CAPABILITY') in (None, 'avx2')\n")
-    results = tmp_path / "test_isa.json"
+    results = tmp_path / "test_isa"
     done = subprocess.run([sys.executable, "-m", "bench.kernel_paths", "--paths", "native", "avx2", "--results", str(results),
                            "--", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_one.py")], cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
-    record = json.loads(results.read_text())
+    (written,) = results.iterdir()
+    assert written.name == kernels("native", set(hardware.cpu_flags()))["onednn"].lower() + ".json"
+    record = json.loads(written.read_text())
     assert record["command"] == "make test-isa" and record["machine"]["cpu_model"] == hardware.cpu_model()
     native, avx2 = record["paths"]["native"], record["paths"]["avx2"]
     assert native["summary"] == "1 passed" and native["caps"] == {}
@@ -50,3 +52,14 @@ def test_the_suite_runs_once_per_distinct_kernel_path_and_the_json_records_each(
         assert avx2["same_kernels_as"] == "native" and "summary" not in avx2
     else:
         assert avx2["summary"] == "1 passed" and "same_kernels_as" not in avx2
+
+
+def test_the_readme_table_shows_each_paths_caps_kernels_and_result():
+    same = {"aten": "AVX2", "onednn": "AVX2", "mkl": "AVX2", "fbgemm": "AVX2"}
+    record = {"command": "make test-isa", "commit": "0123456789ab", "machine": {"cpu_model": "AMD EPYC", "cpus": 2, "torch": "2.11"},
+              "paths": {"native": {"caps": {}, "kernels": same, "returncode": 1, "summary": "1 failed, 9 passed", "pytest_s": 90.0},
+                        "avx2": {"caps": {"ONEDNN_MAX_CPU_ISA": "AVX2"}, "kernels": same, "same_kernels_as": "native"}}}
+    rows = readme_table(record).splitlines()
+    assert rows[0] == "`make test-isa` at 0123456 on AMD EPYC (2 cores, torch 2.11):"
+    assert rows[4] == "| native | none | AVX2 / AVX2 / AVX2 / AVX2 | 1 failed, 9 passed | 1.5 min |"
+    assert rows[5] == "| avx2 | `ONEDNN_MAX_CPU_ISA=AVX2` | AVX2 / AVX2 / AVX2 / AVX2 | not run: the same kernels as native on this CPU |  |"
