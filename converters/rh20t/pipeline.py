@@ -108,12 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--encoder", choices=ENCODERS, default="fast")
     parser.add_argument("--logs-dir", default=None)
     parser.add_argument("--partition", default=None, help="slurm partition")
-    parser.add_argument("--cpus-per-task", type=int, default=4)
+    parser.add_argument("--cpus-per-task", type=int, default=None,
+                        help="CPUs per task (default: Slurm 4; Ray min(4, the largest node's CPUs))")
     parser.add_argument("--cluster", type=json_object, default={}, help="executor settings as JSON (overrides the two above)")
     args = parser.parse_args(argv)
     if args.executor == "slurm" and not (args.partition or args.cluster.get("partition")):
         parser.error("--executor slurm needs --partition")
-    cluster = {"cpus_per_task": args.cpus_per_task} if args.executor != "local" else {}
+    cluster = {"cpus_per_task": args.cpus_per_task} if args.executor != "local" and args.cpus_per_task else {}
     if args.partition:
         cluster["partition"] = args.partition
     cluster.update(args.cluster)

@@ -15,11 +15,13 @@ import os
 import shutil
 import sys
 import textwrap
+import time
 
 import pytest
 import ray
 
 from converters.rh20t.pipeline import run_pipeline
+from lerobot_kepler.data.executors import make_executor
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.training.cache_pipeline import run_cache_pipeline
 
@@ -70,9 +72,18 @@ def ray_cluster():
     shutil.rmtree(shm, ignore_errors=True)
 
 
-def test_converter_on_ray_equals_the_single_worker_conversion(ray_cluster, rh20t_root, converted_root, same_dataset, tmp_path):
-    run_pipeline(rh20t_root, tmp_path / "out", tasks=2, configs=[4], executor="ray", workers=2, **TASK)
+def test_converter_on_ray_with_the_default_request_equals_the_single_worker_conversion(ray_cluster, rh20t_root, converted_root,
+                                                                                      same_dataset, tmp_path):
+    """No cluster settings, as `--executor ray --tasks 2` on a laptop: the request is sized to the 2-CPU node."""
+    run_pipeline(rh20t_root, tmp_path / "out", tasks=2, configs=[4], executor="ray", workers=2)
     same_dataset(tmp_path / "out" / "rh20t_cfg4", converted_root / "rh20t_cfg4")
+
+
+def test_a_request_no_node_can_meet_is_refused_at_once_naming_it_and_the_node(ray_cluster, tmp_path):
+    start = time.monotonic()
+    with pytest.raises(ValueError, match=r"asks for 8 CPUs .* no node of the Ray cluster has \(nodes: 2 CPUs / "):
+        make_executor("ray", [], 2, 2, tmp_path / "logs", cpus_per_task=8)
+    assert time.monotonic() - start < 30
 
 
 def test_cache_on_ray_equals_the_single_process_cache(ray_cluster, converted_root, single_process_cache, same_cache, tmp_path):

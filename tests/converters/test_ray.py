@@ -31,4 +31,4 @@ def test_the_ray_cluster_runs_pass_in_a_fresh_process():
     summary = out.strip().splitlines()[-1]
     if "passed" not in summary:  # the cluster could not start here: ray_cluster.py says why
         pytest.skip(next(line for line in out.splitlines() if line.startswith("SKIPPED")))
-    assert "2 passed" in summary, out[-4000:]
+    assert "3 passed" in summary, out[-4000:]

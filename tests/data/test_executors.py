@@ -1,13 +1,17 @@
 """The Ray executor's actors run their ranks in their own process: datatrove's actor forks (or spawns) a
 `multiprocess` pool inside the Ray worker, which hung the suite twice (a fork caught a gRPC lock; a spawned
 pool's watcher thread spun at full CPU). Here the actor is called as the plain class Ray wraps, without a
-cluster; the cluster runs themselves are tests/converters/test_ray.py."""
+cluster; the cluster runs themselves are tests/converters/test_ray.py. The per-task request is sized to the
+cluster's nodes, and `--cluster` values are checked before anything starts."""
 
 from __future__ import annotations
 
 import os
+import re
 
-from lerobot_kepler.data.executors import InProcessRankWorker, InProcessRayExecutor
+import pytest
+
+from lerobot_kepler.data.executors import InProcessRankWorker, InProcessRayExecutor, check_cluster, ray_request
 
 
 def test_the_ray_actor_runs_each_rank_in_its_own_process_and_marks_it_done(tmp_path, monkeypatch):
@@ -22,3 +26,33 @@ def test_the_ray_actor_runs_each_rank_in_its_own_process_and_marks_it_done(tmp_p
     assert [int((tmp_path / f"rank{r}.pid").read_text()) for r in (0, 1)] == [os.getpid()] * 2  # no pool process
     assert executor.get_incomplete_ranks(range(2)) == []  # datatrove's completion markers, as its own actor writes
     assert (os.environ["RAY_NODELIST"], os.environ["RAY_NODEID"]) == ("127.0.0.1", "0")
+
+
+GIB = 2**30
+LAPTOP = {"CPU": 2.0, "memory": 16.4 * GIB}  # Ray's resources of a 2-core, 24 GiB machine's local cluster
+
+
+def test_rays_default_request_fits_the_largest_node_and_stays_at_datatroves_defaults_on_big_ones():
+    assert ray_request({}, [LAPTOP]) == {"cpus_per_task": 2, "mem_per_cpu_gb": 4}
+    assert ray_request({}, [{"CPU": 2.0, "memory": 5 * GIB}]) == {"cpus_per_task": 2, "mem_per_cpu_gb": 2.5}
+    assert ray_request({}, [LAPTOP, {"CPU": 64.0, "memory": 512 * GIB}]) == {"cpus_per_task": 4, "mem_per_cpu_gb": 4}
+    assert ray_request({"cpus_per_task": 1}, [LAPTOP]) == {"cpus_per_task": 1, "mem_per_cpu_gb": 4}
+
+
+def test_a_ray_request_no_node_can_meet_is_refused_in_one_line_naming_request_and_nodes():
+    for cluster, asked in (({"cpus_per_task": 4}, "4 CPUs and 16 GiB"), ({"cpus_per_task": 2, "mem_per_cpu_gb": 16}, "2 CPUs and 32 GiB"),
+                           ({"gpus_per_task": 1}, "and 1 GPUs")):
+        with pytest.raises(ValueError, match="no node") as err:
+            ray_request(cluster, [LAPTOP])
+        assert "\n" not in str(err.value) and asked in str(err.value) and "2 CPUs / 16.4 GiB" in str(err.value), str(err.value)
+
+
+@pytest.mark.parametrize("setting, message", [({"gpus_per_task": "one"}, "gpus_per_task must be an integer, got 'one'"),
+                                              ({"cpus_per_task": 0}, "cpus_per_task must be >= 1"),
+                                              ({"cpus_per_task": True}, "cpus_per_task must be an integer"),
+                                              ({"mem_per_cpu_gb": "4G"}, "mem_per_cpu_gb must be a number"),
+                                              ({"address": 6379}, "address must be a string")])
+def test_cluster_values_are_type_checked_before_anything_starts(setting, message):
+    with pytest.raises(ValueError, match=re.escape(f"--cluster: {message}")):
+        check_cluster("ray", setting)
+    assert check_cluster("slurm", {"partition": "cpu", "mem_per_cpu_gb": 2.5, "cpus_per_task": 8}) is not None
