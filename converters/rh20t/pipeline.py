@@ -25,7 +25,7 @@ from datatrove.pipeline.base import PipelineStep
 from converters.rh20t.guards import parse_configs
 from converters.rh20t.convert import checked_plans, finish_config, load_job, prepare_config, run_shard, write_report
 from converters.rh20t.video import ENCODERS, quiet_ffmpeg
-from lerobot_kepler.cli_args import json_object
+from lerobot_kepler.cli_args import json_object, run_cli
 from lerobot_kepler.data.executors import check_cluster, make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.data.shards import owned_shards
@@ -123,9 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(str(err))
     quiet_ffmpeg()
-    run_pipeline(args.src, args.out, args.tasks, configs=args.configs, fps=args.fps, executor=args.executor,
-                 workers=args.workers, encoder=args.encoder, logs_dir=args.logs_dir, **cluster)
-    return 0
+    # an input error found once the cluster is up (a request no node can meet) is one line, as the parser's are
+    return run_cli(parser.prog, lambda: run_pipeline(args.src, args.out, args.tasks, configs=args.configs, fps=args.fps,
+                                                     executor=args.executor, workers=args.workers, encoder=args.encoder,
+                                                     logs_dir=args.logs_dir, **cluster) and 0)
 
 
 if __name__ == "__main__":
