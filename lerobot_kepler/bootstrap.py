@@ -10,6 +10,10 @@ the paired test. Different streams (robots) draw independent resamples even when
 are equal, so the replicate means over robots are a stratified bootstrap of the robot mean.
 R^2 replicates are computed from per-group sufficient statistics, so 2000 replicates cost one
 [B, G] x [G, T] product instead of 2000 refits of the score.
+
+Closed-loop success rates (lerobot_kepler.closed_loop) use the same level and replicate count: a Wilson
+interval per policy, and per pair of policies over the evaluation seeds both ran, a paired bootstrap of
+the success-rate difference (each seed its own cluster) and McNemar's exact test.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import zlib
 from collections.abc import Callable
 
 import numpy as np
+from scipy import stats
 
 N_BOOT = 2000
 CI_LEVEL = 0.95
@@ -99,3 +104,37 @@ def paired_test(diff_point: float, diff_replicates: np.ndarray, level: float = C
         return {"diff": float(diff_point), **summarise(diff_point, reps, level), "p": float("nan")}
     p = min(1.0, 2.0 * min((reps <= 0).mean(), (reps >= 0).mean()))
     return {"diff": float(diff_point), **summarise(diff_point, reps, level), "p": float(p)}
+
+
+def wilson(successes: int, n: int, level: float = CI_LEVEL) -> tuple[float, float]:
+    """Wilson score interval of a success rate k / n (nan, nan without episodes)."""
+    if n == 0:
+        return float("nan"), float("nan")
+    ci = stats.binomtest(successes, n).proportion_ci(confidence_level=level, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """McNemar's exact two-sided p-value: a binomial test of the discordant pairs (1 when there are none)."""
+    return float(stats.binomtest(only_a, only_a + only_b, 0.5).pvalue) if only_a + only_b else 1.0
+
+
+def paired_successes(a: dict[int, bool], b: dict[int, bool], n_boot: int = N_BOOT, seed: int = 0, level: float = CI_LEVEL) -> dict:
+    """a minus b over the seeds both ran ({seed: success} each): the success-rate difference, its paired
+    percentile bootstrap interval (seeds resampled, the two outcomes of a seed together), and McNemar's p."""
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        raise ValueError("paired comparison: the two policies share no evaluation seeds")
+    x = np.array([a[s] for s in seeds], dtype=float)
+    y = np.array([b[s] for s in seeds], dtype=float)
+    diff = x - y
+    if len(seeds) == 1:  # scipy needs two observations; every resample of one seed is that seed
+        low = high = float(diff[0])
+    else:
+        ci = stats.bootstrap((x, y), lambda u, v, axis: np.mean(u - v, axis=axis), paired=True, vectorized=True,
+                             n_resamples=n_boot, confidence_level=level, method="percentile",
+                             rng=np.random.default_rng(seed)).confidence_interval
+        low, high = float(ci.low), float(ci.high)
+    only_a, only_b = int(((x == 1) & (y == 0)).sum()), int(((x == 0) & (y == 1)).sum())
+    return {"n_shared_seeds": len(seeds), "difference": float(diff.mean()), "ci_low": low, "ci_high": high,
+            "only_a": only_a, "only_b": only_b, "mcnemar_p": mcnemar_p(only_a, only_b)}
