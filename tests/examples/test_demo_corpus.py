@@ -9,14 +9,17 @@ import pytest
 from converters.rh20t.configs import CONFIGS
 from converters.rh20t.splits import splits_table
 from converters.rh20t.synth import corpus_specs
-from examples.demo import FIXED_CAMERAS, FRAMES, SCENES_PER_CONFIG, SEED
 from lerobot_kepler.evaluation import probe
 from lerobot_kepler.evaluation.report import find
 
+from .scripts import load_example
+
+demo = load_example("demo")
+
 
 def test_demo_corpus_has_held_out_groups_in_every_config():
-    specs = [s for s in corpus_specs(SEED, scenes_per_config=SCENES_PER_CONFIG, frames_per_scene=FRAMES,
-                                     fixed_cameras=FIXED_CAMERAS) if not s.human]
+    specs = [s for s in corpus_specs(demo.SEED, scenes_per_config=demo.SCENES_PER_CONFIG, frames_per_scene=demo.FRAMES,
+                                     fixed_cameras=demo.FIXED_CAMERAS) if not s.human]
     table = splits_table((s.cfg, s.task, s.user) for s in specs)
     per_config = table.groupby("cfg")["split"].value_counts().unstack(fill_value=0)
     assert sorted(per_config.index) == sorted(CONFIGS)
@@ -30,7 +33,7 @@ def test_raw_pixels_read_held_out_motor_state(tmp_path):
     from converters.rh20t.convert import convert
     from converters.rh20t.synth import generate_corpus
 
-    generate_corpus(tmp_path / "src", SEED, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",
+    generate_corpus(tmp_path / "src", demo.SEED, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",
                     human_per_config=0, progress=False, fixed_cameras=1)
     convert(tmp_path / "src", tmp_path / "lerobot", workers=1)
     records = probe([tmp_path / "lerobot"], "pixels", tmp_path / "probe", experiments=["main"], n_boot=100, figures=False)
