@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"trained encoders: {encoder}, {control} ({time.time() - t:.0f} s)")
 
     t = _step("7. probe report on held-out (cfg, task, user) groups")
-    from lerobot_kepler.evaluation.demo import demo_report
+    from examples.demo_report import demo_report
 
     shutil.rmtree(out / "report", ignore_errors=True)
     random_backbone = KeplerEncoderConfig.tiny(**{**backbone, "backbone_weights": None})

@@ -3,7 +3,7 @@
 Exports load lazily, so importing one evaluation module does not pull in the report and plotting stack.
 """
 
-__all__ = ["probe", "demo_report", "rankme"]
+__all__ = ["probe", "rankme"]
 
 
 def __getattr__(name: str):
@@ -11,10 +11,6 @@ def __getattr__(name: str):
         from .api import probe
 
         return probe
-    if name == "demo_report":
-        from .demo import demo_report
-
-        return demo_report
     if name == "rankme":
         from lerobot_kepler.metrics import rankme
 

@@ -2,7 +2,7 @@
 
 The README holds them between `<!-- demo-results: PATH -->` and `<!-- /demo-results -->`, PATH being a
 committed copy of one `make demo` run's demo_out/report/results.json; the block must equal
-`lerobot_kepler.evaluation.demo.readme_section` of that file (the demo also writes the block itself to
+`examples/demo_report.readme_section` of that file (the demo also writes the block itself to
 demo_out/report/readme_section.md), so a table typed by hand, or left from an older run, fails here.
 """
 
@@ -12,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_kepler.evaluation.demo import readme_section
+from .scripts import load_example
+
+readme_section = load_example("demo_report").readme_section
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = "examples/results/demo_results.json"

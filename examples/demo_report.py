@@ -1,7 +1,7 @@
-"""The demo's probe report: the main table of pixels, PT-ViT (random-init and self-pretrained), PCA-256,
-Kepler z_v, its weight-shuffled copy and the vision-only control, on motor, ee and force, with the
-paired cluster bootstrap of the self-pretrained backbone against its random initialisation and of
-Kepler z_v against every other row (the main experiment's pairs).
+"""The probe report of `make demo` (examples/demo.py, step 7): the main table of pixels, PT-ViT
+(random-init and self-pretrained), PCA-256, Kepler z_v, its weight-shuffled copy and the vision-only
+control, on motor, ee and force, with the paired cluster bootstrap of the self-pretrained backbone
+against its random initialisation and of Kepler z_v against every other row (the main experiment's pairs).
 
 Everything runs through `probe` (held-out ridge probes, cluster bootstrap over held-out (cfg, task,
 user) groups); this module only adds what the main experiment does not score: force R^2 for every
@@ -20,16 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_kepler.data.datasets import find_datasets, load_dataset
+from lerobot_kepler.evaluation import report
+from lerobot_kepler.evaluation.api import pca_feature, probe
+from lerobot_kepler.evaluation.experiments import CONTROL, MAIN_ENCODER, Runner, main_features
+from lerobot_kepler.evaluation.extractors import PTViT, RawPixels, by_seed, extract, feature_labels, parse_features
+from lerobot_kepler.evaluation.matching import describe, matched, train_config
+from lerobot_kepler.evaluation.scoring import assemble, mean_over_robots, paired_mean_over_robots, paired_r2_records, r2_records
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.data.datasets import find_datasets, load_dataset
-
-from . import report
-from .api import pca_feature, probe
-from .experiments import CONTROL, MAIN_ENCODER, Runner, main_features
-from .matching import describe, matched, train_config
-from .extractors import PTViT, RawPixels, by_seed, extract, feature_labels, parse_features
-from .scoring import assemble, mean_over_robots, paired_mean_over_robots, paired_r2_records, r2_records
 
 TABLE_TARGETS = ["motor", "ee", "force"]
 RANDOM, PRETRAINED = "ptvit_random", "ptvit"

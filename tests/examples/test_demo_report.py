@@ -1,9 +1,12 @@
-"""`evaluation.demo.readme_section`: the README's demo tables rendered from results.json alone."""
+"""`examples/demo_report.readme_section`: the README's demo tables rendered from results.json alone."""
 
 import json
 
 from lerobot_kepler.evaluation import report
-from lerobot_kepler.evaluation.demo import readme_section
+
+from .scripts import load_example
+
+readme_section = load_example("demo_report").readme_section
 
 
 def _records():
