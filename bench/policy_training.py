@@ -1,7 +1,7 @@
 """ACT training throughput on z_v vs. on camera frames: the closed-loop study's recipes, side by side.
 
-Issue 18's benchmark goal: ACT on z_v + state trains at 5x or more the samples/s of ACT on images +
-state. Both run the study's exact `lerobot-train` command (examples/closed_loop/policies.train_command:
+The goal: ACT on z_v + state trains at 5x or more the samples/s of ACT on images +
+state. Both run the study's exact `lerobot-train` command (lerobot_kepler/closed_loop/policies.train_command:
 ACT dim 256, 2+1 layers, chunk 20, batch 16, one OpenMP thread) on MetaWorld expert demonstrations
 recorded here (button-press-topdown-v3). Samples/s comes from lerobot-train's own timers (update + data
 time per step, the first log window dropped as warm-up).
@@ -19,8 +19,8 @@ import tempfile
 from pathlib import Path
 
 from converters.metaworld.record import RecordConfig, record
-from examples.closed_loop import policies, stages
-from examples.closed_loop.config import StudyConfig
+from lerobot_kepler.closed_loop import policies, stages
+from lerobot_kepler.closed_loop.config import StudyConfig
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 

@@ -30,7 +30,7 @@ import json
 import sys
 from pathlib import Path
 
-# The study's encoder recipe (examples/closed_loop/stages.encoder): the 64 px patch-8 4-block ViT.
+# The study's encoder recipe (lerobot_kepler/closed_loop/stages.encoder): the 64 px patch-8 4-block ViT.
 BACKBONE = dict(backbone="vit_tiny_patch16_224", backbone_kwargs={"depth": 4, "patch_size": 8}, image_size=64)
 BATCH = 64
 # cell -> (epochs, encoder overrides, ObjectiveConfig overrides of export_terms); every cell but `base`

@@ -1,8 +1,10 @@
 """The floors are a checked contract: import-linter's `layers` and `acyclic_siblings` contracts in
-pyproject.toml hold on the tree, and they would catch an upward import or a circle."""
+pyproject.toml hold on the tree, and they would catch an upward import or a circle. `examples/` stands
+outside the house: scripts that call the package, which nothing else imports."""
 
 from __future__ import annotations
 
+import ast
 import os
 import shutil
 import subprocess
@@ -16,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LINT = Path(sys.executable).with_name("lint-imports")
 # The floors, top to bottom, as the README's Layout section states them; a contract edited away fails here.
 FLOORS = [
+    "lerobot_kepler.closed_loop",
     "lerobot_policy_kepler | converters.metaworld",
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
@@ -56,6 +59,7 @@ def copy_of_tree(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("module, line, broken", [
     ("lerobot_kepler/spec/features.py", "import lerobot_kepler.model.hub", "floors"),  # the data contract imports the model
+    ("converters/metaworld/env.py", "import lerobot_kepler.closed_loop.config", "floors"),  # the env plugin imports the study
     ("converters/rh20t/configs.py", "import lerobot_kepler.processor_kepler", "floors"),  # a converter imports the encoder
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
     ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
@@ -70,3 +74,33 @@ def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, 
         path.write_text(original)
     assert result.returncode != 0
     assert any(ln.startswith(broken) and ln.endswith("BROKEN") for ln in result.stdout.splitlines()), result.stdout[-2000:]
+
+
+
+# Everything but examples/ itself: `import examples` finds whichever top-level `examples` is first on
+# sys.path (draccus installs one), so only a script run from the repository root (`python -m examples.X`)
+# may name it; tests load a script from its file (tests/examples/scripts.py) or run it as a subprocess.
+NOT_EXAMPLES = ("lerobot_kepler", "converters", "bench", "policies_stub", "tests")
+
+
+def lines_importing_examples(source: str) -> list[int]:
+    """Line numbers of every `import examples...` and `from examples... import`, at any depth."""
+    lines = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            names = [node.module]
+        else:
+            continue
+        if any(n == "examples" or n.startswith("examples.") for n in names):
+            lines.append(node.lineno)
+    return sorted(lines)
+
+
+def test_nothing_outside_examples_imports_examples():
+    hits = [f"{path.relative_to(ROOT)}:{line}" for top in NOT_EXAMPLES for path in sorted((ROOT / top).rglob("*.py"))
+            for line in lines_importing_examples(path.read_text())]
+    assert hits == [], f"modules outside examples/ import examples: {hits}"
+    planted = "import os\ndef f():\n    from examples.demo import SEED\nimport examples_of_mine\nimport examples\n"
+    assert lines_importing_examples(planted) == [3, 5]

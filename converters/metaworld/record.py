@@ -8,7 +8,7 @@ in OUT/record_report.json so the evaluation can avoid all of them.
 Camera frames are stored as lossless HEVC (x265 lossless=1, gbrp: RGB planes without chroma
 subsampling) so a decoded frame is bit-identical to the rendered one, and the latent the
 `kepler_latent` step computes live at evaluation time can be checked for equality with the dataset
-column (tests/examples/test_closed_loop.py).
+column (tests/closed_loop/test_study.py).
 """
 
 from __future__ import annotations

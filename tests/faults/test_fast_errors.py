@@ -20,6 +20,7 @@ CLIS = {
     "kepler-diagnose": "lerobot_kepler.diagnostics.cli",
     "kepler-encode-dataset": "lerobot_kepler.encode_dataset.cli",
     "kepler-pretrain-backbone": "lerobot_kepler.pretraining.cli",
+    "kepler-closed-loop": "lerobot_kepler.closed_loop.cli",
     "python -m converters.rh20t": "converters.rh20t",
 }
 @pytest.mark.parametrize("prog", list(CLIS))

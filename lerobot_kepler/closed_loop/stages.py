@@ -20,7 +20,7 @@ from lerobot.datasets import LeRobotDataset
 from lerobot.utils.constants import DEFAULT_FEATURES
 
 from converters.metaworld.record import RecordConfig, record
-from examples.closed_loop.config import DEMO_SEED, StudyConfig
+from lerobot_kepler.closed_loop.config import DEMO_SEED, StudyConfig
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 from lerobot_kepler.spec import features as kf
 

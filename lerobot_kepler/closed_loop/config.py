@@ -5,8 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from converters.metaworld.env import canonical_task
-
 POLICIES = ("act_state", "act_images", "act_z_v", "kepler_plugin")  # trained by lerobot-train
 BASELINES = ("expert", "random")  # run on the same env and seeds, no training
 DEMO_SEED = 0  # demonstrations try env seeds 0, 1, ...
@@ -17,7 +15,7 @@ EVAL_SEED = 100_000  # evaluation seeds 100000.. are disjoint from every demo se
 ACT_ARGS = ["--policy.pretrained_backbone_weights=null", "--policy.dim_model=256", "--policy.dim_feedforward=1024",
             "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1", "--policy.chunk_size=20",
             "--policy.n_action_steps=20"]
-# The tiny network of the end-to-end test (tests/examples/test_closed_loop.py): seconds per step on a CPU.
+# The tiny network of the end-to-end test (tests/closed_loop/test_study.py): seconds per step on a CPU.
 ACT_TINY_ARGS = ["--policy.pretrained_backbone_weights=null", "--policy.dim_model=32", "--policy.n_heads=2",
                  "--policy.dim_feedforward=64", "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1",
                  "--policy.latent_dim=8", "--policy.chunk_size=4", "--policy.n_action_steps=4"]
@@ -47,6 +45,9 @@ class StudyConfig:
     progress: bool = True
 
     def __post_init__(self):
+        # Here, not at the top: the env module imports MetaWorld and MuJoCo, and kepler-closed-loop --help reads this file.
+        from converters.metaworld.env import canonical_task
+
         self.tasks = [canonical_task(t) for t in self.tasks]
         self.out = Path(self.out)
         for name, value, low in [("--demos", self.demos, 2), ("--train-steps", self.train_steps, 1),

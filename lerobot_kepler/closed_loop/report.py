@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from examples.closed_loop.stats import paired, wilson
+from lerobot_kepler.bootstrap import paired_successes, wilson
 
 ORDER = ("expert", "act_images", "act_z_v", "kepler_plugin", "act_state", "random")
 PAIRS = [("act_z_v", "act_images"), ("act_z_v", "act_state"), ("act_images", "act_state"),
@@ -49,8 +49,8 @@ def comparisons(evaluations: dict[tuple[str, str], dict]) -> list[dict]:
         for a, b in PAIRS:
             if (task, a) in evaluations and (task, b) in evaluations:
                 ea, eb = evaluations[(task, a)], evaluations[(task, b)]
-                result = paired(dict(zip(ea["seeds"], ea["successes"], strict=True)),
-                                dict(zip(eb["seeds"], eb["successes"], strict=True)))
+                result = paired_successes(dict(zip(ea["seeds"], ea["successes"], strict=True)),
+                                          dict(zip(eb["seeds"], eb["successes"], strict=True)))
                 out.append({"task": task, "a": a, "b": b, **result})
     return out
 

@@ -1,0 +1,111 @@
+"""The closed-loop study end to end at toy size (2 demos, 2 lerobot-train steps, 2 lerobot-eval episodes):
+its reported success counts are the env's own `is_success` records, a rerun resumes without redoing a
+stage, and the z_v that `lerobot-eval` computes live from the rendered frame (the `kepler_latent` step
+saved in the act_z_v checkpoint) equals the dataset column `kepler-encode-dataset` wrote for that frame."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from lerobot.datasets import LeRobotDataset
+
+from converters.metaworld.env import ENV_TYPE
+from converters.metaworld.latent_tap import read_tap
+from lerobot_kepler.closed_loop.cli import main
+from lerobot_kepler.closed_loop.evaluate import ENV_PACKAGE, env_success_count
+from lerobot_kepler.closed_loop.policies import LATENT_TAP_FILE
+from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.spec.features import IMAGE
+
+TASK = "reach-v3"
+EPISODES = 2
+LENGTH = 80
+ENV_STATE = "observation.environment_state"
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("closed_loop")
+    argv = ["--task", TASK, "--demos", "2", "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(out),
+            "--policies", "act_z_v", "--tiny", "--tap-latents", "--episode-length", str(LENGTH), "--batch-size", "4",
+            "--no-progress"]
+    assert main(argv) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_reported_successes_are_the_envs_own(study):
+    results = json.loads((study / "results.json").read_text())
+    records = {r["policy"]: r for r in results["records"]}
+    assert sorted(records) == ["act_z_v", "expert", "random"]
+    for policy, r in records.items():
+        assert r["metric"] == "success_rate" and r["n_episodes"] == EPISODES
+        assert r["ci_low"] <= r["value"] <= r["ci_high"]
+        # The env plugin logs every step whose info has is_success (lerobot-eval's own env for act_z_v).
+        assert r["successes"] == env_success_count(study / TASK / "eval" / policy), policy
+    assert records["expert"]["successes"] == EPISODES  # reach-v3's expert succeeds well within 80 steps
+    assert records["act_z_v"]["train_samples_per_s"] > 0 and records["act_z_v"]["eval_s_per_episode"] > 0
+    for png in ("success_rate.png", f"rollout_strip_{TASK}.png"):
+        assert (study / png).stat().st_size > 1000
+    assert "act_z_v" in (study / "results.md").read_text()
+
+
+@pytest.mark.slow
+def test_the_z_v_training_set_holds_only_what_act_reads(study):
+    """ACT on z_v + state loads no camera and none of the Kepler streams it ignores (they cost data time)."""
+    info = json.loads((study / TASK / "data_z_v" / TASK / "meta" / "info.json").read_text())
+    observed = sorted(k for k in info["features"] if k.startswith("observation."))
+    assert observed == [ENV_STATE, "observation.state"]
+    assert info["features"][ENV_STATE]["shape"] == [KeplerEncoder.from_pretrained(study / TASK / "encoder" / "pretrained_model").config.dim]
+
+
+@pytest.mark.slow
+def test_rerun_resumes_without_redoing_a_stage(study):
+    marks = sorted((study / TASK).glob("**/DONE.json"))
+    before = {p: p.stat().st_mtime_ns for p in marks}
+    assert main(["--task", TASK, "--demos", "2", "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
+                 "--policies", "act_z_v", "--tiny", "--tap-latents", "--episode-length", str(LENGTH), "--batch-size", "4",
+                 "--no-progress"]) == 0
+    assert len(marks) >= 7 and {p: p.stat().st_mtime_ns for p in marks} == before
+
+
+@pytest.mark.slow
+def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
+    """lerobot-eval from a demonstration's seed: its first frame is that demo's frame 0 (same env, same seed),
+    so the latent the checkpoint's kepler_latent step computed from the render must equal the column."""
+    kept = json.loads((study / TASK / "demos" / "DONE.json").read_text())["kept_seeds"]
+    checkpoint = json.loads((study / TASK / "policies" / "act_z_v" / "DONE.json").read_text())["checkpoint"]
+    tap = study / TASK / "policies" / "act_z_v" / LATENT_TAP_FILE
+    tap.unlink()
+    command = [str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={checkpoint}",
+               f"--env.discover_packages_path={ENV_PACKAGE}", f"--env.type={ENV_TYPE}", f"--env.task={TASK}",
+               "--env.size=64", "--env.episode_length=3", "--eval.n_episodes=1", "--eval.batch_size=1",
+               f"--seed={kept[0]}", "--policy.device=cpu", f"--output_dir={study / 'eval_from_demo_seed'}"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, env={"OMP_NUM_THREADS": "1", **os.environ, "HF_HUB_OFFLINE": "1"})
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    live = np.array(read_tap(tap))[:, 0]  # [calls, d]: one preprocessor call per env step
+    table = pq.read_table(study / TASK / "data_z_v" / TASK / "data" / "chunk-000" / "file-000.parquet",
+                          columns=[ENV_STATE, "episode_index", "frame_index"]).to_pandas()
+    columns = np.stack(table[ENV_STATE].to_numpy())
+    row = int(np.flatnonzero((table["episode_index"] == 0).to_numpy() & (table["frame_index"] == 0).to_numpy())[0])
+    assert live.shape == (3, columns.shape[1])
+    # Same pixels, same computation: the decoded demo frame through the same encoder, one frame per call
+    # as in lerobot-eval, gives the live latent to float precision.
+    demo = LeRobotDataset(f"local/{TASK}", root=study / TASK / "demos" / TASK, video_backend="pyav")
+    encoder = KeplerEncoder.from_pretrained(study / TASK / "encoder" / "pretrained_model").eval()
+    with torch.no_grad():
+        offline = encoder.encode_images(demo[row][IMAGE][None]).numpy()[0]
+    np.testing.assert_allclose(live[0], offline, atol=1e-6, rtol=0)
+    # The column was encoded 32 frames per call; fp32 kernels differ with the batch size by ~1e-4 here.
+    np.testing.assert_allclose(live[0], columns[row], atol=1e-3, rtol=0)
+    assert int(np.argmin(np.abs(columns - live[0]).max(1))) == row
+    # The latent follows the frame: after the policy's first actions, the live latent moves.
+    assert np.abs(live[2] - live[0]).max() > 1e-4
