@@ -14,7 +14,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install demo test test-fast bench clean
 
-$(STAMP): pyproject.toml policies_stub/pyproject.toml
+$(STAMP): pyproject.toml policies_stub/pyproject.toml env_plugin/pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null || \
 	  { echo "error: need Python >= 3.12 (found '$(PYTHON)'); run 'make PYTHON=/path/to/python3.12'" >&2; exit 1; }
 	@# MuJoCo (the MetaWorld tests) renders headless through EGL: mesa's EGL vendor and its software
@@ -29,7 +29,7 @@ $(STAMP): pyproject.toml policies_stub/pyproject.toml
 	fi
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[test]" -e ./policies_stub
+	$(PY) -m pip install -q -e ".[test]" -e ./policies_stub -e ./env_plugin
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 LINT = Path(sys.executable).with_name("lint-imports")
 # The floors, top to bottom, as the README's Layout section states them; a contract edited away fails here.
 FLOORS = [
-    "lerobot_policy_kepler | converters.metaworld",
+    "converters.metaworld",
+    "lerobot_policy_kepler | lerobot_env_kepler",
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
     "lerobot_kepler.training | lerobot_kepler.evaluation",
@@ -25,10 +26,13 @@ FLOORS = [
     "lerobot_kepler.data",
     "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting",
 ]
+ROOTS = {"lerobot_kepler", "converters", "lerobot_policy_kepler", "lerobot_env_kepler"}
+# Each root package's folder; the two plugins are distributions of their own beside the main one.
+SOURCES = ("lerobot_kepler", "converters", "policies_stub/lerobot_policy_kepler", "env_plugin/lerobot_env_kepler")
 
 
 def lint(tree: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(tree / "policies_stub")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(tree / "policies_stub"), str(tree / "env_plugin")])}
     return subprocess.run([str(LINT)], cwd=tree, capture_output=True, text=True, env=env)
 
 
@@ -39,7 +43,8 @@ def contracts(tree: Path) -> list[dict]:
 def test_the_floors_hold_and_every_declared_contract_was_checked():
     by_type = {c["type"]: c for c in contracts(ROOT)}
     assert by_type["layers"]["layers"] == FLOORS
-    assert set(by_type["acyclic_siblings"]["ancestors"]) == {"lerobot_kepler", "converters", "lerobot_policy_kepler"}
+    assert set(by_type["acyclic_siblings"]["ancestors"]) == ROOTS
+    assert set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["root_packages"]) == ROOTS
     result = lint(ROOT)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
     assert f"Contracts: {len(contracts(ROOT))} kept, 0 broken." in result.stdout
@@ -48,7 +53,7 @@ def test_the_floors_hold_and_every_declared_contract_was_checked():
 @pytest.fixture(scope="module")
 def copy_of_tree(tmp_path_factory) -> Path:
     tree = tmp_path_factory.mktemp("tree")
-    for name in ("lerobot_kepler", "converters", "policies_stub/lerobot_policy_kepler"):
+    for name in SOURCES:
         shutil.copytree(ROOT / name, tree / name, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(ROOT / "pyproject.toml", tree / "pyproject.toml")
     return tree
@@ -59,6 +64,7 @@ def copy_of_tree(tmp_path_factory) -> Path:
     ("converters/rh20t/configs.py", "import lerobot_kepler.processor_kepler", "floors"),  # a converter imports the encoder
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
     ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
+    ("env_plugin/lerobot_env_kepler/latent_tap.py", "import converters.metaworld.record", "floors"),  # the env imports its recorder
 ])
 def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, line, broken):
     path = copy_of_tree / module
@@ -69,4 +75,5 @@ def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, 
     finally:
         path.write_text(original)
     assert result.returncode != 0
-    assert any(ln.startswith(broken) and ln.endswith("BROKEN") for ln in result.stdout.splitlines()), result.stdout[-2000:]
+    # e.g. "floors: imports point down BROKEN (1 ignored import)"
+    assert any(ln.startswith(broken) and " BROKEN" in ln for ln in result.stdout.splitlines()), result.stdout[-2000:]

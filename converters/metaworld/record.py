@@ -1,5 +1,8 @@
 """Scripted-expert demonstrations of MT1 tasks as LeRobotDataset v3, recorded through `KeplerMetaworldEnv`.
 
+The env is the `kepler_metaworld` env plugin's (lerobot_env_kepler), the one `lerobot-eval` runs, so a
+dataset holds exactly the features a policy gets in evaluation.
+
 One dataset per task under OUT/<task>/ (robot_type "sawyer"), written by LeRobot's own writer. Seeds
 S, S+1, ... are tried in turn until `episodes` successful ones are kept (at most `max_attempts`);
 failed attempts are dropped but counted in the expert success rate, and every tried seed is listed
@@ -25,14 +28,14 @@ from lerobot.configs.video import RGBEncoderConfig
 from lerobot.datasets import LeRobotDataset
 from tqdm import tqdm
 
-from converters.metaworld.env import DEFAULT_SIZE, STREAM_KEYS, KeplerMetaworldEnv, canonical_task
 from converters.metaworld.splits import write_splits
+from lerobot_env_kepler.constants import DEFAULT_SIZE, FPS
+from lerobot_env_kepler.kepler_metaworld import STREAM_KEYS, KeplerMetaworldEnv, canonical_task
 from lerobot_kepler.spec import features as kf
 
 logger = logging.getLogger(__name__)
 
 ROBOT_TYPE = "sawyer"
-FPS = 80  # LeRobot's MetaWorld env: frame_skip 5 x 2.5 ms
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]  # MetaWorld's mocap action, in [-1, 1]
 SEED_COLUMN = "episode_seed"  # not an observation.* name, so no policy reads it as an input
 SUCCESS_COLUMN = "next.success"

@@ -82,7 +82,7 @@ def run_task(cfg: StudyConfig, task: str) -> tuple[dict, dict]:
 
 
 def expert_frames(cfg: StudyConfig, task: str) -> list[np.ndarray]:
-    from converters.metaworld.env import KeplerMetaworldEnv
+    from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
 
     env = KeplerMetaworldEnv(task, size=cfg.size, max_episode_steps=cfg.episode_length)
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from converters.metaworld.env import canonical_task
+from lerobot_env_kepler.kepler_metaworld import canonical_task
 
 POLICIES = ("act_state", "act_images", "act_z_v", "kepler_plugin")  # trained by lerobot-train
 BASELINES = ("expert", "random")  # run on the same env and seeds, no training

@@ -1,9 +1,9 @@
 """Evaluation on `kepler_metaworld` over the same env seeds for every policy.
 
-Trained policies run in the real `lerobot-eval` (the env plugin loaded with
-`--env.discover_packages_path=converters.metaworld`). The scripted expert (ceiling) and uniform random
-actions (floor) are not LeRobot policies; they run here on the same env class, seeds and step budget,
-and count success the way lerobot-eval does (any `info["is_success"]` within the episode).
+Trained policies run in the real `lerobot-eval` (which loads the env plugin, lerobot_env_kepler, by its
+distribution name). The scripted expert (ceiling) and uniform random actions (floor) are not LeRobot
+policies; they run here on the same env class, seeds and step budget, and count success the way
+lerobot-eval does (any `info["is_success"]` within the episode).
 """
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from converters.metaworld.env import ENV_TYPE, KeplerMetaworldEnv
 from examples.closed_loop import stages
 from examples.closed_loop.config import StudyConfig
+from lerobot_env_kepler.constants import ENV_TYPE
+from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
 
 EPISODE_LOG = "env_episode_log.jsonl"
 # act_state reads the TCP pose as observation.environment_state (see stages.state_only_dataset).
@@ -37,8 +38,7 @@ def check_unseen(cfg: StudyConfig, task: str) -> None:
 
 
 def eval_command(cfg: StudyConfig, task: str, policy: str, checkpoint: str, out: Path) -> list[str]:
-    command = [stages.bin_path("lerobot-eval"), f"--policy.path={checkpoint}",
-               "--env.discover_packages_path=converters.metaworld", f"--env.type={ENV_TYPE}", f"--env.task={task}",
+    command = [stages.bin_path("lerobot-eval"), f"--policy.path={checkpoint}", f"--env.type={ENV_TYPE}", f"--env.task={task}",
                f"--env.size={cfg.size}", f"--env.episode_length={cfg.episode_length}",
                f"--env.episode_log={out / EPISODE_LOG}", f"--eval.n_episodes={cfg.eval_episodes}",
                f"--eval.batch_size={min(cfg.eval_batch_size, cfg.eval_episodes)}", "--eval.use_async_envs=false",

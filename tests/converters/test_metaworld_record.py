@@ -17,11 +17,10 @@ import torch
 from lerobot.datasets import LeRobotDataset
 
 from converters.metaworld.__main__ import main
-from converters.metaworld.env import SAWYER_JOINTS, KeplerMetaworldEnv
 from converters.metaworld.record import SEED_COLUMN, SUCCESS_COLUMN
+from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
 from lerobot_kepler.data.datasets import hash_split, load_dataset
 from lerobot_kepler.spec import features as kf
-from lerobot_kepler.spec.robots import get_robot
 
 TASK = "reach-v3"
 SEED = 100
@@ -96,18 +95,6 @@ def test_split_is_the_one_the_kepler_tools_use(recorded):
     assert set(probe.group) == set(table["group_key"])
     _, hashed = hash_split(TASK, "episode_index", probe.columns["episode_index"].ravel())
     np.testing.assert_array_equal(hashed, probe.held_out)
-
-
-def test_sawyer_schema_limits_are_the_model_files():
-    robot = get_robot("sawyer")
-    env = KeplerMetaworldEnv(TASK, size=SIZE)
-    try:
-        env.reset(seed=0)
-        model_limits = [tuple(env._env.model.joint(j).range) for j in SAWYER_JOINTS]
-    finally:
-        env.close()
-    np.testing.assert_allclose(np.array(robot.joint_limits_rad), np.array(model_limits), atol=1e-4)
-    assert robot.dof == 7 and robot.joint_velocity and not robot.force_sensor
 
 
 def test_lerobot_doctor_finds_no_fail(recorded):

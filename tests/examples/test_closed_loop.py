@@ -17,12 +17,12 @@ import pytest
 import torch
 from lerobot.datasets import LeRobotDataset
 
-from converters.metaworld.env import ENV_TYPE
-from converters.metaworld.latent_tap import read_tap
 from examples.closed_loop.__main__ import main
 from examples.closed_loop.evaluate import env_success_count
 from examples.closed_loop.policies import LATENT_TAP_FILE
 from examples.closed_loop.stats import paired, wilson
+from lerobot_env_kepler.constants import ENV_TYPE
+from lerobot_env_kepler.latent_tap import read_tap
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.spec.features import IMAGE
 
@@ -86,8 +86,8 @@ def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
     checkpoint = json.loads((study / TASK / "policies" / "act_z_v" / "DONE.json").read_text())["checkpoint"]
     tap = study / TASK / "policies" / "act_z_v" / LATENT_TAP_FILE
     tap.unlink()
-    command = [str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={checkpoint}",
-               "--env.discover_packages_path=converters.metaworld", f"--env.type={ENV_TYPE}", f"--env.task={TASK}",
+    # No --env.discover_packages_path: lerobot-eval imports the installed lerobot_env_kepler by its name.
+    command = [str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={checkpoint}", f"--env.type={ENV_TYPE}", f"--env.task={TASK}",
                "--env.size=64", "--env.episode_length=3", "--eval.n_episodes=1", "--eval.batch_size=1",
                f"--seed={kept[0]}", "--policy.device=cpu", f"--output_dir={study / 'eval_from_demo_seed'}"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=300, env={"OMP_NUM_THREADS": "1", **os.environ, "HF_HUB_OFFLINE": "1"})

@@ -1,7 +1,7 @@
-"""`kepler_metaworld`: LeRobot's MetaWorld env with the Kepler data contract's streams and a fast renderer.
+"""`KeplerMetaworldEnv`: LeRobot's MetaWorld env with the Kepler data contract's streams and a fast renderer.
 
-Load it into `lerobot-eval` / `lerobot-train` with `--env.discover_packages_path=converters.metaworld`
-and pick it with `--env.type=kepler_metaworld --env.task=reach-v3`.
+Picked in `lerobot-eval` / `lerobot-train` with `--env.type=kepler_metaworld --env.task=reach-v3`
+(`configuration_kepler_metaworld.py`); LeRobot's CLIs load this plugin by its distribution name.
 
 Why a plugin and not `--env.type=metaworld`: LeRobot's env feeds the policy `agent_pos` (hand xyz +
 gripper, 4-d) as `observation.state`, while the Kepler contract's `observation.state` is the 7 joint
@@ -14,41 +14,30 @@ produce the same features from the same code, and the dataset keeps the contract
 Rendering: LeRobot's env renders 480x480 with MuJoCo's default 4096² shadow map and 4x MSAA, about
 107 ms a frame on a 2-core CPU with EGL/mesa (llvmpipe); the shadow pass dominates and does not shrink
 with the image. Here the shadow map and MSAA are off (`fast_render`) and the frame is rendered at the
-observation size: about 9 ms at 128x128 (see converters/metaworld/README.md for the measurements).
+observation size: about 9 ms at 128x128 (env_plugin/README.md has the measurements).
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
 from typing import Any
 
 # Headless rendering: EGL (mesa's llvmpipe on a CPU machine) unless the user chose another backend.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import gymnasium as gym
 import metaworld
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from lerobot.configs import FeatureType, PolicyFeature
-from lerobot.envs.configs import EnvConfig
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
 
+from lerobot_env_kepler.constants import CAMERA, DEFAULT_MAX_STEPS, DEFAULT_SIZE, FPS
 from lerobot_kepler.spec import features as kf
 
-# Registers the `kepler_latent` step, so a checkpoint's saved preprocessor that holds it deserialises
-# in a `lerobot-eval` that loaded this plugin.
-import lerobot_kepler.processor_kepler  # noqa: F401
-
-ENV_TYPE = "kepler_metaworld"
-CAMERA = "primary"  # obs["pixels"]["primary"] -> observation.images.primary (kf.IMAGE)
 SAWYER_JOINTS = [f"right_j{i}" for i in range(7)]
 PADS = ("rightpad", "leftpad")  # gripper width = distance of the finger pads, as MetaWorld's own obs
 HAND_BODY = "hand"  # agent_pos[:3] of LeRobot's env is this body's position
-DEFAULT_SIZE = 128
-DEFAULT_MAX_STEPS = 500  # MT1's max_path_length
 
 # Extra observation keys -> (data-contract feature, per-frame shape). agent_pos is observation.state.
 STREAM_KEYS = {
@@ -104,7 +93,7 @@ class KeplerMetaworldEnv(MetaworldEnv):
     [8], <STREAM_KEYS>}; `info["is_success"]` and the auto-reset on success are LeRobot's."""
 
     def __init__(self, task: str, size: int = DEFAULT_SIZE, fast_render: bool = True,
-                 max_episode_steps: int = DEFAULT_MAX_STEPS, fps: float = 80.0, episode_log: str | None = None,
+                 max_episode_steps: int = DEFAULT_MAX_STEPS, fps: float = FPS, episode_log: str | None = None,
                  **kwargs):
         super().__init__(task=canonical_task(task), obs_type="pixels_agent_pos", observation_width=size,
                          observation_height=size, visualization_width=size, visualization_height=size, **kwargs)
@@ -182,38 +171,3 @@ class KeplerMetaworldEnv(MetaworldEnv):
         if out[4]["is_success"]:
             self._log({"event": "is_success", "seed": self._seed, "step": step_index})
         return out
-
-
-@EnvConfig.register_subclass(ENV_TYPE)
-@dataclass
-class KeplerMetaworldEnvConfig(EnvConfig):
-    """`--env.type=kepler_metaworld`: one MT1 task (`--env.task=reach-v3`) with the Kepler streams."""
-
-    task: str = "reach-v3"
-    fps: int = 80  # LeRobot's MetaWorld fps (frame_skip 5 x 2.5 ms)
-    episode_length: int = DEFAULT_MAX_STEPS
-    size: int = DEFAULT_SIZE  # square observation frames
-    fast_render: bool = True
-    episode_log: str | None = None  # append the env's own reset / is_success events here (.jsonl)
-    features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=dict)
-
-    def __post_init__(self):
-        self.features = {
-            "action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
-            f"pixels/{CAMERA}": PolicyFeature(type=FeatureType.VISUAL, shape=(self.size, self.size, 3)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(kf.STATE_DIM,)),
-        }
-        self.features_map = {"action": kf.ACTION, f"pixels/{CAMERA}": kf.IMAGE, "agent_pos": kf.STATE}
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {"size": self.size, "fast_render": self.fast_render, "max_episode_steps": self.episode_length,
-                "fps": self.fps, "episode_log": self.episode_log}
-
-    def create_envs(self, n_envs: int, use_async_envs: bool = False):
-        task = canonical_task(self.task)
-        kwargs = self.gym_kwargs
-        env_cls = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
-        fns = [lambda: KeplerMetaworldEnv(task, **kwargs) for _ in range(n_envs)]
-        return {ENV_TYPE: {0: env_cls(fns)}}

@@ -3,7 +3,7 @@
 Inserted right after the `kepler_latent` step of a checkpoint's saved preprocessor, it records the
 latent the policy actually received during `lerobot-eval`, so a test can compare it with the dataset
 column `kepler-encode-dataset` wrote for the same frame. It changes nothing in the observation.
-Registered on import of `converters.metaworld` (which `--env.discover_packages_path` loads).
+Registered on import of `lerobot_env_kepler`, which LeRobot's CLIs load by its distribution name.
 """
 
 from __future__ import annotations
