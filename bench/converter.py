@@ -1,6 +1,6 @@
 """RH20T converter against LeRobot's default writer path: frames/s, video MB and PSNR, side by side.
 
-Two sets of synthetic RH20T scenes (converters.rh20t.synth), each converted in this one process
+Two sets of synthetic RH20T scenes (kepler_fixtures.rh20t_synth), each converted in this one process
 (after a warm-up conversion, so imports and codec set-up are paid before any timing), one worker:
 - short: many short scenes (24 x 50 frames, 320x180): per-scene and per-episode fixed costs dominate;
 - camera: camera-like scenes (3 x 200 frames, 640x360): the synthetic render plus a static texture
@@ -51,7 +51,7 @@ def camera_like(scene_dir: Path, seed: int, texture: str = "static") -> None:
     import av
 
     from converters.rh20t.reader import decode_frames
-    from converters.rh20t.synth.render import write_mp4
+    from kepler_fixtures.rh20t_synth.render import write_mp4
 
     rng = np.random.default_rng(seed)
     for mp4 in sorted(Path(scene_dir).glob("cam_*/color.mp4")):
@@ -74,8 +74,8 @@ def camera_like(scene_dir: Path, seed: int, texture: str = "static") -> None:
 
 
 def make_scenes(src: Path, scenes: int, frames: int, size: tuple[int, int], camera: str | None) -> None:
-    from converters.rh20t.synth import SceneSpec, generate_scene
-    from converters.rh20t.synth.scene import EXTERNAL_SERIALS
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene
+    from kepler_fixtures.rh20t_synth.scene import EXTERNAL_SERIALS
 
     # Camera-like sets keep two fixed cameras (texture and noise cost generation time); short sets
     # keep the default cameras, so planning probes as many as a real scene has.

@@ -51,7 +51,7 @@ def _time(fn, *args) -> float:
 def corpus(folder: Path, scenes: int = SCENES, frames: int = FRAMES, size: tuple[int, int] = SIZE) -> Path:
     """A converted synthetic cfg1 corpus (robot scenes only) under `folder`; returns its rh20t_cfg1 dataset."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import generate_corpus
+    from kepler_fixtures.rh20t_synth import generate_corpus
 
     generate_corpus(folder / "src", 0, configs=[1], scenes_per_config=scenes, frames_per_scene=frames,
                     image_size=size, human_per_config=0, progress=False)

@@ -30,7 +30,7 @@ import torch
 
 from converters.contact_sheet import contact_sheet
 from converters.rh20t.convert import convert, summary
-from converters.rh20t.synth import generate_corpus
+from kepler_fixtures.rh20t_synth import generate_corpus
 from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import find_datasets

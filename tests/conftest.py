@@ -2,7 +2,7 @@
 
 - `run_two_ranks`: runs a script in 2 CPU processes (torch.distributed, gloo).
 
-- `rh20t_root`: converters.rh20t.synth corpus (seed 0, every config, 3 robot scenes + 1 `_human`
+- `rh20t_root`: kepler_fixtures.rh20t_synth corpus (seed 0, every config, 3 robot scenes + 1 `_human`
   scene per config, 32 frames, 128x96, the default trap spread) under a session tmp folder; its
   `synth_manifest.json` lists every scene's traps and ground-truth counts.
 - `converted_root`: that corpus converted with `converters.rh20t.convert` (workers=1, fast
@@ -31,7 +31,7 @@ RH20T_IMAGE_SIZE = (128, 96)
 
 @pytest.fixture(scope="session")
 def rh20t_root(tmp_path_factory) -> Path:
-    from converters.rh20t.synth import generate_corpus
+    from kepler_fixtures.rh20t_synth import generate_corpus
 
     root = tmp_path_factory.mktemp("rh20t_src")
     generate_corpus(

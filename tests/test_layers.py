@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LINT = Path(sys.executable).with_name("lint-imports")
 # The floors, top to bottom, as the README's Layout section states them; a contract edited away fails here.
 FLOORS = [
-    "converters.metaworld",
+    "kepler_fixtures | converters.metaworld",
     "lerobot_policy_kepler | lerobot_env_kepler",
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
@@ -26,9 +26,9 @@ FLOORS = [
     "lerobot_kepler.data",
     "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting",
 ]
-ROOTS = {"lerobot_kepler", "converters", "lerobot_policy_kepler", "lerobot_env_kepler"}
+ROOTS = {"lerobot_kepler", "converters", "lerobot_policy_kepler", "lerobot_env_kepler", "kepler_fixtures"}
 # Each root package's folder; the two plugins are distributions of their own beside the main one.
-SOURCES = ("lerobot_kepler", "converters", "policies_stub/lerobot_policy_kepler", "env_plugin/lerobot_env_kepler")
+SOURCES = ("lerobot_kepler", "converters", "kepler_fixtures", "policies_stub/lerobot_policy_kepler", "env_plugin/lerobot_env_kepler")
 
 
 def lint(tree: Path) -> subprocess.CompletedProcess:
@@ -43,6 +43,8 @@ def contracts(tree: Path) -> list[dict]:
 def test_the_floors_hold_and_every_declared_contract_was_checked():
     by_type = {c["type"]: c for c in contracts(ROOT)}
     assert by_type["layers"]["layers"] == FLOORS
+    # One exception, named: the deprecated alias at the synthetic generator's old place.
+    assert by_type["layers"]["ignored_imports"] == ["converters.rh20t.synth -> kepler_fixtures.rh20t_synth"]
     assert set(by_type["acyclic_siblings"]["ancestors"]) == ROOTS
     assert set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["root_packages"]) == ROOTS
     result = lint(ROOT)
@@ -65,6 +67,8 @@ def copy_of_tree(tmp_path_factory) -> Path:
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
     ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
     ("env_plugin/lerobot_env_kepler/latent_tap.py", "import converters.metaworld.record", "floors"),  # the env imports its recorder
+    ("converters/rh20t/reader.py", "import kepler_fixtures.rh20t_synth", "floors"),  # a converter imports a fixture
+    ("lerobot_kepler/training/cli.py", "import kepler_fixtures", "floors"),  # library code imports a fixture
 ])
 def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, line, broken):
     path = copy_of_tree / module

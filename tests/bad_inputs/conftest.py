@@ -61,7 +61,7 @@ def digest(path: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="session")
 def other_src(tmp_path_factory) -> Path:
-    from converters.rh20t.synth import generate_corpus
+    from kepler_fixtures.rh20t_synth import generate_corpus
 
     root = tmp_path_factory.mktemp("other_src")
     generate_corpus(root, 7, configs=(1, 3), scenes_per_config=1, frames_per_scene=20, image_size=(64, 48),

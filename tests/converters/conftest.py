@@ -48,7 +48,7 @@ def truth_corpus(tmp_path_factory):
     Returns (src, out, {scene folder name: SceneData}); cfg5 alternates nothing here: its F/T files
     hold the robot estimate, which the converter must ignore."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import SceneSpec, generate_scene_with_truth
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene_with_truth
 
     src = tmp_path_factory.mktemp("rh20t_truth_src")
     truth = {}

@@ -19,7 +19,7 @@ CODEC = {"fast": "h264", "baseline": "av1", "av1": "av1"}
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    from converters.rh20t.synth import SceneSpec, generate_scene
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene
 
     src = tmp_path_factory.mktemp("enc_src")
     generate_scene(src, SceneSpec(cfg=3, n_frames=12, image_size=(96, 64), seed=4))

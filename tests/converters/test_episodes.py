@@ -36,7 +36,7 @@ def test_split_only_beyond_500_ms():
 
 def test_a_stream_without_the_cameras_serial_pools_the_others(tmp_path, columns_of):
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import SceneSpec, generate_scene
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene
 
     folder = generate_scene(tmp_path / "src", SceneSpec(cfg=3, n_frames=16, image_size=(64, 48), seed=3))
     path = folder / "transformed/tcp_base.npy"

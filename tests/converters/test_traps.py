@@ -133,7 +133,7 @@ def test_no_nan_is_ever_written(converted_root, columns_of):
 
 def test_bad_files_skip_with_the_file_named(tmp_path):
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import SceneSpec, generate_scene
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene
 
     src = tmp_path / "src"
     scenes = [generate_scene(src, SceneSpec(cfg=3, task=1, user=1, scene=k, n_frames=14, image_size=(64, 48), seed=1))
@@ -158,7 +158,7 @@ def test_bad_files_skip_with_the_file_named(tmp_path):
 def test_franka_ignores_force_files(tmp_path, columns_of, form):
     """cfg5 has no F/T sensor: force_torque*.npy absent or holding the robot's estimate give zero F/T."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import SceneSpec, generate_scene
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene
 
     generate_scene(tmp_path / "src", SceneSpec(cfg=5, n_frames=12, image_size=(64, 48), ft_files_without_sensor=form))
     convert(tmp_path / "src", tmp_path / "out")
@@ -172,7 +172,7 @@ def test_action_reads_the_next_native_tick_across_a_dropped_frame(tmp_path, colu
     gripper samples, so the frame before each takes them as its action; the tick with a NaN joint
     sample cannot serve, so the frame before it takes the next kept frame's."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import SceneSpec, generate_scene_with_truth
+    from kepler_fixtures.rh20t_synth import SceneSpec, generate_scene_with_truth
 
     spec = SceneSpec(cfg=3, n_frames=24, image_size=(64, 48), seed=2, traps=frozenset({"nan"}))
     _, entry, data = generate_scene_with_truth(tmp_path / "src", spec)

@@ -95,7 +95,7 @@ def learning_corpus(tmp_path_factory):
     corpus the paper's eq. (2) alone leaves kuka's trained z_v below its untrained start (held-out motor
     R^2 -0.39 vs -0.23), the z_v collapse of issue 13, while export_terms beats it on every robot."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import generate_corpus
+    from kepler_fixtures.rh20t_synth import generate_corpus
     from lerobot_kepler.training.trainer import TrainConfig, train
 
     root = tmp_path_factory.mktemp("learning")

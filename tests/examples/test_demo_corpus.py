@@ -8,7 +8,7 @@ import pytest
 
 from converters.rh20t.configs import CONFIGS
 from converters.rh20t.splits import splits_table
-from converters.rh20t.synth import corpus_specs
+from kepler_fixtures.rh20t_synth import corpus_specs
 from examples.demo import FIXED_CAMERAS, FRAMES, SCENES_PER_CONFIG, SEED
 from lerobot_kepler.evaluation import probe
 from lerobot_kepler.evaluation.report import find
@@ -28,7 +28,7 @@ def test_demo_corpus_has_held_out_groups_in_every_config():
 def test_raw_pixels_read_held_out_motor_state(tmp_path):
     """A demo-style corpus (one robot, 2 configurations x 10 groups) lets raw pixels reach held-out motor state."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import generate_corpus
+    from kepler_fixtures.rh20t_synth import generate_corpus
 
     generate_corpus(tmp_path / "src", SEED, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",
                     human_per_config=0, progress=False, fixed_cameras=1)

@@ -39,7 +39,7 @@ def readable_corpus(tmp_path_factory):
     groups raw pixels can read (tests/examples/test_demo_corpus.py); the session corpus has one held-out
     group per config and no feature reads it."""
     from converters.rh20t.convert import convert
-    from converters.rh20t.synth import generate_corpus
+    from kepler_fixtures.rh20t_synth import generate_corpus
 
     root = tmp_path_factory.mktemp("readable")
     generate_corpus(root / "src", 0, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",

@@ -1,6 +1,6 @@
 """Simulate one synthetic RH20T scene in memory: cameras, tick timelines and the state at every tick.
 
-Nothing is written here (see synth.py); everything is a deterministic function of the SceneSpec.
+Nothing is written here (see write.py); everything is a deterministic function of the SceneSpec.
 Timeline: each camera ticks irregularly at 7-15 Hz with its own start offset; the high-frequency
 stream ticks at 100-125 Hz over the whole scene. Physics runs on active time (gaps removed);
 wall-clock timestamps are 13-digit epoch milliseconds with the gap (if any) added after `gap_at`.
@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from converters.rh20t.configs import CONFIGS, RH20TConfig
-from converters.rh20t.synth.physics import Motion, Table, contact_wrench, forward_kinematics, matrix_to_quat, place_table
-from converters.rh20t.synth.render import TOOL_TO_IN_HAND, Camera, external_camera_pose, in_hand_view, intrinsics_matrix
+from kepler_fixtures.rh20t_synth.physics import Motion, Table, contact_wrench, forward_kinematics, matrix_to_quat, place_table
+from kepler_fixtures.rh20t_synth.render import TOOL_TO_IN_HAND, Camera, external_camera_pose, in_hand_view, intrinsics_matrix
 
 # Fixed (external) camera serials per config. cfg1's are the documented examples; the others are
 # plausible stand-ins, with L515-style serials (starting with "f") among them.

@@ -1,9 +1,12 @@
-"""Synthetic RH20T scenes: layout of the format doc, determinism, traps, and state-dependent content."""
+"""Synthetic RH20T scenes (the fixture generator): layout of the format doc, determinism, traps, state-dependent
+content, and its two commands."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,7 +15,7 @@ import numpy as np
 import pytest
 
 from converters.rh20t.configs import CONFIGS, config_of_scene, parse_scene_name
-from converters.rh20t.synth import (
+from kepler_fixtures.rh20t_synth import (
     MANIFEST_NAME,
     SceneSpec,
     generate_corpus,
@@ -22,9 +25,9 @@ from converters.rh20t.synth import (
     main,
     render_state,
 )
-from converters.rh20t.synth.physics import SYNERGIES, forward_kinematics, pose_matrix, synergy_matrix
-from converters.rh20t.synth.traps import TRAPS, check_traps
-from converters.rh20t.synth.write import render_camera_frames
+from kepler_fixtures.rh20t_synth.physics import SYNERGIES, forward_kinematics, pose_matrix, synergy_matrix
+from kepler_fixtures.rh20t_synth.traps import TRAPS, check_traps
+from kepler_fixtures.rh20t_synth.write import render_camera_frames
 from lerobot_kepler.spec.robots import get_robot
 
 
@@ -318,6 +321,19 @@ def test_cli_writes_a_small_corpus(tmp_path, capsys):
     assert decode(tmp_path / robot[0]["path"] / f"cam_{robot[0]['cameras'][1]}" / "color.mp4")[0].shape == (48, 64, 3)
 
 
+def test_console_script_and_python_m_write_the_same_corpus(tmp_path):
+    """`kepler-synth-rh20t` (the README's command) and `python -m kepler_fixtures.rh20t_synth` are one generator."""
+    args = ["--seed", "0", "--configs", "3", "--scenes-per-config", "1", "--frames", "8", "--image-size", "32x24"]
+    commands = {"script": [str(Path(sys.executable).with_name("kepler-synth-rh20t"))],
+                "module": [sys.executable, "-m", "kepler_fixtures.rh20t_synth"]}
+    for name, command in commands.items():
+        done = subprocess.run([*command, "--out", str(tmp_path / name), *args], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert f"wrote 2 scenes and {MANIFEST_NAME}" in done.stdout
+    script, module = (load_manifest(tmp_path / name) for name in commands)
+    assert script == module and script["generator"] == "kepler_fixtures.rh20t_synth"
+
+
 def test_spec_options_and_bad_specs(tmp_path):
     few = generate_scene(tmp_path, SceneSpec(cfg=1, scene=1, n_frames=8, hf_max_samples=5, image_size=(32, 24)))
     hf = load(few / "transformed" / "high_freq_data.npy")
@@ -346,7 +362,7 @@ def test_cli_rejects_unknown_traps_and_configs(tmp_path, capsys):
 
 
 def test_matrix_to_quat_round_trips_every_rotation():
-    from converters.rh20t.synth.physics import matrix_to_quat
+    from kepler_fixtures.rh20t_synth.physics import matrix_to_quat
     from lerobot_kepler.spec.encodings import quat_to_matrix
 
     rng = np.random.default_rng(0)

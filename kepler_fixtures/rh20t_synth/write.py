@@ -17,9 +17,9 @@ import av
 import numpy as np
 
 from converters.rh20t.configs import scene_name
-from converters.rh20t.synth.physics import matrix_to_quat, pose_matrix
-from converters.rh20t.synth.render import FIXED_CAMERA_GRIPPER_SCALE, Backdrop, in_hand_view, render_frame, truncate_mp4, write_mp4
-from converters.rh20t.synth.scene import GAP_THRESHOLD_MS, SceneData, StateSamples, calibration, calibration_tcp
+from kepler_fixtures.rh20t_synth.physics import matrix_to_quat, pose_matrix
+from kepler_fixtures.rh20t_synth.render import FIXED_CAMERA_GRIPPER_SCALE, Backdrop, in_hand_view, render_frame, truncate_mp4, write_mp4
+from kepler_fixtures.rh20t_synth.scene import GAP_THRESHOLD_MS, SceneData, StateSamples, calibration, calibration_tcp
 
 # length_mismatch: the trap camera keeps all timestamps but loses this many entries at the end of each stream.
 MISMATCH_DROP = {"video": 2, "tcp": 1, "force": 3}
