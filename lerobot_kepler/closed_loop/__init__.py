@@ -14,5 +14,5 @@
 
 The success-rate statistics (Wilson intervals, paired comparisons over shared seeds) are
 `lerobot_kepler.bootstrap`'s. The Kepler tools, `lerobot-train` and `lerobot-eval` run as their real CLIs,
-in subprocesses; the MetaWorld env is LeRobot's `kepler_metaworld` plugin (converters.metaworld).
+in subprocesses; the MetaWorld env is LeRobot's `kepler_metaworld` plugin (the lerobot_env_kepler distribution).
 """

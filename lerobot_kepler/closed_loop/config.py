@@ -46,7 +46,7 @@ class StudyConfig:
 
     def __post_init__(self):
         # Here, not at the top: the env module imports MetaWorld and MuJoCo, and kepler-closed-loop --help reads this file.
-        from converters.metaworld.env import canonical_task
+        from lerobot_env_kepler.kepler_metaworld import canonical_task
 
         self.tasks = [canonical_task(t) for t in self.tasks]
         self.out = Path(self.out)

@@ -16,7 +16,7 @@ from pathlib import Path
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.factory import make_pre_post_processors
 
-from converters.metaworld.latent_tap import LatentTapProcessorStep
+from lerobot_env_kepler.latent_tap import LatentTapProcessorStep
 from lerobot_kepler.closed_loop import stages
 from lerobot_kepler.closed_loop.config import StudyConfig
 from lerobot_kepler.processor_kepler import REGISTRY_NAME as LATENT_REGISTRY_NAME

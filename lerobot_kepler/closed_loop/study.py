@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from converters.metaworld.env import KeplerMetaworldEnv
+from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
 from lerobot_kepler.closed_loop import evaluate, policies, report, stages
 from lerobot_kepler.closed_loop.config import BASELINES, StudyConfig
 
