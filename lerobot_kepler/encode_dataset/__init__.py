@@ -10,12 +10,8 @@ resumably (`store`), `write` assembles the dataset with LeRobot's `dataset_tools
 `encode_dataset` is imported lazily so that the CLI reports a bad argument before loading LeRobot's writer.
 """
 
-__all__ = ["encode_dataset"]
+from lerobot_kepler._lazy import lazy_exports
 
-
-def __getattr__(name: str):
-    if name == "encode_dataset":
-        from lerobot_kepler.encode_dataset.run import encode_dataset
-
-        return encode_dataset
-    raise AttributeError(f"module 'lerobot_kepler.encode_dataset' has no attribute {name!r}")
+_EXPORTS = {"encode_dataset": "lerobot_kepler.encode_dataset.run"}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

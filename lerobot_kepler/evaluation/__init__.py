@@ -3,20 +3,12 @@
 Exports load lazily, so importing one evaluation module does not pull in the report and plotting stack.
 """
 
-__all__ = ["probe", "demo_report", "rankme"]
+from lerobot_kepler._lazy import lazy_exports
 
-
-def __getattr__(name: str):
-    if name == "probe":
-        from .api import probe
-
-        return probe
-    if name == "demo_report":
-        from .demo import demo_report
-
-        return demo_report
-    if name == "rankme":
-        from lerobot_kepler.metrics import rankme
-
-        return rankme
-    raise AttributeError(f"module 'lerobot_kepler.evaluation' has no attribute {name!r}")
+_EXPORTS = {
+    "probe": "lerobot_kepler.evaluation.api",
+    "demo_report": "lerobot_kepler.evaluation.demo",
+    "rankme": "lerobot_kepler.metrics",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

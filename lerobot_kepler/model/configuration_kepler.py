@@ -11,11 +11,11 @@ import dataclasses
 import json
 import types
 import typing
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lerobot_kepler._lazy import lazy_exports
 from lerobot_kepler.spec.features import EE_WINDOW_ROWS
 from lerobot_kepler.spec.packet import EE_CHANNELS
 from lerobot_kepler.spec.robots import MOTOR_CHANNELS, MOTOR_ROWS
@@ -142,11 +142,6 @@ class KeplerEncoderConfig:
         return cls.from_dict(data, source=str(path))
 
 
-def __getattr__(name: str):
-    """`KeplerConfig`, the encoder config's name before 0.1.1, still resolves for one release, with a warning:
-    it read as the policy plugin's `KeplerConfig`. Checkpoints are unaffected (config.json records no class name)."""
-    if name == "KeplerConfig":
-        warnings.warn("KeplerConfig is deprecated: the encoder's config is now KeplerEncoderConfig "
-                      "(lerobot_kepler.KeplerEncoderConfig); the alias goes in the next release", FutureWarning, stacklevel=2)
-        return KeplerEncoderConfig
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# KeplerConfig: this class's name before 0.1.1, which read as the policy's (lerobot_policy_kepler.KeplerConfig);
+# checkpoints are unaffected by the rename (config.json records no class name).
+__getattr__, __dir__ = lazy_exports(__name__, {}, deprecated={"KeplerConfig": ("lerobot_kepler", "KeplerEncoderConfig")})

@@ -5,7 +5,7 @@
 Exports load lazily, so that `kepler-monitor` parses its arguments before torch loads.
 """
 
-from importlib import import_module
+from lerobot_kepler._lazy import lazy_exports
 
 _EXPORTS = {
     "calibrate": "lerobot_kepler.monitor.api",
@@ -16,9 +16,4 @@ _EXPORTS = {
     "StreamScorer": "lerobot_kepler.monitor.surprise",
 }
 __all__ = ["SurpriseMonitor", "StreamScorer", "calibrate", "evaluate", "load_datasets", "score_dataset"]
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'lerobot_kepler.monitor' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

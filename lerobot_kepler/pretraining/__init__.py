@@ -8,16 +8,11 @@ CLI: `kepler-pretrain-backbone` (cli.py). A training-level package: it never imp
 Exports load lazily, so that the CLI parses its arguments before torch and timm load.
 """
 
-from importlib import import_module
+from lerobot_kepler._lazy import lazy_exports
 
 _EXPORTS = {
     "PretrainConfig": "lerobot_kepler.pretraining.configuration_pretrain",
     "pretrain_backbone": "lerobot_kepler.pretraining.trainer",
 }
 __all__ = ["PretrainConfig", "pretrain_backbone"]
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'lerobot_kepler.pretraining' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

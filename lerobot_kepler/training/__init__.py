@@ -9,7 +9,7 @@ CLIs: `kepler-cache` (cache_cli.py) and `kepler-train` (cli.py). Exports load la
 parse their arguments before torch loads (a mistyped option costs well under two seconds).
 """
 
-from importlib import import_module
+from lerobot_kepler._lazy import lazy_exports
 
 _EXPORTS = {
     "bytes_per_frame": "lerobot_kepler.training.cache",
@@ -21,9 +21,4 @@ _EXPORTS = {
     "train": "lerobot_kepler.training.trainer",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'lerobot_kepler.training' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
