@@ -20,10 +20,10 @@ FLOORS = [
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
     "lerobot_kepler.training | lerobot_kepler.evaluation",
-    "lerobot_kepler.processor_kepler",
+    "lerobot_kepler.latent_step",
     "lerobot_kepler.model | converters.rh20t | converters.contact_sheet",
     "lerobot_kepler.data",
-    "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting",
+    "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting | lerobot_kepler._lazy",
 ]
 
 
@@ -56,7 +56,7 @@ def copy_of_tree(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("module, line, broken", [
     ("lerobot_kepler/spec/features.py", "import lerobot_kepler.model.hub", "floors"),  # the data contract imports the model
-    ("converters/rh20t/configs.py", "import lerobot_kepler.processor_kepler", "floors"),  # a converter imports the encoder
+    ("converters/rh20t/configs.py", "import lerobot_kepler.latent_step", "floors"),  # a converter imports the encoder
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
     ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
 ])

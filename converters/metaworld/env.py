@@ -40,7 +40,7 @@ from lerobot_kepler.spec import features as kf
 
 # Registers the `kepler_latent` step, so a checkpoint's saved preprocessor that holds it deserialises
 # in a `lerobot-eval` that loaded this plugin.
-import lerobot_kepler.processor_kepler  # noqa: F401
+import lerobot_kepler.latent_step  # noqa: F401
 
 ENV_TYPE = "kepler_metaworld"
 CAMERA = "primary"  # obs["pixels"]["primary"] -> observation.images.primary (kf.IMAGE)

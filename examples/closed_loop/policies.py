@@ -19,8 +19,8 @@ from lerobot.policies.factory import make_pre_post_processors
 from converters.metaworld.latent_tap import LatentTapProcessorStep
 from examples.closed_loop import stages
 from examples.closed_loop.config import StudyConfig
-from lerobot_kepler.processor_kepler import REGISTRY_NAME as LATENT_REGISTRY_NAME
-from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
+from lerobot_kepler.latent_step import REGISTRY_NAME as LATENT_REGISTRY_NAME
+from lerobot_kepler.latent_step import KeplerLatentProcessorStep
 from lerobot_kepler.spec import features as kf
 
 TRAIN_SEED = 1000

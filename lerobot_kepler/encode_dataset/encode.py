@@ -21,7 +21,7 @@ from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.data.shards import owned_shards, row_ranges
 from lerobot_kepler.encode_dataset.plan import EncodePlan
 from lerobot_kepler.encode_dataset.store import LatentStore
-from lerobot_kepler.processor_kepler import latent_of, needs_camera, required_streams
+from lerobot_kepler.latent_step import latent_of, needs_camera, required_streams
 from lerobot_kepler.spec.robots import get_robot
 
 ROW_COLUMNS = ("index", "episode_index", "timestamp")

@@ -99,7 +99,7 @@ def _check_feature(dataset: Path, features: dict, feature: str, overwrite: bool)
 
 
 def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
-    from lerobot_kepler.processor_kepler import required_streams
+    from lerobot_kepler.latent_step import required_streams
 
     robot_type = info.get("robot_type")
     if robot_type not in known_robots():
@@ -115,7 +115,7 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
               batch_size: int = 32, device: str = "cpu", shard_rows: int = DEFAULT_SHARD_ROWS) -> EncodePlan:
     # Imported here, not at the top: they load torch, and the CLI parses its arguments before that.
     from lerobot_kepler.model import hub
-    from lerobot_kepler.processor_kepler import needs_camera
+    from lerobot_kepler.latent_step import needs_camera
 
     dataset, out = Path(dataset).expanduser().resolve(), Path(out).expanduser().resolve()
     if latent not in EXPORTED:

@@ -21,7 +21,7 @@ from lerobot.processor import PolicyProcessorPipeline, TransitionKey
 from safetensors.torch import load_file
 
 from lerobot_kepler.spec import features as kf
-from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
+from lerobot_kepler.latent_step import KeplerLatentProcessorStep
 
 ENV = "observation.environment_state"
 SHARD = "rh20t_cfg1"

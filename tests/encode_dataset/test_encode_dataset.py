@@ -14,7 +14,7 @@ import torch
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.encode_dataset.write import ENCODING_FILE
 from lerobot_kepler.spec.packet import motor_grid
-from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
+from lerobot_kepler.latent_step import KeplerLatentProcessorStep
 from lerobot_kepler.spec.robots import get_robot
 
 ENV = "observation.environment_state"

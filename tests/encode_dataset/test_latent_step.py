@@ -8,7 +8,7 @@ import torch
 from lerobot.processor import PolicyProcessorPipeline
 
 from lerobot_kepler.spec import features as kf
-from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
+from lerobot_kepler.latent_step import KeplerLatentProcessorStep
 
 ENV = "observation.environment_state"
 CAMERA = "observation.images.wrist"

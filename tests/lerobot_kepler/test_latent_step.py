@@ -15,7 +15,7 @@ from lerobot.processor import PolicyProcessorPipeline, ProcessorStepRegistry
 from lerobot.utils.feature_utils import dataset_to_policy_features
 
 from lerobot_kepler.spec import features as kf
-from lerobot_kepler.processor_kepler import KEPLER_LATENT, KeplerLatentProcessorStep
+from lerobot_kepler.latent_step import KEPLER_LATENT, KeplerLatentProcessorStep
 
 
 @pytest.fixture(scope="module")
@@ -126,3 +126,16 @@ def test_in_a_built_in_policy_preprocessor_on_dataset_batches(encoder_dir, tiny_
     assert out[KEPLER_LATENT].shape == (4, tiny_encoder.config.dim)
     torch.testing.assert_close(out[KEPLER_LATENT], _z_v(tiny_encoder, batch[kf.IMAGE]))
     assert not torch.allclose(out[kf.IMAGE], batch[kf.IMAGE])  # ACT's normaliser still ran after the step
+
+
+def test_the_old_module_path_warns_and_is_the_new_module():
+    """`lerobot_kepler.processor_kepler`, the step's module before, imports for one release with a warning."""
+    import sys
+
+    import lerobot_kepler.latent_step as latent_step
+
+    sys.modules.pop("lerobot_kepler.processor_kepler", None)  # an earlier import would not run the module again
+    with pytest.warns(DeprecationWarning, match="processor_kepler is deprecated.*latent_step") as caught:
+        import lerobot_kepler.processor_kepler as old
+    assert old is latent_step and old.KeplerLatentProcessorStep is ProcessorStepRegistry.get(latent_step.REGISTRY_NAME)
+    assert all(w.filename == __file__ for w in caught)
