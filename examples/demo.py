@@ -78,7 +78,7 @@ def pretrain_demo_backbone(lerobot_root: Path, folder: Path, epochs: int, max_fr
     from lerobot_kepler.pretraining import PretrainConfig, pretrain_backbone
 
     shutil.rmtree(folder, ignore_errors=True)
-    # Fewer local views than LeJEPA's (losses/views.py) keep the step affordable on 2 CPU cores.
+    # Fewer local views than LeJEPA's (losses/lejepa.py) keep the step affordable on 2 CPU cores.
     cfg = PretrainConfig.tiny(datasets=[str(lerobot_root)], out=str(folder), epochs=epochs, max_frames=max_frames,
                               num_local=PRETRAIN_LOCAL_VIEWS, seed=SEED)
     pretrain_backbone(cfg)

@@ -1,7 +1,7 @@
 """The "pretrained ViT + finetuned linear head" baseline (paper, "Baselines" item 3).
 
 The frozen backbone's mean-pooled patch tokens go through a trained Dv -> 256 linear projection,
-trained on train-split frames with the vision-only LeJEPA objective (losses/views.py, shared with
+trained on train-split frames with the vision-only LeJEPA objective (losses/lejepa.py, shared with
 the backbone pretrainer): multi-crop views of one frame are embedded, every view predicts the mean
 embedding of the frame's global views, and SIGReg keeps the embeddings spread.
 
@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
-from lerobot_kepler.losses.views import GLOBAL_SCALE, GLOBAL_VIEWS, LOCAL_SCALE, LOCAL_VIEWS, lejepa_terms
+from lerobot_kepler.losses.lejepa import GLOBAL_SCALE, GLOBAL_VIEWS, LOCAL_SCALE, LOCAL_VIEWS, lejepa_terms
 
 from lerobot_kepler.data.datasets import ProbeDataset
 from .extractor import Extractor, backbone_key

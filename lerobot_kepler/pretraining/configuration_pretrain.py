@@ -4,7 +4,7 @@ Defaults are LeJEPA's (rbalestr-lab/lejepa MINIMAL.md and the paper, summarised 
 /work/shared/method-notes.md "SIGReg"): AdamW lr 2e-3 at batch 256 (scaled linearly with the
 batch), weight decay 0.05, 1 epoch of linear warm-up then cosine decay, projector MLP
 D -> 2048 -> 2048 -> 16 with BatchNorm, bf16 autocast; view counts and lambda live with the loss
-(losses/views.py). The backbone is the paper's ViT-B/16 at 224 px unless told otherwise.
+(losses/lejepa.py). The backbone is the paper's ViT-B/16 at 224 px unless told otherwise.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot_kepler.losses.views import GLOBAL_SCALE, GLOBAL_VIEWS, LEJEPA_LAMBDA, LOCAL_SCALE, LOCAL_VIEWS
+from lerobot_kepler.losses.lejepa import GLOBAL_SCALE, GLOBAL_VIEWS, LEJEPA_LAMBDA, LOCAL_SCALE, LOCAL_VIEWS
 
 PRECISIONS = ("auto", "bf16", "fp32")
 # Local crops are rendered at 96/224 of the global size, the multi-crop ratio of DINO and LeJEPA.

@@ -48,12 +48,12 @@ from lerobot_kepler.training.health import heldout_health, sample_rows
 from lerobot_kepler.training.loop import EpochRunner, new_state
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.step import make_optimizer, token_dtype, train_step
-from lerobot_kepler.training.views import ViewsObjective
+from lerobot_kepler.training.vision_only_views import ViewsObjective
 
 logger = logging.getLogger(__name__)
 
 # "vision_only": the paper's control (state permanently masked, same objective); "vision_only_views":
-# the same fuser trained by LeJEPA multi-view crops of the vision stream (training/views.py).
+# the same fuser trained by LeJEPA multi-view crops of the vision stream (training/vision_only_views.py).
 VARIANTS = ("fused", "vision_only", "vision_only_views")
 # Fields that do not change the trained weights: a resumed run may differ in these.
 NON_RESULT_FIELDS = ("out", "cache", "progress", "resume", "checkpoint_every", "overwrite")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
-from lerobot_kepler.losses.views import lejepa_terms
+from lerobot_kepler.losses.lejepa import lejepa_terms
 from lerobot_kepler.pretraining import PretrainConfig
 from lerobot_kepler.pretraining.modeling_pretrain import LeJEPANet, create_vit, local_view_size
 

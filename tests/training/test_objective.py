@@ -134,8 +134,8 @@ def test_batch_standardised_targets_make_prediction_terms_scale_free():
 
 
 def test_views_control_never_sees_state_and_crops_follow_the_scales():
-    from lerobot_kepler.losses.views import GLOBAL_SCALE, LOCAL_SCALE
-    from lerobot_kepler.training.views import ViewsObjective, crop_masks
+    from lerobot_kepler.losses.lejepa import GLOBAL_SCALE, LOCAL_SCALE
+    from lerobot_kepler.training.vision_only_views import ViewsObjective, crop_masks
 
     gen = torch.Generator().manual_seed(0)
     for scales in (GLOBAL_SCALE, LOCAL_SCALE):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_kepler.pretraining.views import MultiCrop, frame_seeds
+from lerobot_kepler.pretraining.crops import MultiCrop, frame_seeds
 
 
 def _frames(n=4):

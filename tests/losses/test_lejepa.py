@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
-from lerobot_kepler.losses.views import lejepa_terms
+from lerobot_kepler.losses.lejepa import lejepa_terms
 
 
 def _views(v=6, b=128, k=16, seed=0):

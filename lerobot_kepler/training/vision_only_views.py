@@ -3,7 +3,7 @@
 The paper's `vision_only` control trains with motor and ee permanently masked, so its prediction
 terms have no samples (pred_m, pred_e) or a constant target (pred_v sees only the null token): it is
 trained by SIGReg alone. This control instead trains the same fuser with LeJEPA's multi-view
-objective (`lerobot_kepler.losses.views.lejepa_terms`, the project's one implementation): several
+objective (`lerobot_kepler.losses.lejepa.lejepa_terms`, the project's one implementation): several
 crops of one frame are fused into z each, and every crop's z predicts the mean z of the frame's
 global crops, plus SIGReg. State never enters.
 
@@ -14,7 +14,7 @@ the batched attention, like the hide-variants of the fused objective. With 2 glo
 crops a step runs 4 variants, the fused objective's z, z^(\\v), z^(\\m), z^(\\e): compute-matched.
 Known limit: the backbone saw the whole frame, so patch tokens already mix global context; pixel
 crops through the backbone would be stronger views but need V backbone passes per frame per epoch.
-Crop areas follow LeJEPA's multi-crop split (losses/views.py GLOBAL_SCALE, LOCAL_SCALE).
+Crop areas follow LeJEPA's multi-crop split (losses/lejepa.py GLOBAL_SCALE, LOCAL_SCALE).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from torch import nn
 
 from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
-from lerobot_kepler.losses.views import GLOBAL_SCALE, LEJEPA_LAMBDA, LOCAL_SCALE, lejepa_terms
+from lerobot_kepler.losses.lejepa import GLOBAL_SCALE, LEJEPA_LAMBDA, LOCAL_SCALE, lejepa_terms
 from lerobot_kepler.training.objective import ObjectiveConfig, batch_streams
 
 GLOBAL_CROPS, LOCAL_CROPS = 2, 2  # 4 variants per step: compute-matched with the fused objective
