@@ -58,7 +58,7 @@ def copy_of_tree(tmp_path_factory) -> Path:
     ("lerobot_kepler/spec/features.py", "import lerobot_kepler.model.hub", "floors"),  # the data contract imports the model
     ("converters/rh20t/configs.py", "import lerobot_kepler.latent_step", "floors"),  # a converter imports the encoder
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
-    ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
+    ("lerobot_kepler/evaluation/extractors/base.py", "import lerobot_kepler.evaluation.extractors.parse", "no circles"),
 ])
 def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, line, broken):
     path = copy_of_tree / module

@@ -19,8 +19,7 @@ from sklearn.decomposition import PCA
 from . import report
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from .experiments import Runner
-from .extractor import Extractor
-from .extractors import by_seed, extract, feature_labels, parse_features
+from .extractors import Extractor, by_seed, extract, feature_labels, parse_features
 from .scoring import RobotRows, assemble
 from .targets import TargetSpec
 
@@ -43,7 +42,7 @@ def _train_head(loaded, backbone, path: Path, name: str):
     """The "ViT + finetuned linear head" baseline, trained on the train rows of every dataset."""
     from lerobot_kepler.spec import features as kf
 
-    from .linear_head import LinearHeadFeature, crop_tokens, train_linear_head
+    from .extractors.linear_head import LinearHeadFeature, crop_tokens, train_linear_head
 
     views = torch.cat([crop_tokens(d, backbone, kf.IMAGE if kf.IMAGE in d.video_keys else d.video_keys[0]) for d in loaded])
     return LinearHeadFeature(backbone, train_linear_head(views, path), name)

@@ -14,7 +14,7 @@ from lerobot_kepler.evaluation import probe
 from lerobot_kepler.evaluation.cli import main as cli_main
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.evaluation.extractors import CallableFeature, PTViT, extract
-from lerobot_kepler.evaluation.linear_head import LinearHeadFeature, crop_tokens, train_linear_head
+from lerobot_kepler.evaluation.extractors.linear_head import LinearHeadFeature, crop_tokens, train_linear_head
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.spec import features as kf
 

@@ -25,8 +25,9 @@ from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.lejepa import GLOBAL_SCALE, GLOBAL_VIEWS, LOCAL_SCALE, LOCAL_VIEWS, lejepa_terms
 
 from lerobot_kepler.data.datasets import ProbeDataset
-from .extractor import Extractor, backbone_key
 from lerobot_kepler.data.frames import iter_frames
+
+from .base import Extractor, backbone_key
 
 HEAD_DIM = 256
 
