@@ -118,7 +118,7 @@ def straightforward(src: Path, out: Path) -> list[Path]:
     from converters.rh20t.configs import CONFIGS
     from converters.rh20t.convert import plan_all
     from converters.rh20t.scenes import dataset_size, load_scene
-    from converters.rh20t.shards import episode_frames, task_string
+    from converters.rh20t.dataset_shards import episode_frames, task_string
     from lerobot_kepler.spec.features import converted_features
 
     (cfg, plans), = plan_all(src, None).items()

@@ -29,7 +29,7 @@ from pathlib import Path
 from converters.rh20t.configs import parse_scene_name
 from converters.rh20t.guards import CONVERSION_META, check_configs, check_options, recorded_configs, refuse_replacing
 from converters.rh20t.scenes import ScenePlan, dataset_size, find_scenes, plan_scene
-from converters.rh20t.shards import skipped_report, merge_shards, write_json_atomic, write_shard
+from converters.rh20t.dataset_shards import skipped_report, merge_shards, write_json_atomic, write_shard
 from converters.rh20t.splits import write_splits
 from converters.rh20t.video import quiet_ffmpeg
 from lerobot_kepler.data.outputs import naming, writer_lock

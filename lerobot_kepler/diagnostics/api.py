@@ -30,8 +30,8 @@ from lerobot_kepler.diagnostics.registers import attention_and_norms, pick_frame
 from lerobot_kepler.evaluation.figures import pca_figure
 from lerobot_kepler.evaluation.scoring import RobotRows
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
-from lerobot_kepler.monitor.data import packets, state_columns
-from lerobot_kepler.monitor.run import video_key
+from lerobot_kepler.monitor.state_columns import packets, state_columns
+from lerobot_kepler.monitor.score_rows import video_key
 from lerobot_kepler.monitor.surprise import encoder_folder
 from lerobot_kepler.spec.latents import Z_V
 

@@ -24,9 +24,9 @@ from sklearn.metrics import roc_auc_score
 from lerobot_kepler.data.datasets import ProbeDataset, find_datasets, load_dataset
 from lerobot_kepler.bootstrap import paired_test, statistic_replicates, summarise
 from lerobot_kepler.monitor.corrupt import observed_ranges, out_of_range, scene_swap
-from lerobot_kepler.monitor.data import state_columns
+from lerobot_kepler.monitor.state_columns import state_columns
 from lerobot_kepler.monitor.figures import roc_figure
-from lerobot_kepler.monitor.run import score_rows
+from lerobot_kepler.monitor.score_rows import score_rows
 from lerobot_kepler.monitor.surprise import AGGREGATES, COMBINED, HEADLINE, SCORES, SurpriseMonitor
 
 CORRUPTIONS = ("out_of_range", "scene_swap")

@@ -91,8 +91,8 @@ def _stream_scores(monitor, data, episodes):
     import pandas as pd
 
     from lerobot_kepler.data.frames import iter_frames
-    from lerobot_kepler.monitor.data import packets, state_columns
-    from lerobot_kepler.monitor.run import video_key
+    from lerobot_kepler.monitor.state_columns import packets, state_columns
+    from lerobot_kepler.monitor.score_rows import video_key
 
     rows = np.arange(len(data)) if episodes is None else np.flatnonzero(np.isin(data.episode_index, episodes))
     columns, scorer, out = state_columns(data), monitor.stream(), []

@@ -1,6 +1,6 @@
 """The two state corruptions of the paper's invalid-state test (Section "Downstream capabilities").
 
-Both act on the raw state columns (`monitor.data.state_columns` layout) of held-out frames; the
+Both act on the raw state columns (`monitor.state_columns.state_columns` layout) of held-out frames; the
 camera frame stays, so a detector must notice that state and vision disagree.
 
 - out_of_range: each frame gets one stream pushed outside the robot's valid range, the stream drawn

@@ -64,7 +64,7 @@ def export_backbone(vit: nn.Module, cfg: PretrainConfig, architecture: str, kwar
     plain.load_state_dict(vit.state_dict())  # strict: the exported keys are exactly timm's
     out = Path(cfg.out)
     # Preprocessing of these weights (the source tag's, e.g. mean 0.5, would be wrong): ImageNet statistics on
-    # the whole frame squashed to image_size, as frames.py and the Kepler backbone feed it.
+    # the whole frame squashed to image_size, as frame_set.py and the Kepler backbone feed it.
     preprocessing = {"tag": "kepler_lejepa", "mean": IMAGENET_MEAN, "std": IMAGENET_STD, "crop_pct": 1.0,
                      "interpolation": "bilinear"}
     save_for_hf(plain, out, model_config={"pretrained_cfg": preprocessing}, safe_serialization=True)

@@ -1,6 +1,6 @@
 """`pretrain_backbone(PretrainConfig) -> Path`: LeJEPA pretraining of a timm ViT on robot camera frames.
 
-Frames of the train groups are decoded once into uint8 memory (frames.py); every step draws
+Frames of the train groups are decoded once into uint8 memory (frame_set.py); every step draws
 multi-crop views (crops.py), embeds them (modeling_pretrain.py) and minimises LeJEPA's loss
 (losses/lejepa.py). AdamW, linear warm-up then cosine decay, bf16 autocast where the device has
 native bf16, DDP through Hugging Face accelerate (`accelerate launch -m lerobot_kepler.pretraining.cli`);
@@ -27,7 +27,7 @@ from lerobot_kepler.losses.lejepa import lejepa_terms
 from lerobot_kepler.metrics import rankme
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 from lerobot_kepler.pretraining.export import EXPORT_FILES, WEIGHTS_FILE, export_backbone
-from lerobot_kepler.pretraining.frames import FrameSet, load_frames
+from lerobot_kepler.pretraining.frame_set import FrameSet, load_frames
 from lerobot_kepler.pretraining.modeling_pretrain import LeJEPANet, create_vit, local_view_size
 from lerobot_kepler.pretraining.crops import MultiCrop, frame_seeds
 from lerobot_kepler.model.backbone import IMAGENET_MEAN, IMAGENET_STD, resolve_precision

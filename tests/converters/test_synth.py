@@ -24,7 +24,7 @@ from converters.rh20t.synth import (
 )
 from converters.rh20t.synth.physics import SYNERGIES, forward_kinematics, pose_matrix, synergy_matrix
 from converters.rh20t.synth.traps import TRAPS, check_traps
-from converters.rh20t.synth.write import render_camera_frames
+from converters.rh20t.synth.scene_files import render_camera_frames
 from lerobot_kepler.spec.robots import get_robot
 
 

@@ -40,7 +40,7 @@ from converters.rh20t.synth.physics import forward_kinematics, matrix_to_quat, p
 from converters.rh20t.synth.render import FIXED_CAMERA_GRIPPER_SCALE, in_hand_view, render_frame
 from converters.rh20t.synth.scene import EXTERNAL_SERIALS, SceneData, SceneSpec, calibration, simulate
 from converters.rh20t.synth.traps import TRAPS, check_traps, traps_for
-from converters.rh20t.synth.write import write_scene
+from converters.rh20t.synth.scene_files import write_scene
 
 __all__ = [
     "SceneSpec", "TRAPS", "corpus_specs", "generate_scene", "generate_scene_with_truth", "generate_corpus", "load_manifest",

@@ -13,7 +13,7 @@ from tqdm.auto import tqdm
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import ProbeDataset
 from lerobot_kepler.data.frames import iter_frames
-from lerobot_kepler.monitor.data import packets
+from lerobot_kepler.monitor.state_columns import packets
 from lerobot_kepler.monitor.surprise import SCORES, SurpriseMonitor
 
 
