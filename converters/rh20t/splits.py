@@ -1,21 +1,23 @@
 """Group-held-out train/test split of converted RH20T data, one row per (cfg, task, user) group.
 
-Rule: key = "rh20t/cfg{cfg}/task{task:04d}/user{user:04d}"; u = first 8 bytes of sha256(key) as
-an unsigned integer / 2**64, in [0, 1); the group is "test" when u < TEST_FRACTION (0.3), else
-"train". A group's split depends on its key only, so it never changes when other scenes or groups
-are added or removed, and about 30% of each configuration's groups are test (exactly so only in
-expectation: a configuration with few groups can deviate).
+Rule: key = "rh20t/cfg{cfg}/task{task:04d}/user{user:04d}"; u = the project's split hash of the key
+(lerobot_kepler.spec.split_hash: the first 8 bytes of sha256(key) / 2**64, in [0, 1), written as
+`hash_u`); the group is "test" when u < TEST_FRACTION (0.3), else "train". A group's split depends on
+its key only, so it never changes when other scenes or groups are added or removed, and about 30% of
+each configuration's groups are test (exactly so only in expectation: a configuration with few groups
+can deviate).
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
 import pandas as pd
 
-TEST_FRACTION = 0.3
+from lerobot_kepler.spec.split_hash import HELD_OUT_FRACTION as TEST_FRACTION
+from lerobot_kepler.spec.split_hash import unit_hash
+
 COLUMNS = ["cfg", "task", "user", "split", "group_key", "hash_u"]
 
 
@@ -24,8 +26,7 @@ def group_key(cfg: int, task: int, user: int) -> str:
 
 
 def group_hash(cfg: int, task: int, user: int) -> float:
-    digest = hashlib.sha256(group_key(cfg, task, user).encode()).digest()
-    return int.from_bytes(digest[:8], "big") / 2**64
+    return unit_hash(group_key(cfg, task, user))
 
 
 def split_of(cfg: int, task: int, user: int) -> str:

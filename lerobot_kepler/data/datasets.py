@@ -10,8 +10,9 @@ Split rules (paper, "Splits and filtering"):
   as converters.metaworld writes. Its rows for the dataset (by folder name) must cover every episode.
 - Any other LeRobot dataset (or one without a splits file): rows are grouped by `group_key`
   (default `episode_index`, any per-row column works, e.g. `task_index`) and a group is held out
-  when sha256("<dataset>/<key>=<value>") falls in the lowest `HASH_HELD_OUT_FRACTION` of the hash
-  range: deterministic, and stable when groups are added. At least one group lands on each side.
+  when the split hash of "<dataset>/<key>=<value>" falls in the lowest `HELD_OUT_FRACTION` of its range
+  (lerobot_kepler.spec.split_hash, the converter's rule): deterministic, and stable when groups are added.
+  At least one group lands on each side.
   A converted dataset whose splits.csv is missing is grouped by its sidecar's (cfg, task, user)
   instead, so near-duplicate episodes of one group never straddle the split.
 - Falling back to a hash split, and a split that leaves no held-out rows, are logged as warnings.
@@ -33,6 +34,7 @@ import pandas as pd
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_kepler.spec.robots import RobotSchema, get_robot, known_robots
+from lerobot_kepler.spec.split_hash import HELD_OUT_FRACTION, unit_hash
 
 logger = logging.getLogger(__name__)
 
@@ -40,7 +42,6 @@ EPISODES_META = "meta/rh20t_episodes.parquet"
 SPLITS_FILE = "splits.csv"
 TRAIN_LABELS = {"train"}
 HELD_OUT_LABELS = {"test", "val", "heldout", "held_out", "eval"}
-HASH_HELD_OUT_FRACTION = 0.3
 GROUP_COLUMNS = ("cfg", "task", "user")
 EPISODE_SPLIT_COLUMNS = ("dataset", "episode_index", "split")
 FPS_TOLERANCE = 0.02  # relative: 29.97 vs 30 passes, 10 vs 15 does not
@@ -147,16 +148,12 @@ def _episode_split(root: Path, episode_index: np.ndarray, split_file: Path) -> t
     return group, np.array([held[e] for e in episodes], dtype=bool)
 
 
-def _hash_fraction(text: str) -> float:
-    return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16) / float(16**12)
-
-
 def hash_split(dataset_name: str, group_key: str, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic group split of rows by `values` -> (group labels [N] str, held_out [N] bool)."""
     groups = np.array([f"{group_key}={v}" for v in values])
     unique = np.unique(groups)
-    score = {g: _hash_fraction(f"{dataset_name}/{g}") for g in unique}
-    held = {g: score[g] < HASH_HELD_OUT_FRACTION for g in unique}
+    score = {g: unit_hash(f"{dataset_name}/{g}") for g in unique}
+    held = {g: score[g] < HELD_OUT_FRACTION for g in unique}
     if len(unique) >= 2 and not any(held.values()):
         held[min(unique, key=score.get)] = True
     if len(unique) >= 2 and all(held.values()):
