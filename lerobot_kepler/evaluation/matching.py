@@ -5,10 +5,9 @@ SIGReg term, ...) only when the two runs were trained the same way in everything
 seed, batch, backbone and its weights, objective settings. `differences` lists every setting that
 differs; `matched(a, b, factor)` says whether the factor's settings are the only ones.
 
-The settings that do not change the weights are left out (IGNORED: where the run wrote its files,
-progress bars, resuming, checkpoint spacing). IGNORED restates `training.trainer.NON_RESULT_FIELDS`
-(evaluation may not import training: the layers contract); tests/evaluation/test_matching.py checks
-that the two agree.
+The settings that do not change the weights are left out (`spec.run_config.NON_RESULT_FIELDS`, the ones
+the trainers leave out of their checkpoint fingerprint: where the run wrote its files, progress bars,
+resuming, checkpoint spacing).
 """
 
 from __future__ import annotations
@@ -16,8 +15,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-TRAIN_CONFIG = "train_config.json"  # written by kepler-train beside pretrained_model/
-IGNORED = frozenset({"out", "cache", "progress", "resume", "checkpoint_every", "overwrite"})
+from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS, TRAIN_CONFIG
+
 # The settings each named factor is allowed to change (flattened names, see `flatten`).
 FACTORS = {
     "state in training": {"variant"},  # fused vs vision_only: the state streams masked in every step
@@ -53,7 +52,7 @@ def flatten(config: dict, prefix: str = "") -> dict:
 def differences(a: dict, b: dict) -> dict[str, tuple]:
     """Every weight-changing setting in which runs a and b differ: {flattened name: (a's, b's)}
     (a setting only one run has counts, with None for the other)."""
-    fa, fb = ({k: v for k, v in flatten(c).items() if k.split(".")[0] not in IGNORED} for c in (a, b))
+    fa, fb = ({k: v for k, v in flatten(c).items() if k.split(".")[0] not in NON_RESULT_FIELDS} for c in (a, b))
     return {k: (fa.get(k), fb.get(k)) for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)}
 
 

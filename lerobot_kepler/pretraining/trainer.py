@@ -25,6 +25,7 @@ from accelerate import Accelerator
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.lejepa import lejepa_terms
 from lerobot_kepler.metrics import rankme
+from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 from lerobot_kepler.pretraining.export import EXPORT_FILES, WEIGHTS_FILE, export_backbone
 from lerobot_kepler.pretraining.frame_set import FrameSet, load_frames
@@ -37,8 +38,6 @@ from lerobot_kepler.training.loop import EpochRunner, new_state
 logger = logging.getLogger(__name__)
 
 LOG_FILE, CONFIG_FILE = "pretrain_log.jsonl", "pretrain_config.json"
-# Fields that do not change the trained weights: a resumed run may differ in these.
-NON_RESULT_FIELDS = ("out", "progress", "resume", "checkpoint_every", "overwrite")
 
 
 def learning_rate(step: int, total: int, warmup: int, peak: float) -> float:

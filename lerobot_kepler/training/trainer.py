@@ -40,6 +40,7 @@ from lerobot_kepler.model.backbone import PRECISIONS, resolve_precision
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS, TRAIN_CONFIG
 from lerobot_kepler.model.predictors import save_predictors
 from lerobot_kepler.training.cache import COLLECTIVE_TIMEOUT, cache_features
 from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
@@ -55,8 +56,6 @@ logger = logging.getLogger(__name__)
 # "vision_only": the paper's control (state permanently masked, same objective); "vision_only_views":
 # the same fuser trained by LeJEPA multi-view crops of the vision stream (training/vision_only_views.py).
 VARIANTS = ("fused", "vision_only", "vision_only_views")
-# Fields that do not change the trained weights: a resumed run may differ in these.
-NON_RESULT_FIELDS = ("out", "cache", "progress", "resume", "checkpoint_every", "overwrite")
 
 
 @dataclass
@@ -166,7 +165,7 @@ def train(cfg: TrainConfig) -> Path:
         raise ValueError(f"{out / 'checkpoint'}: made by another training config; use another --out or --no-resume")
     state = state or new_state(_fingerprint(cfg))
     if accelerator.is_main_process:
-        (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
+        (out / TRAIN_CONFIG).write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
     model, optimizer = accelerator.prepare(objective, optimizer)
 
     batch_size = min(cfg.batch_size, len(train_rows) - len(train_rows) % world)  # tiny data: one step of all rows

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from lerobot_kepler.evaluation.matching import IGNORED, describe, differences, matched, train_config
+from lerobot_kepler.evaluation.matching import describe, differences, matched, train_config
 
 
 def _config(**changes):
@@ -18,12 +18,6 @@ def _config(**changes):
         else:
             base[key] = value
     return base
-
-
-def test_ignored_settings_are_the_trainers_non_result_fields():
-    from lerobot_kepler.training.trainer import NON_RESULT_FIELDS
-
-    assert IGNORED == set(NON_RESULT_FIELDS)
 
 
 def test_the_vision_only_control_under_the_same_recipe_differs_in_variant_only():
