@@ -21,10 +21,7 @@ the cost of holding up to one episode's frames twice in memory.
 
 from __future__ import annotations
 
-import ctypes
-from pathlib import Path
-
-import av
+import av.logging
 import numpy as np
 
 ENCODER_SETTINGS = {  # name: what it does (bench/converter.py records it beside its figures)
@@ -58,14 +55,16 @@ def create_kwargs(encoder: str) -> dict:
 
 
 def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
-    """Peak signal-to-noise ratio of two uint8 image stacks of the same shape (inf when equal)."""
-    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
-    return float("inf") if mse == 0 else float(10.0 * np.log10(255.0**2 / mse))
+    """Peak signal-to-noise ratio (scikit-image's) of two uint8 image stacks of the same shape, over the whole
+    stack (one mean squared error); inf when they are equal."""
+    from skimage.metrics import peak_signal_noise_ratio  # loads scipy.stats (about 1 s): only where PSNR is measured
+
+    with np.errstate(divide="ignore"):  # equal stacks: mse 0, PSNR inf
+        return float(peak_signal_noise_ratio(a, b, data_range=255))
 
 
 def quiet_ffmpeg() -> None:
     """Keep FFmpeg to errors: LeRobot re-installs FFmpeg's default log callback after each episode,
-    which otherwise prints libx264's statistics for every episode. PyAV has no setter for FFmpeg's
-    own level, so it is set in PyAV's bundled libavutil (no-op where that library is not found)."""
-    for lib in sorted((Path(av.__file__).parent.parent / "av.libs").glob("libavutil*.so*")):
-        ctypes.CDLL(str(lib)).av_log_set_level(16)  # AV_LOG_ERROR
+    which otherwise prints libx264's statistics for every episode; FFmpeg's own level (PyAV's
+    `set_libav_level`, AV_LOG_ERROR) keeps that callback to errors."""
+    av.logging.set_libav_level(av.logging.ERROR)
