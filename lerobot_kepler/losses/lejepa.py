@@ -12,7 +12,7 @@ to the global views as in the paper's multi-crop setting. No stop-gradient and n
 target is the live mean (LeJEPA removes those heuristics).
 
 Used by the backbone pretrainer (pretraining/) and the frozen-backbone linear-head baseline
-(evaluation/linear_head.py); the view counts, crop scales and lambda below are their defaults.
+(evaluation/extractors/linear_head.py); the view counts, crop scales and lambda below are their defaults.
 """
 
 from __future__ import annotations
