@@ -24,10 +24,10 @@ FLOORS = [
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
     "lerobot_kepler.training | lerobot_kepler.evaluation",
-    "lerobot_kepler.processor_kepler",
+    "lerobot_kepler.latent_step",
     "lerobot_kepler.model | converters.rh20t | converters.contact_sheet",
     "lerobot_kepler.data",
-    "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting",
+    "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting | lerobot_kepler._lazy",
 ]
 ROOTS = {"lerobot_kepler", "converters", "lerobot_policy_kepler", "lerobot_env_kepler", "kepler_fixtures"}
 # Each root package's folder; the two plugins are distributions of their own beside the main one.
@@ -67,9 +67,9 @@ def copy_of_tree(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("module, line, broken", [
     ("lerobot_kepler/spec/features.py", "import lerobot_kepler.model.hub", "floors"),  # the data contract imports the model
     ("env_plugin/lerobot_env_kepler/kepler_metaworld.py", "import lerobot_kepler.closed_loop.config", "floors"),  # the env plugin imports the study
-    ("converters/rh20t/configs.py", "import lerobot_kepler.processor_kepler", "floors"),  # a converter imports the encoder
+    ("converters/rh20t/configs.py", "import lerobot_kepler.latent_step", "floors"),  # a converter imports the encoder
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
-    ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
+    ("lerobot_kepler/evaluation/extractors/base.py", "import lerobot_kepler.evaluation.extractors.parse", "no circles"),
     ("env_plugin/lerobot_env_kepler/latent_tap.py", "import converters.metaworld.record", "floors"),  # the env imports its recorder
     ("converters/rh20t/reader.py", "import kepler_fixtures.rh20t_synth", "floors"),  # a converter imports a fixture
     ("lerobot_kepler/training/cli.py", "import kepler_fixtures", "floors"),  # library code imports a fixture

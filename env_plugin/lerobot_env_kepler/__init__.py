@@ -6,11 +6,11 @@ users import it themselves before `make_env_config("kepler_metaworld", ...)`. Im
 three names and loads no simulator (the env module imports MetaWorld when an env is made):
 - the env type `kepler_metaworld` (`configuration_kepler_metaworld.py`; the env is `kepler_metaworld.py`);
 - the processor step `kepler_latent_tap` (`latent_tap.py`);
-- the processor step `kepler_latent` (lerobot_kepler.processor_kepler), so a checkpoint's saved
+- the processor step `kepler_latent` (lerobot_kepler.latent_step), so a checkpoint's saved
   preprocessor that holds it deserialises in `lerobot-eval`.
 """
 
-import lerobot_kepler.processor_kepler  # noqa: F401  (registers `kepler_latent`)
+import lerobot_kepler.latent_step  # noqa: F401  (registers `kepler_latent`)
 
 from .configuration_kepler_metaworld import KeplerMetaworldEnvConfig
 from .constants import ENV_TYPE

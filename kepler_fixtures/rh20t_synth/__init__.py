@@ -45,7 +45,7 @@ from kepler_fixtures.rh20t_synth.physics import forward_kinematics, matrix_to_qu
 from kepler_fixtures.rh20t_synth.render import FIXED_CAMERA_GRIPPER_SCALE, in_hand_view, render_frame
 from kepler_fixtures.rh20t_synth.scene import EXTERNAL_SERIALS, SceneData, SceneSpec, calibration, simulate
 from kepler_fixtures.rh20t_synth.traps import TRAPS, check_traps, traps_for
-from kepler_fixtures.rh20t_synth.write import write_scene
+from kepler_fixtures.rh20t_synth.scene_files import write_scene
 
 __all__ = [
     "SceneSpec", "TRAPS", "corpus_specs", "generate_scene", "generate_scene_with_truth", "generate_corpus", "load_manifest",

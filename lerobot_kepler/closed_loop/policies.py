@@ -19,8 +19,8 @@ from lerobot.policies.factory import make_pre_post_processors
 from lerobot_env_kepler.latent_tap import LatentTapProcessorStep
 from lerobot_kepler.closed_loop import stages
 from lerobot_kepler.closed_loop.config import StudyConfig
-from lerobot_kepler.processor_kepler import REGISTRY_NAME as LATENT_REGISTRY_NAME
-from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
+from lerobot_kepler.latent_step import REGISTRY_NAME as LATENT_REGISTRY_NAME
+from lerobot_kepler.latent_step import KeplerLatentProcessorStep
 from lerobot_kepler.spec import features as kf
 
 TRAIN_SEED = 1000

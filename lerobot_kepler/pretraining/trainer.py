@@ -1,8 +1,8 @@
 """`pretrain_backbone(PretrainConfig) -> Path`: LeJEPA pretraining of a timm ViT on robot camera frames.
 
-Frames of the train groups are decoded once into uint8 memory (frames.py); every step draws
-multi-crop views (views.py), embeds them (modeling_pretrain.py) and minimises LeJEPA's loss
-(losses/views.py). AdamW, linear warm-up then cosine decay, bf16 autocast where the device has
+Frames of the train groups are decoded once into uint8 memory (frame_set.py); every step draws
+multi-crop views (crops.py), embeds them (modeling_pretrain.py) and minimises LeJEPA's loss
+(losses/lejepa.py). AdamW, linear warm-up then cosine decay, bf16 autocast where the device has
 native bf16, DDP through Hugging Face accelerate (`accelerate launch -m lerobot_kepler.pretraining.cli`);
 the batch size is global and SIGReg sees the global batch.
 
@@ -23,13 +23,14 @@ import torch
 from accelerate import Accelerator
 
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
-from lerobot_kepler.losses.views import lejepa_terms
+from lerobot_kepler.losses.lejepa import lejepa_terms
 from lerobot_kepler.metrics import rankme
+from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 from lerobot_kepler.pretraining.export import EXPORT_FILES, WEIGHTS_FILE, export_backbone
-from lerobot_kepler.pretraining.frames import FrameSet, load_frames
+from lerobot_kepler.pretraining.frame_set import FrameSet, load_frames
 from lerobot_kepler.pretraining.modeling_pretrain import LeJEPANet, create_vit, local_view_size
-from lerobot_kepler.pretraining.views import MultiCrop, frame_seeds
+from lerobot_kepler.pretraining.crops import MultiCrop, frame_seeds
 from lerobot_kepler.model.backbone import IMAGENET_MEAN, IMAGENET_STD, resolve_precision
 from lerobot_kepler.training.checkpoint import load_checkpoint
 from lerobot_kepler.training.loop import EpochRunner, new_state
@@ -37,8 +38,6 @@ from lerobot_kepler.training.loop import EpochRunner, new_state
 logger = logging.getLogger(__name__)
 
 LOG_FILE, CONFIG_FILE = "pretrain_log.jsonl", "pretrain_config.json"
-# Fields that do not change the trained weights: a resumed run may differ in these.
-NON_RESULT_FIELDS = ("out", "progress", "resume", "checkpoint_every", "overwrite")
 
 
 def learning_rate(step: int, total: int, warmup: int, peak: float) -> float:

@@ -27,7 +27,7 @@ from kepler_fixtures.rh20t_synth import (
 )
 from kepler_fixtures.rh20t_synth.physics import SYNERGIES, forward_kinematics, pose_matrix, synergy_matrix
 from kepler_fixtures.rh20t_synth.traps import TRAPS, check_traps
-from kepler_fixtures.rh20t_synth.write import render_camera_frames
+from kepler_fixtures.rh20t_synth.scene_files import render_camera_frames
 from lerobot_kepler.spec.robots import get_robot
 
 
