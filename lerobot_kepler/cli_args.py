@@ -41,6 +41,21 @@ def positive_int(text: str) -> int:
     return _int_at_least(text, 1, "an integer")
 
 
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds, offsets)."""
+    return _int_at_least(text, 0, "an integer")
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """argparse type factory: an integer >= `minimum` (a frame size, a count with a floor above 1)."""
+
+    def parse(text: str) -> int:
+        return _int_at_least(text, minimum, "an integer")
+
+    parse.__name__ = f"int_at_least_{minimum}"  # argparse names the type in its messages
+    return parse
+
+
 def episode_index(text: str) -> int:
     """argparse type: an episode index >= 0 (its range is checked against each dataset's meta/info.json)."""
     return _int_at_least(text, 0, "an episode index")

@@ -19,6 +19,7 @@ observation size: about 9 ms at 128x128 (env_plugin/README.md has the measuremen
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 from typing import Any
@@ -52,10 +53,14 @@ STREAM_KEYS = {
 
 
 def canonical_task(task: str) -> str:
-    """'metaworld-reach-v3' or 'reach-v3' -> 'reach-v3'; an unknown MT1 name is one clear error."""
+    """'metaworld-reach-v3' or 'reach-v3' -> 'reach-v3'; an unknown MT1 name is one clear error that
+    offers the closest names (or a few examples, not the whole list of ~50)."""
     name = task.replace("metaworld-", "")
     if name not in TASK_DESCRIPTIONS:
-        raise ValueError(f"--task {task!r}: not a MetaWorld MT1 task; known: {', '.join(sorted(TASK_DESCRIPTIONS))}")
+        close = difflib.get_close_matches(name, sorted(TASK_DESCRIPTIONS), n=3)
+        hint = (f"did you mean {' or '.join(map(repr, close))}?" if close else
+                f"not one of the {len(TASK_DESCRIPTIONS)} MT1 tasks (e.g. reach-v3, push-v3, drawer-close-v3)")
+        raise ValueError(f"--task {task!r}: not a MetaWorld MT1 task; {hint}")
     return name
 
 
