@@ -4,3 +4,5 @@
   recorded through the `kepler_metaworld` env of the env plugin (lerobot_env_kepler).
 - `splits`: the seed-grouped train/test split of the demonstrations (`splits.csv`).
 """
+
+PROG = "python -m converters.metaworld"  # the recorder's command: its messages and its writer lock name it

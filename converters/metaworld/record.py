@@ -12,6 +12,12 @@ Camera frames are stored as lossless HEVC (x265 lossless=1, gbrp: RGB planes wit
 subsampling) so a decoded frame is bit-identical to the rendered one, and the latent the
 `kepler_latent` step computes live at evaluation time can be checked for equality with the dataset
 column (tests/closed_loop/test_study.py).
+
+Several recordings may share OUT: each holds OUT's writer lock, and merges its tasks into splits.csv and
+record_report.json (a task's rows and entry are replaced, the others kept), each written atomically after
+every task. A task being recorded is marked by OUT/.recording_<task>; a rerun finds the mark left by an
+interrupted (or failed) run and records that task again from its first seed, and keeps a finished task
+recorded with the same settings.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import json
 import logging
 import os
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +34,11 @@ from lerobot.configs.video import RGBEncoderConfig
 from lerobot.datasets import LeRobotDataset
 from tqdm import tqdm
 
-from converters.metaworld.splits import write_splits
+from converters.metaworld import PROG
+from converters.metaworld.splits import foreign_split, merge_splits
 from lerobot_env_kepler.constants import DEFAULT_SIZE, FPS
 from lerobot_env_kepler.kepler_metaworld import STREAM_KEYS, KeplerMetaworldEnv, canonical_task
+from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.spec import features as kf
 
 logger = logging.getLogger(__name__)
@@ -41,6 +49,7 @@ SEED_COLUMN = "episode_seed"  # not an observation.* name, so no policy reads it
 SUCCESS_COLUMN = "next.success"
 REWARD_COLUMN = "next.reward"
 REPORT = "record_report.json"
+SETTINGS = ("episodes", "seed", "size", "max_steps", "max_attempts")  # what a kept task must have been recorded with
 
 
 def lossless_video() -> RGBEncoderConfig:
@@ -61,14 +70,23 @@ class RecordConfig:
     progress: bool = True
 
     def __post_init__(self):
-        self.tasks = [canonical_task(t) for t in self.tasks]
+        self.tasks = list(dict.fromkeys(canonical_task(t) for t in self.tasks))  # a repeated --task is recorded once
         self.out = Path(self.out)
         if self.episodes < 1:
             raise ValueError(f"--episodes {self.episodes}: must be >= 1")
         if self.size < 16:
             raise ValueError(f"--size {self.size}: must be >= 16 pixels")
+        if self.seed < 0:
+            raise ValueError(f"--seed {self.seed}: must be >= 0")
+        if self.max_steps < 1:
+            raise ValueError(f"--max-steps {self.max_steps}: must be >= 1")
         if self.max_attempts is None:
             self.max_attempts = 3 * self.episodes + 10
+        if self.max_attempts < self.episodes:
+            raise ValueError(f"--max-attempts {self.max_attempts}: fewer seeds than --episodes {self.episodes}")
+
+    def settings(self) -> dict:
+        return {k: getattr(self, k) for k in SETTINGS}
 
 
 def dataset_features(size: int) -> dict[str, dict]:
@@ -107,13 +125,15 @@ def _frame(obs: dict, action, success: bool, reward: float, seed: int, task: str
     return frame
 
 
+def _mark(out: Path, task: str) -> Path:
+    return out / f".recording_{task}"
+
+
 def record_task(cfg: RecordConfig, task: str) -> dict:
-    """Write OUT/<task>/ and return the task's report entry."""
+    """Write OUT/<task>/ (replacing what `plan` cleared for it) and return the task's report entry."""
     root = cfg.out / task
-    if root.exists():
-        if not cfg.overwrite:
-            raise FileExistsError(f"{root}: already exists (pass --overwrite to replace it)")
-        shutil.rmtree(root)
+    _mark(cfg.out, task).touch()
+    shutil.rmtree(root, ignore_errors=True)
     dataset = LeRobotDataset.create(f"local/metaworld_{task}", fps=FPS, features=dataset_features(cfg.size), root=root,
                                     robot_type=ROBOT_TYPE, use_videos=True, rgb_encoder=lossless_video(),
                                     video_backend="pyav")
@@ -139,22 +159,76 @@ def record_task(cfg: RecordConfig, task: str) -> dict:
         env.close()
         dataset.finalize()
     if len(kept) < cfg.episodes:
+        shutil.rmtree(root)  # too few demonstrations: nothing of this task is kept
+        _mark(cfg.out, task).unlink()
         raise RuntimeError(f"--task {task}: the expert succeeded on only {len(kept)} of {len(tried)} seeds "
                            f"from {cfg.seed}; need --episodes {cfg.episodes} (raise --max-steps or lower --episodes)")
     n_success = sum(t["success"] for t in tried)
-    return {"task": task, "root": str(root), "episodes": len(kept), "kept_seeds": kept, "tried": tried,
+    return {"task": task, "root": str(root), "config": cfg.settings(), "episodes": len(kept), "kept_seeds": kept, "tried": tried,
             "expert_success_rate": n_success / len(tried), "expert_successes": n_success, "expert_attempts": len(tried),
             "frames": int(sum(steps)), "mean_steps": float(np.mean(steps))}
 
 
-def record(cfg: RecordConfig) -> dict:
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    tasks = [record_task(cfg, task) for task in cfg.tasks]
-    splits = write_splits(cfg.out, [(t["task"], t["kept_seeds"]) for t in tasks])
-    report = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
-              "fps": FPS, "robot_type": ROBOT_TYPE, "tasks": tasks,
-              "splits": splits.groupby("split").size().to_dict()}
-    tmp = cfg.out / (REPORT + ".tmp")
+def read_report(out: Path) -> dict:
+    """OUT/record_report.json, or an empty one; a damaged file is named."""
+    path = Path(out) / REPORT
+    if not path.is_file():
+        return {"fps": FPS, "robot_type": ROBOT_TYPE, "tasks": [], "splits": {}}
+    try:
+        report = json.loads(path.read_text())
+        if not isinstance(report.get("tasks"), list):
+            raise ValueError("no list of tasks")
+    except ValueError as err:
+        raise ValueError(f"{path}: empty or broken record report ({err}); remove it (and what it lists) to record afresh") from None
+    return report
+
+
+def plan(cfg: RecordConfig, report: dict) -> list[str]:
+    """The tasks to record: those without a dataset, one left unfinished (its mark), and with --overwrite
+    every one. A finished task recorded with the same settings is kept; with other settings (or by
+    another writer) it is refused before any work."""
+    entries = {t["task"]: t for t in report["tasks"]}
+    todo = []
+    for task in cfg.tasks:
+        root = cfg.out / task
+        if not root.exists() or cfg.overwrite:
+            todo.append(task)
+        elif _mark(cfg.out, task).exists():
+            logger.warning("WARNING: %s: left unfinished by an earlier run; recording it again", root)
+            todo.append(task)
+        elif (old := entries.get(task, {}).get("config")) != cfg.settings():
+            if old is None:
+                why = f"not listed in {cfg.out / REPORT}"
+            else:
+                why = "recorded with " + ", ".join(f"--{k.replace('_', '-')} {old.get(k)} (now {v})"
+                                                   for k, v in cfg.settings().items() if old.get(k) != v)
+            raise FileExistsError(f"{root}: already exists, {why}; pass --overwrite to replace it")
+        else:
+            logger.info("%s: already recorded with these settings; kept", root)
+    return todo
+
+
+def merge_report(out: Path, entry: dict, splits) -> dict:
+    """Replace `entry`'s task in OUT/record_report.json, keep the others; atomic (temp file + rename)."""
+    report = read_report(out)
+    tasks = [t for t in report["tasks"] if t["task"] != entry["task"]]
+    at = next((i for i, t in enumerate(report["tasks"]) if t["task"] == entry["task"]), len(tasks))
+    tasks.insert(at, entry)
+    report = {"fps": FPS, "robot_type": ROBOT_TYPE, "tasks": tasks, "splits": splits.groupby("split").size().to_dict()}
+    tmp = out / (REPORT + ".tmp")
     tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, cfg.out / REPORT)
+    os.replace(tmp, out / REPORT)
+    return report
+
+
+def record(cfg: RecordConfig) -> dict:
+    """Record every task of `cfg` into cfg.out (see the module docstring); returns the merged report."""
+    with writer_lock(cfg.out, PROG):
+        if why := foreign_split(cfg.out):
+            raise ValueError(why)
+        report = read_report(cfg.out)
+        for task in plan(cfg, report):
+            entry = record_task(cfg, task)
+            report = merge_report(cfg.out, entry, merge_splits(cfg.out, task, entry["kept_seeds"]))
+            _mark(cfg.out, task).unlink()
     return report
