@@ -43,16 +43,22 @@ class StudyConfig:
     tap_latents: bool = False  # record act_z_v's live latent during lerobot-eval (the equality test)
     eval_seed: int = EVAL_SEED
     progress: bool = True
+    resume_anyway: bool = False  # reuse finished stages made with other settings (stages.reusable)
 
     def __post_init__(self):
         # Here, not at the top: the env module imports MetaWorld and MuJoCo, and kepler-closed-loop --help reads this file.
         from lerobot_env_kepler.kepler_metaworld import canonical_task
 
-        self.tasks = [canonical_task(t) for t in self.tasks]
+        self.tasks = list(dict.fromkeys(canonical_task(t) for t in self.tasks))  # a repeated --task runs once
         self.out = Path(self.out)
+        if self.out.exists() and not self.out.is_dir():
+            raise ValueError(f"--out {self.out}: is a file, not a folder")
         for name, value, low in [("--demos", self.demos, 2), ("--train-steps", self.train_steps, 1),
                                  ("--eval-batch-size", self.eval_batch_size, 1),
-                                 ("--eval-episodes", self.eval_episodes, 1), ("--size", self.size, 16)]:
+                                 ("--eval-episodes", self.eval_episodes, 1), ("--size", self.size, 16),
+                                 ("--episode-length", self.episode_length, 1), ("--batch-size", self.batch_size, 1),
+                                 ("--backbone-epochs", self.backbone_epochs, 1), ("--encoder-epochs", self.encoder_epochs, 1),
+                                 ("--eval-seed", self.eval_seed, 0)]:
             if value < low:
                 raise ValueError(f"{name} {value}: must be >= {low}")
         unknown = [p for p in self.policies if p not in POLICIES]

@@ -50,7 +50,8 @@ def eval_command(cfg: StudyConfig, task: str, policy: str, checkpoint: str, out:
 
 def eval_policy(cfg: StudyConfig, task: str, policy: str, checkpoint: str) -> dict:
     folder = cfg.task_dir(task) / "eval" / policy
-    if stages.is_done(folder):
+    made_with = stages.settings(cfg, "eval", policy)
+    if stages.reusable(folder, made_with, cfg.resume_anyway):
         return stages.read_done(folder)
     stages.fresh(folder).mkdir(parents=True)
     seconds = stages.run_cli(eval_command(cfg, task, policy, checkpoint, folder), cfg.task_dir(task) / "logs" / f"eval_{policy}.log")
@@ -61,7 +62,7 @@ def eval_policy(cfg: StudyConfig, task: str, policy: str, checkpoint: str) -> di
         "policy": policy, "task": task, "seeds": eval_seeds(cfg), "successes": successes,
         "n_episodes": len(successes), "eval_wall_s": seconds, "eval_s_per_episode": info["overall"]["eval_ep_s"],
         "videos": metrics.get("video_paths", []), "source": "lerobot-eval",
-    })
+    }, made_with)
 
 
 def _rollout(env: KeplerMetaworldEnv, policy: str, seed: int, max_steps: int, rng: np.random.Generator) -> bool:
@@ -81,7 +82,8 @@ def _rollout(env: KeplerMetaworldEnv, policy: str, seed: int, max_steps: int, rn
 
 def eval_baseline(cfg: StudyConfig, task: str, policy: str) -> dict:
     folder = cfg.task_dir(task) / "eval" / policy
-    if stages.is_done(folder):
+    made_with = stages.settings(cfg, "eval", policy)
+    if stages.reusable(folder, made_with, cfg.resume_anyway):
         return stages.read_done(folder)
     stages.fresh(folder).mkdir(parents=True)
     env = KeplerMetaworldEnv(task, size=cfg.size, max_episode_steps=cfg.episode_length,
@@ -97,7 +99,7 @@ def eval_baseline(cfg: StudyConfig, task: str, policy: str) -> dict:
     return stages.mark_done(folder, {
         "policy": policy, "task": task, "seeds": eval_seeds(cfg), "successes": successes, "n_episodes": len(successes),
         "eval_wall_s": seconds, "eval_s_per_episode": seconds / len(successes), "source": "env loop (same env and seeds)",
-    })
+    }, made_with)
 
 
 def env_success_count(folder: Path) -> int:

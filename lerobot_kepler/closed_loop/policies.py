@@ -55,7 +55,8 @@ def samples_per_second(log: Path, batch_size: int, skip_first: bool = False) -> 
 
 def train_policy(cfg: StudyConfig, task: str, policy: str, dataset: Path, encoder_dir: Path) -> dict:
     folder = cfg.task_dir(task) / "policies" / policy
-    if stages.is_done(folder):
+    made_with = stages.settings(cfg, "train", policy)
+    if stages.reusable(folder, made_with, cfg.resume_anyway):
         return stages.read_done(folder)
     run = folder / "run"
     log = cfg.task_dir(task) / "logs" / f"train_{policy}.log"
@@ -72,7 +73,7 @@ def train_policy(cfg: StudyConfig, task: str, policy: str, dataset: Path, encode
         "train_steps": cfg.train_steps, "batch_size": cfg.batch_size, "train_wall_s": seconds,
         "train_samples_per_s": samples_per_second(log, cfg.batch_size),
         "encoder": str(encoder_dir) if policy in ("act_z_v", "kepler_plugin") else None,
-    })
+    }, made_with)
 
 
 def finished_run(checkpoint: Path, log: Path) -> bool:

@@ -91,7 +91,7 @@ def run(cfg: StudyConfig) -> dict:
         rows.update({p: report.video_frames(Path(done[p]["videos"][0])) for p in cfg.policies if done[p].get("videos")})
         report.strip(rows, cfg.out / f"rollout_strip_{task}.png", f"{task}, seed {cfg.eval_seed}: first evaluation episode")
         results = report.write_results(cfg.out, asdict(cfg), records, report.comparisons(evaluations),
-                                       {"demos": {t: {k: v for k, v in d["expert_demos"].items() if k != "tried"}
+                                       {"demos": {t: {k: v for k, v in d["expert_demos"].items() if k not in ("tried", "config")}
                                                   for t, d in per_task.items()}})
         report.plot(records, cfg.out / "success_rate.png")
     return results
