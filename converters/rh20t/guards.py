@@ -1,6 +1,7 @@
 """What the converter refuses before any work, and how it keeps earlier conversions of the same --out.
 
-- `check_options`: --src is a folder, --out is (or can be) a writable folder outside --src, counts are >= 1.
+- `check_options`: --src is a folder, --out is (or can be) a writable folder outside --src, counts are >= 1,
+  and --out's splits.csv, if any, is not another tool's (an episode split, whose rows the rewrite would drop).
 - `check_configs`: the source holds scenes, and every asked-for configuration among them.
 - `refuse_replacing`: a finished `<out>/rh20t_cfgN` made from other inputs (another source, other
   files, another --fps or --encoder) is replaced only with `overwrite=True` (`--overwrite`).
@@ -38,6 +39,10 @@ def check_options(src: Path, out: Path, fps: int, workers: int) -> None:
         existing = existing.parent
     if not existing.is_dir():
         raise NotADirectoryError(f"{existing}: is a file, so --out {out} cannot be a folder")
+    split = out / "splits.csv"
+    if split.is_file() and "dataset" in split.read_text().split("\n", 1)[0].strip().split(","):
+        raise ValueError(f"{split}: another tool's split file (an episode split, e.g. recorded MetaWorld demonstrations'); "
+                         "converting here would replace its rows: use another --out")
     try:  # os.access says yes to root even on an immutable folder: try a real write
         tempfile.TemporaryFile(dir=existing).close()
     except OSError as err:

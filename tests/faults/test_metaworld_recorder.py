@@ -86,6 +86,18 @@ def test_another_tools_split_file_is_left_alone(tmp_path, capsys):
     assert (out / "splits.csv").read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["splits.csv"]
 
 
+def test_the_rh20t_converter_leaves_a_recorders_split_file_alone(main_of, refused, rh20t_root, tmp_path):
+    from converters.metaworld.splits import splits_table
+
+    out = tmp_path / "D"
+    out.mkdir()
+    splits_table("reach-v3", [0, 1]).to_csv(out / "splits.csv", index=False)
+    before = (out / "splits.csv").read_bytes()
+    proc = main_of("converters.rh20t.__main__")("--src", rh20t_root, "--out", out, "--configs", "3")
+    refused(proc, "python -m converters.rh20t", str(out / "splits.csv"), "another tool's split file")
+    assert (out / "splits.csv").read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["splits.csv"]
+
+
 def test_a_broken_report_is_named(tmp_path, capsys):
     out = tmp_path / "D"
     out.mkdir()
