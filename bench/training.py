@@ -2,7 +2,7 @@
 
 Paper sizes: batch 256, 196 vision tokens of width 768 (ViT-B/16), d=256, M=8 queries, L=2 blocks,
 8 heads. A step is forward + backward + AdamW + EMA update.
-- fast: `training.step.train_step`, exactly the trainer's step: shared context projection, all
+- fast: `engine.step.train_step`, exactly the trainer's step: shared context projection, all
   hide-variants in one SDPA call, bf16 autocast where native (`backbone.resolve_precision`), fused
   AdamW, vision tokens in the step's dtype as the loader delivers them.
 - fast_fp32: the same step in fp32 (what bf16 contributes).
@@ -31,7 +31,7 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.reference import ReferenceObjective
-from lerobot_kepler.training.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
+from lerobot_kepler.engine.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
 
 BATCH = 256
 TIMED_STEPS = 3

@@ -18,8 +18,9 @@ LINT = Path(sys.executable).with_name("lint-imports")
 FLOORS = [
     "lerobot_policy_kepler | converters.metaworld",
     "lerobot_kepler.diagnostics",
-    "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
-    "lerobot_kepler.training | lerobot_kepler.evaluation",
+    "lerobot_kepler.monitor | lerobot_kepler.encode_dataset",
+    "lerobot_kepler.training | lerobot_kepler.pretraining | lerobot_kepler.evaluation",
+    "lerobot_kepler.engine",
     "lerobot_kepler.processor_kepler",
     "lerobot_kepler.model | converters.rh20t | converters.contact_sheet",
     "lerobot_kepler.data",
@@ -58,6 +59,8 @@ def copy_of_tree(tmp_path_factory) -> Path:
     ("lerobot_kepler/spec/features.py", "import lerobot_kepler.model.hub", "floors"),  # the data contract imports the model
     ("converters/rh20t/configs.py", "import lerobot_kepler.processor_kepler", "floors"),  # a converter imports the encoder
     ("lerobot_kepler/training/cli.py", "import lerobot_kepler.evaluation.api", "floors"),  # two rooms of one floor
+    ("lerobot_kepler/pretraining/trainer.py", "import lerobot_kepler.training.objective", "floors"),  # pretraining beside training
+    ("lerobot_kepler/engine/loop.py", "import lerobot_kepler.training.trainer", "floors"),  # the engine imports a trainer
     ("lerobot_kepler/evaluation/extractor.py", "import lerobot_kepler.evaluation.extractors", "no circles"),
 ])
 def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, line, broken):

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from lerobot_kepler.plotting import plt
-from lerobot_kepler.training.checkpoint import LOG_FILE
+from lerobot_kepler.engine.checkpoint import LOG_FILE
 HEALTH = (("rankme_z_v_heldout", "z_v RankMe (held-out)"), ("r2_z_v_motor_heldout", "z_v ridge R² motor (held-out)"))
 
 

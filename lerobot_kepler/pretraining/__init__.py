@@ -4,7 +4,8 @@
     folder = pretrain_backbone(PretrainConfig.tiny(datasets=["out/rh20t"], out="runs/vit_lejepa"))
     KeplerEncoderConfig(**PretrainConfig.tiny(...).kepler_config_fields())   # the encoder on that backbone
 
-CLI: `kepler-pretrain-backbone` (cli.py). A training-level package: it never imports evaluation/.
+CLI: `kepler-pretrain-backbone` (cli.py). It stands beside training/ and evaluation/ and imports neither: its epoch
+runner and checkpoints are the engine's (engine/), which the encoder trainer runs too.
 Exports load lazily, so that the CLI parses its arguments before torch and timm load.
 """
 

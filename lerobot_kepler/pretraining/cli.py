@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         logger.info("backbone written to %s", folder)
 
     def resume() -> str:
-        from lerobot_kepler.training.checkpoint import resume_point
+        from lerobot_kepler.engine.checkpoint import resume_point
 
         return resume_point(out[0]) if out else ""
 

@@ -22,6 +22,9 @@ import numpy as np
 import torch
 from accelerate import Accelerator
 
+from lerobot_kepler.engine.checkpoint import load_checkpoint
+from lerobot_kepler.engine.loop import EpochRunner, new_state
+from lerobot_kepler.engine.step import autocast, update
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.views import lejepa_terms
 from lerobot_kepler.metrics import rankme
@@ -31,8 +34,6 @@ from lerobot_kepler.pretraining.frames import FrameSet, load_frames
 from lerobot_kepler.pretraining.modeling_pretrain import LeJEPANet, create_vit, local_view_size
 from lerobot_kepler.pretraining.views import MultiCrop, frame_seeds
 from lerobot_kepler.model.backbone import IMAGENET_MEAN, IMAGENET_STD, resolve_precision
-from lerobot_kepler.training.checkpoint import load_checkpoint
-from lerobot_kepler.training.loop import EpochRunner, new_state
 
 logger = logging.getLogger(__name__)
 
@@ -93,7 +94,7 @@ def pretrain_backbone(cfg: PretrainConfig) -> Path:
     crops = MultiCrop(cfg.image_size, local_view_size(cfg, net.patch_size), cfg.num_global, cfg.num_local,
                       cfg.global_scale, cfg.local_scale, cfg.hflip)
     sigreg = SlicedEppsPulley(num_slices=cfg.sigreg_slices).to(device)
-    bf16 = resolve_precision(cfg.precision) == "bf16"  # the frozen backbone's rule, so both agree on a machine
+    precision = resolve_precision(cfg.precision)  # the frozen backbone's rule, so both agree on a machine
     net.to(device)
 
     optimizer = torch.optim.AdamW(net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
@@ -117,7 +118,7 @@ def pretrain_backbone(cfg: PretrainConfig) -> Path:
     total_steps = cfg.epochs * steps_per_epoch
     warmup = min(total_steps, round(cfg.warmup_epochs * steps_per_epoch))
     logger.info("pretraining %s on %d train frames (%d held out), %d steps/epoch of %d, %d processes, %s",
-                cfg.backbone, n, len(frames.held_out), steps_per_epoch, batch_size, world, "bf16" if bf16 else "fp32")
+                cfg.backbone, n, len(frames.held_out), steps_per_epoch, batch_size, world, precision)
     for source in frames.sources:
         logger.info("  %s", source)
 
@@ -134,17 +135,15 @@ def pretrain_backbone(cfg: PretrainConfig) -> Path:
         lr = learning_rate(global_step, total_steps, warmup, cfg.learning_rate)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+        with autocast(device, precision):
             _, proj = model(global_views.to(device), None if local_views is None else local_views.to(device))
         terms = lejepa_terms(proj.float(), cfg.num_global, sigreg, global_step, cfg.lam)
-        accelerator.backward(terms["loss"])
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
+        update(optimizer, terms["loss"], accelerator.backward)
         return terms, {"lr": lr}
 
     def epoch_end() -> dict:
         held = embed_frames(net, frames.held_out, device)
-        return {"rankme_heldout": rankme(held.numpy()) if len(held) > 1 else None, "precision": "bf16" if bf16 else "fp32"}
+        return {"rankme_heldout": rankme(held.numpy()) if len(held) > 1 else None, "precision": precision}
 
     model.train()
     runner = EpochRunner(accelerator, out, net, optimizer, cfg.epochs, steps_per_epoch, batch_size, LOG_FILE,

@@ -142,7 +142,7 @@ def main(argv=None) -> int:
             logger.info("encoder written to %s", train(cfg))
 
     def resume() -> str:
-        from lerobot_kepler.training.checkpoint import resume_point
+        from lerobot_kepler.engine.checkpoint import resume_point
 
         return resume_point(out[0]) if out else ""
 

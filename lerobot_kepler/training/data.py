@@ -75,7 +75,7 @@ class CachedRows:
         """Packet of `rows`: vision_tokens [B, N_v, D_v] in `dtype` and the packet fields as tensors.
 
         `state_masked`: the vision-only control, whose motor and ee streams are permanently invalid.
-        `dtype`: the training step's (training.step.token_dtype), cast once from the cache's tokens (an fp16
+        `dtype`: the training step's (engine.step.token_dtype), cast once from the cache's tokens (an fp16
         cache is gathered as fp16, a bf16 or int8 one as its decoded fp32).
         `pin`: gather into page-locked memory and copy to `device` without blocking (a CUDA device)."""
         packet = {k: torch.from_numpy(self.fields[k][rows]) for k in PACKET_KEYS}

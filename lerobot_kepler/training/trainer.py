@@ -8,10 +8,10 @@ read for the RankMe monitor only). Multi-process (DDP) runs through Hugging Face
 batch size is the global batch and every loss term is its global-batch value (objective.py). The
 feature cache is filled by all ranks together, each its share of the shards (training/cache.py).
 
-Speed (bench/training.py): each step is `training.step.train_step` (bf16 autocast where native, fused
+Speed (bench/training.py): each step is `engine.step.train_step` (bf16 autocast where native, fused
 AdamW); batches are gathered from the memory-mapped cache on a background thread (`data.prefetch`,
 pinned memory and non-blocking copies on a GPU); the loss terms stay on the device and are read
-(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`training.loop`, the epoch runner
+(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`engine.loop`, the epoch runner
 both trainers share).
 
 Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; plus monitor.safetensors/.json, the
@@ -42,12 +42,12 @@ from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.model.predictors import save_predictors
 from lerobot_kepler.training.cache import COLLECTIVE_TIMEOUT, cache_features
-from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
+from lerobot_kepler.engine.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
 from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
 from lerobot_kepler.training.health import heldout_health, sample_rows
-from lerobot_kepler.training.loop import EpochRunner, new_state
+from lerobot_kepler.engine.loop import EpochRunner, new_state
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, KeplerObjective, ObjectiveConfig
-from lerobot_kepler.training.step import make_optimizer, token_dtype, train_step
+from lerobot_kepler.engine.step import make_optimizer, token_dtype, train_step
 from lerobot_kepler.training.views import ViewsObjective
 
 logger = logging.getLogger(__name__)

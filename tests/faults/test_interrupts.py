@@ -111,7 +111,7 @@ def test_caching_interrupted_then_rerun_equals_a_clean_cache(two_datasets, clean
 
 
 def test_training_interrupted_then_rerun_equals_an_uninterrupted_run(two_datasets, clean_cache, tmp_path, wait_for):
-    from lerobot_kepler.training.checkpoint import CHECKPOINT_DIR, STATE_FILE
+    from lerobot_kepler.engine.checkpoint import CHECKPOINT_DIR, STATE_FILE
 
     rng = random.Random(SEED)
     data = two_datasets[1]

@@ -15,7 +15,7 @@ from safetensors.torch import load_file
 
 from lerobot_kepler.pretraining import pretrain_backbone
 from lerobot_kepler.pretraining.trainer import LOG_FILE, learning_rate
-from lerobot_kepler.training.checkpoint import CHECKPOINT_DIR, STATE_FILE
+from lerobot_kepler.engine.checkpoint import CHECKPOINT_DIR, STATE_FILE
 
 from .conftest import CLI_FLAGS, TEST_RUN
 

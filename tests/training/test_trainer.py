@@ -17,7 +17,7 @@ from safetensors.torch import load_file
 
 from lerobot_kepler.metrics import r2_score, ridge_probe
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
-from lerobot_kepler.training.checkpoint import CHECKPOINT_DIR, MODEL_FILE, STATE_FILE
+from lerobot_kepler.engine.checkpoint import CHECKPOINT_DIR, MODEL_FILE, STATE_FILE
 from lerobot_kepler.training.data import CachedRows
 from lerobot_kepler.training.trainer import train
 

@@ -1,5 +1,6 @@
-"""One optimisation step of the encoder objective, shared by the trainer and bench/training.py (the
-bench times exactly what the trainer runs).
+"""One optimisation step: the precision rule and the update both trainers run (`training.trainer`,
+`pretraining.trainer`), and the encoder objective's whole step (`train_step`), shared by its trainer and
+bench/training.py (the bench times exactly what the trainer runs).
 
 Precision follows the project's one rule, `backbone.resolve_precision`: "auto" is bf16 where the
 hardware multiplies bf16 natively (CPU AMX / AVX512-BF16, CUDA compute capability >= 8.0), else fp32.
@@ -8,7 +9,7 @@ FFN, heads) in bf16; parameters, gradients, AdamW state, the fuser's residual st
 (losses/sigreg.py keeps itself fp32) and the loss reductions stay fp32. The loader then hands over
 the vision tokens already in bf16 (`token_dtype`), cast once from the fp16 cache, so the online and
 the EMA projection do not each cast [B, N_v, D_v] again. bf16 loss terms agree with the fp32 step's
-on the same weights and batch within BF16_LOSS_RTOL (tests/training/test_step.py, bench/training.py).
+on the same weights and batch within BF16_LOSS_RTOL (tests/engine/test_step.py, bench/training.py).
 """
 
 from __future__ import annotations
@@ -40,15 +41,19 @@ def make_optimizer(params, lr: float, weight_decay: float) -> torch.optim.AdamW:
     return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
 
 
-def train_step(model, optimizer, batch: dict, step: int, precision: str, backward=None) -> dict[str, torch.Tensor]:
-    """Forward (under `autocast`), backward, optimizer step for the objective `model` (`forward(batch, step)`
-    -> loss terms). Returns the terms, still on the device: reading them is a host sync, left to the caller.
+def update(optimizer: torch.optim.Optimizer, loss: torch.Tensor, backward=None) -> None:
+    """Backward of `loss`, optimizer step, gradients dropped. `backward`: the loss's backward (accelerate's
+    `accelerator.backward`); default `loss.backward()`."""
+    (backward or torch.Tensor.backward)(loss)
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
 
-    `backward`: the loss's backward (accelerate's `accelerator.backward`); default `loss.backward()`.
+
+def train_step(model, optimizer, batch: dict, step: int, precision: str, backward=None) -> dict[str, torch.Tensor]:
+    """Forward (under `autocast`), then `update`, for the encoder objective `model` (`forward(batch, step)`
+    -> loss terms). Returns the terms, still on the device: reading them is a host sync, left to the caller.
     The caller then updates the EMA target (`objective.update_target`)."""
     with autocast(batch["vision_tokens"].device, precision):
         terms = model(batch, step)
-    (backward or torch.Tensor.backward)(terms["loss"])
-    optimizer.step()
-    optimizer.zero_grad(set_to_none=True)
+    update(optimizer, terms["loss"], backward)
     return terms

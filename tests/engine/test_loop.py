@@ -8,8 +8,8 @@ import json
 import torch
 from accelerate import Accelerator
 
-from lerobot_kepler.training.checkpoint import load_checkpoint
-from lerobot_kepler.training.loop import LOG_EVERY, EpochRunner, new_state
+from lerobot_kepler.engine.checkpoint import load_checkpoint
+from lerobot_kepler.engine.loop import LOG_EVERY, EpochRunner, new_state
 
 STEPS = 25
 

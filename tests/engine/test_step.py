@@ -7,7 +7,7 @@ import torch
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
-from lerobot_kepler.training.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
+from lerobot_kepler.engine.step import BF16_LOSS_RTOL, autocast, make_optimizer, token_dtype, train_step
 
 
 def _batch(b: int, n_v: int = 196, d_v: int = 768) -> dict:

@@ -24,7 +24,7 @@ import torch
 from accelerate import Accelerator
 from tqdm.auto import tqdm
 
-from lerobot_kepler.training.checkpoint import save_checkpoint_synced
+from lerobot_kepler.engine.checkpoint import save_checkpoint_synced
 
 logger = logging.getLogger(__name__)
 
