@@ -1,7 +1,8 @@
 """What every command-line tool shares about bad input: argparse types that check before any work, and
 `run_cli`, which turns an input error into one line `prog: error: ...` and exit status 2 (argparse's
 convention), never a traceback, and Ctrl-C into one line `prog: interrupted; rerun the same command to
-resume ...` and exit status 130 (128 + SIGINT, the shell's convention).
+resume ...` and exit status 130 (128 + SIGINT, the shell's convention). The backbone flags every tool that
+loads a timm ViT takes are defined here once (`add_backbone_args`) and read by one rule (`backbone_fields`).
 
     parser.add_argument("--epochs", type=positive_int)
     parser.add_argument("--dataset", type=existing_path)
@@ -145,3 +146,36 @@ def json_object(text: str) -> dict:
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(f"wants a JSON object, got {text!r}")
     return value
+
+
+# The backbone flags of every tool that loads a timm ViT, defined once: the same spelling, default and
+# meaning in kepler-train, kepler-cache, kepler-pretrain-backbone and kepler-probe.
+BACKBONE_FLAGS = ("--backbone", "--backbone-arch", "--backbone-weights", "--backbone-kwargs")
+DEFAULT_BACKBONE_ARCH = "vit_base_patch16_224"  # the paper's ViT-B/16 (KeplerEncoderConfig's default backbone)
+
+
+def add_backbone_args(parser: argparse.ArgumentParser, flags: tuple[str, ...] = BACKBONE_FLAGS,
+                      backbone_help: str | None = None) -> None:
+    """Add the backbone flags `flags` (a tool's subset of BACKBONE_FLAGS) to `parser`; `backbone_help`: what
+    --backbone names in a tool that reads it otherwise than `backbone_fields` does."""
+    specs = {
+        "--backbone": {"help": backbone_help or "timm name, or backbone weights (.safetensors file, folder, hub repo id)"},
+        "--backbone-arch": {"default": DEFAULT_BACKBONE_ARCH, "metavar": "ARCH", "help": "timm architecture of weights given as --backbone"},
+        "--backbone-weights": {"metavar": "WEIGHTS", "help": "weights for a timm-name --backbone (.safetensors file, folder, hub repo id)"},
+        "--backbone-kwargs": {"type": json_object, "metavar": "JSON", "help": 'timm create_model overrides as JSON, e.g. \'{"depth": 2}\''},
+    }
+    for flag in flags:
+        parser.add_argument(flag, **specs[flag])
+
+
+def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dict:
+    """--backbone / --backbone-arch / --backbone-weights -> KeplerEncoderConfig fields: a --backbone that
+    looks like weights (.safetensors, a path or hub repo id, or an existing file) is weights of `arch`."""
+    if backbone is None:
+        return {"backbone_weights": weights} if weights else {}
+    is_weights = backbone.endswith(".safetensors") or "/" in backbone or Path(backbone).exists()
+    if is_weights:
+        if weights:
+            raise ValueError("give weights either as --backbone or as --backbone-weights, not both")
+        return {"backbone": arch, "backbone_weights": backbone}
+    return {"backbone": backbone, "backbone_weights": weights}

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from lerobot_kepler.cli_args import positive_int, run_cli
+from lerobot_kepler.cli_args import add_backbone_args, positive_int, run_cli
 
 # Only light modules above: the probe stack (torch, timm, sklearn, LeRobot) is imported after parsing.
 PROG = "kepler-probe"
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, shuffled:DIR, pixels, ptvit, pca256, linhead:FILE, NAME=...")
     p.add_argument("--out", required=True, help="output folder (results.json, report.md, figures, cache/)")
     p.add_argument("--split", default=None, help="splits.csv (default: the one in each dataset folder's parent)")
-    p.add_argument("--backbone", default=None, help="timm name or ViT weights for PT-ViT when no Kepler encoder is given")
+    add_backbone_args(p, ("--backbone",), backbone_help="timm name or ViT-B/16 weights for PT-ViT when no Kepler encoder is given")
     p.add_argument("--experiments", type=experiment_names, default=None, help="comma-separated subset of experiments.EXPERIMENTS (default: all the features allow)")
     p.add_argument("--target", action="append", default=None, help="custom target NAME=FEATURE[:i,j,...] (repeatable)")
     p.add_argument("--group-key", default="episode_index", help="split group column for datasets without splits.csv")

@@ -33,6 +33,7 @@ import torch
 import torch.nn.functional as nnf
 from tqdm.auto import tqdm
 
+from lerobot_kepler.cli_args import DEFAULT_BACKBONE_ARCH, backbone_fields
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import CONFIG_NAME, KeplerEncoderConfig
@@ -86,12 +87,8 @@ def backbone_label(config: KeplerEncoderConfig) -> str:
 
 
 def backbone_config(spec: str | None) -> KeplerEncoderConfig:
-    """--backbone: a timm model name, or a .safetensors file / hub id of ViT-B/16 weights."""
-    if spec is None:
-        return KeplerEncoderConfig()
-    if spec.endswith(".safetensors") or Path(spec).exists() or "/" in spec:
-        return KeplerEncoderConfig(backbone_weights=spec)
-    return KeplerEncoderConfig(backbone=spec)
+    """--backbone: a timm model name, or a .safetensors file / hub id of ViT-B/16 weights (kepler-train's rule)."""
+    return KeplerEncoderConfig(**backbone_fields(spec, DEFAULT_BACKBONE_ARCH, None))
 
 
 class RawPixels(Extractor):

@@ -19,7 +19,7 @@ from dataclasses import fields
 
 from typing import TYPE_CHECKING
 
-from lerobot_kepler.cli_args import existing_path, json_object, positive_float, positive_int, run_cli
+from lerobot_kepler.cli_args import add_backbone_args, existing_path, json_object, positive_float, positive_int, run_cli
 
 if TYPE_CHECKING:
     from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
@@ -39,8 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", type=existing_path,
                    help="LeRobot dataset folder(s) or folder(s) of them")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (a timm hub folder when done)")
-    p.add_argument("--backbone", metavar="TIMM_NAME", help="timm ViT name, tags included (default vit_base_patch16_224)")
-    p.add_argument("--backbone-weights", metavar="W", help="start from these weights: .safetensors file, folder, hub repo")
+    add_backbone_args(p, ("--backbone", "--backbone-weights"), backbone_help="timm ViT name, tags included (default vit_base_patch16_224)")
     p.add_argument("--model-kwargs", type=json_object, help='timm create_model overrides, e.g. \'{"depth": 4}\'')
     p.add_argument("--tiny", action="store_true", help="PretrainConfig.tiny(): a 4-block vit_tiny at 64 px")
     p.add_argument("--epochs", type=_non_negative_int)

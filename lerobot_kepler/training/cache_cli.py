@@ -15,9 +15,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from lerobot_kepler.cli_args import json_object, positive_int, run_cli
+from lerobot_kepler.cli_args import add_backbone_args, backbone_fields, json_object, positive_int, run_cli
 from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
-from lerobot_kepler.training.cli import backbone_fields
 
 TOKEN_DTYPES = ("float16", "bfloat16", "int8")  # cache_shards.TOKEN_DTYPES (tests/training/test_cache_dist.py checks), kept here: it imports torch
 
@@ -29,10 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
     p.add_argument("--cache", required=True, help="cache folder")
-    p.add_argument("--backbone", help="timm name, or weights (.safetensors file, folder, hub repo id); see kepler-train")
-    p.add_argument("--backbone-arch", default="vit_base_patch16_224")
-    p.add_argument("--backbone-weights")
-    p.add_argument("--backbone-kwargs", type=json_object)
+    add_backbone_args(p)
     p.add_argument("--tiny", action="store_true", help="the KeplerEncoderConfig.tiny() backbone")
     p.add_argument("--batch-size", type=positive_int, default=32, help="frames per backbone forward")
     p.add_argument("--shard-rows", type=positive_int, help="rows per token shard, the unit of work of one task (default cache.DEFAULT_SHARD_ROWS)")

@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lerobot_kepler.cli_args import json_object, positive_float, positive_int, run_cli
+from lerobot_kepler.cli_args import add_backbone_args, backbone_fields, positive_float, positive_int, run_cli
 
 if TYPE_CHECKING:
     from lerobot_kepler.training.trainer import TrainConfig
@@ -29,18 +28,6 @@ if TYPE_CHECKING:
 # Only light modules above: the trainer (torch, timm, LeRobot) is imported once the arguments parse.
 PROG = "kepler-train"
 logger = logging.getLogger(PROG)
-
-
-def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dict:
-    """--backbone / --backbone-arch / --backbone-weights -> KeplerEncoderConfig fields."""
-    if backbone is None:
-        return {"backbone_weights": weights} if weights else {}
-    is_weights = backbone.endswith(".safetensors") or "/" in backbone or Path(backbone).exists()
-    if is_weights:
-        if weights:
-            raise ValueError("give weights either as --backbone or as --backbone-weights, not both")
-        return {"backbone": arch, "backbone_weights": backbone}
-    return {"backbone": backbone, "backbone_weights": weights}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,10 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robots", nargs="+", help="specialist: train on these robot types only (e.g. ur5)")
     p.add_argument("--budget-frames", type=positive_int, help="data-budget control: random subset of N train rows")
     p.add_argument("--budget-like", nargs="+", metavar="ROBOT", help="data-budget control sized like these robots' train rows")
-    p.add_argument("--backbone", help="timm name, or backbone weights (.safetensors file, folder, hub repo id)")
-    p.add_argument("--backbone-arch", default="vit_base_patch16_224", help="timm architecture of weights given as --backbone")
-    p.add_argument("--backbone-weights", help="weights for a timm-name --backbone")
-    p.add_argument("--backbone-kwargs", type=json_object, help='timm create_model overrides as JSON, e.g. \'{"depth": 2}\'')
+    add_backbone_args(p)
     p.add_argument("--backbone-seed", type=int, help="seed of a randomly initialised backbone")
     p.add_argument("--image-size", type=positive_int, help="frame size the backbone sees (default 224; the demo's backbone: 64)")
     p.add_argument("--tiny", action="store_true", help="start from KeplerEncoderConfig.tiny() (small random ViT, d=64)")
