@@ -5,15 +5,15 @@
     pretrained = train(TrainConfig(datasets=["out/rh20t"], out="runs/kev01", cache="cache/vitb16"))
     encoder = KeplerEncoder.from_pretrained(pretrained)
 
-CLIs: `kepler-cache` (cache_cli.py) and `kepler-train` (cli.py). Exports load lazily, so that the CLIs
+CLIs: `kepler-cache` (cache/cli.py) and `kepler-train` (cli.py). Exports load lazily, so that the CLIs
 parse their arguments before torch loads (a mistyped option costs well under two seconds).
 """
 
 from importlib import import_module
 
 _EXPORTS = {
-    "bytes_per_frame": "lerobot_kepler.training.cache",
-    "cache_features": "lerobot_kepler.training.cache",
+    "bytes_per_frame": "lerobot_kepler.training.cache.reader",
+    "cache_features": "lerobot_kepler.training.cache.launch",
     "KeplerObjective": "lerobot_kepler.training.objective",
     "ObjectiveConfig": "lerobot_kepler.training.objective",
     "SlicedEppsPulley": "lerobot_kepler.losses.sigreg",

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 
 from lerobot_kepler.spec.robots import get_robot
-from lerobot_kepler.training.cache import PACKET_KEYS, open_dataset, read_manifest
+from lerobot_kepler.training.cache.manifest import PACKET_KEYS, read_manifest
+from lerobot_kepler.training.cache.reader import open_dataset
 
 
 class CachedRows:
@@ -28,7 +29,7 @@ class CachedRows:
     def __init__(self, cache_dir: str | Path, names: list[str]):
         manifest = read_manifest(cache_dir)
         self.names = list(names)
-        # bf16 and int8 shards decode to float32 (cache_shards.DecodedShard): those are never gathered
+        # bf16 and int8 shards decode to float32 (cache.token_shards.DecodedShard): those are never gathered
         # through float16, whose range bf16 tokens may exceed and which would round int8 tokens twice.
         self.float16 = manifest.get("token_dtype", "float16") == "float16"
         self.shard_rows = [manifest["datasets"][n]["shard_rows"] for n in self.names]

@@ -6,7 +6,7 @@ train one embodiment-agnostic encoder; only train groups of the split are used (
 read for the RankMe monitor only). Multi-process (DDP) runs through Hugging Face accelerate:
 `accelerate launch --num_processes N -m lerobot_kepler.training.cli ...` (or torchrun); the
 batch size is the global batch and every loss term is its global-batch value (objective.py). The
-feature cache is filled by all ranks together, each its share of the shards (training/cache.py).
+feature cache is filled by all ranks together, each its share of the shards (training/cache/launch.py).
 
 Speed (bench/training.py): each step is `engine.step.train_step` (bf16 autocast where native, fused
 AdamW); batches are gathered from the memory-mapped cache on a background thread (`data.prefetch`,
@@ -41,7 +41,7 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.model.predictors import save_predictors
-from lerobot_kepler.training.cache import COLLECTIVE_TIMEOUT, cache_features
+from lerobot_kepler.training.cache.launch import COLLECTIVE_TIMEOUT, cache_features
 from lerobot_kepler.engine.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
 from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
 from lerobot_kepler.training.health import heldout_health, sample_rows
@@ -150,7 +150,7 @@ def train(cfg: TrainConfig) -> Path:
     objective = (ViewsObjective if cfg.variant == "vision_only_views" else KeplerObjective)(encoder.fuser, cfg.objective)
     cache_dir = Path(cfg.cache) if cfg.cache else out / "feature_cache"
     encoder.backbone.to(accelerator.device)  # caching runs the backbone on the accelerator when there is one
-    # Every rank caches its share of the token shards (cache.py); all ranks leave it with the cache complete.
+    # Every rank caches its share of the token shards (cache.launch); all ranks leave it with the cache complete.
     cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress)
     rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
     train_rows = _train_rows(cfg, rows)

@@ -36,7 +36,7 @@ def test_without_splits_csv_the_fallback_warns_and_holds_out_whole_task_user_gro
 
     root = converted_copy(tmp_path)
     (root / "splits.csv").unlink()
-    proc = main_of("lerobot_kepler.training.cache_cli")("--dataset", root / "rh20t_cfg1", "--cache", tmp_path / "cache", "--tiny")
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", root / "rh20t_cfg1", "--cache", tmp_path / "cache", "--tiny")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "WARNING" in proc.stderr and "no split file" in proc.stderr and str(root / "rh20t_cfg1") in proc.stderr
     data = load_dataset(root / "rh20t_cfg1")

@@ -142,14 +142,14 @@ def test_a_split_without_held_out_rows_warns_loudly(main_of, converted_copy, tmp
     root = converted_copy(tmp_path)
     splits = root / "splits.csv"
     splits.write_text(splits.read_text().replace(",test,", ",train,"))
-    proc = main_of("lerobot_kepler.training.cache_cli")("--dataset", root / "rh20t_cfg3", "--cache", tmp_path / "cache", "--tiny")
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", root / "rh20t_cfg3", "--cache", tmp_path / "cache", "--tiny")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "WARNING" in proc.stderr and "no held-out rows" in proc.stderr and str(root / "rh20t_cfg3") in proc.stderr
 
 
 def test_cache_counts_are_refused(main_of, converted_copy, tmp_path, refused):
     data = converted_copy(tmp_path) / "rh20t_cfg3"
-    proc = main_of("lerobot_kepler.training.cache_cli")("--dataset", data, "--cache", tmp_path / "cache", "--tiny",
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "cache", "--tiny",
                "--shard-rows", 0)
     refused(proc, "kepler-cache", "--shard-rows")
     assert not (tmp_path / "cache").exists()
@@ -172,5 +172,5 @@ def test_a_dataset_of_a_robot_without_a_schema_is_named(main_of, converted_copy,
     meta = json.loads(info.read_text())
     meta["robot_type"] = "marsrover"
     info.write_text(json.dumps(meta))
-    proc = main_of("lerobot_kepler.training.cache_cli")("--dataset", data, "--cache", tmp_path / "cache", "--tiny")
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "cache", "--tiny")
     refused(proc, "kepler-cache", data, "marsrover")

@@ -21,7 +21,7 @@ import ray
 
 from converters.rh20t.pipeline import run_pipeline
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.training.cache_pipeline import run_cache_pipeline
+from lerobot_kepler.training.cache.pipeline import run_cache_pipeline
 
 from ..conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
 from .bounded import run_bounded

@@ -14,7 +14,7 @@ BOUND_S = 2.0  # generous: the light CLIs answer in 0.1-0.4 s on a quiet 2-core 
 
 CLIS = {
     "kepler-train": "lerobot_kepler.training.cli",
-    "kepler-cache": "lerobot_kepler.training.cache_cli",
+    "kepler-cache": "lerobot_kepler.training.cache.cli",
     "kepler-probe": "lerobot_kepler.evaluation.cli",
     "kepler-monitor": "lerobot_kepler.monitor.cli",
     "kepler-diagnose": "lerobot_kepler.diagnostics.cli",

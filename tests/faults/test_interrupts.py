@@ -88,7 +88,7 @@ def two_datasets(converted_copy, tmp_path_factory):
 @pytest.fixture(scope="module")
 def clean_cache(two_datasets, tmp_path_factory):
     cache = tmp_path_factory.mktemp("clean") / "cache"
-    _run("lerobot_kepler.training.cache_cli", "--dataset", *two_datasets, "--cache", cache, *CACHE_OPTIONS)
+    _run("lerobot_kepler.training.cache.cli", "--dataset", *two_datasets, "--cache", cache, *CACHE_OPTIONS)
     return cache
 
 
@@ -99,14 +99,14 @@ def test_caching_interrupted_then_rerun_equals_a_clean_cache(two_datasets, clean
     data = two_datasets[:1]  # one is enough here: the kill lands within its first 20 of ~60 rows
     args = ["--dataset", *data, "--cache", cache, *CACHE_OPTIONS]
     at = rng.randint(1, 20)
-    proc = _start("lerobot_kepler.training.cache_cli", *args)
+    proc = _start("lerobot_kepler.training.cache.cli", *args)
     assert wait_for(lambda: _done_rows(cache) >= at, proc), proc.communicate()[1][-3000:]
     result = _interrupt(proc, sig)
     if sig == signal.SIGINT:
         _assert_interrupted(result, "kepler-cache", "from row", str(cache))
     else:
         assert result.returncode == -signal.SIGKILL
-    _run("lerobot_kepler.training.cache_cli", *args)  # the same command
+    _run("lerobot_kepler.training.cache.cli", *args)  # the same command
     np.testing.assert_array_equal(_tokens(cache, data[0].name), _tokens(clean_cache, data[0].name), err_msg=f"kill at row {at}")
 
 

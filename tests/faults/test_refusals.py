@@ -14,7 +14,7 @@ from lerobot_kepler.spec import robots
 from lerobot_kepler.spec.images import as_image_batch
 
 PROBE = "lerobot_kepler.evaluation.cli"
-CACHE = "lerobot_kepler.training.cache_cli"
+CACHE = "lerobot_kepler.training.cache.cli"
 UR5_DOF7 = {"ur5": {"robot_id": 1, "dof": 7, "joint_velocity": False, "force_sensor": True}}
 
 

@@ -16,7 +16,7 @@ from safetensors.torch import load_file
 
 from lerobot_kepler.data.outputs import NoSpaceError, check_space, naming, preallocate
 
-CACHE = "lerobot_kepler.training.cache_cli"
+CACHE = "lerobot_kepler.training.cache.cli"
 TRAIN = "lerobot_kepler.training.cli"
 KIB = 1024
 
@@ -60,7 +60,7 @@ def test_a_cache_that_does_not_fit_is_refused_then_resumes_once_space_is_freed(m
 
 
 def test_shards_are_preallocated_so_a_full_disk_fails_at_allocation_naming_the_file(capped):
-    from lerobot_kepler.training.cache_shards import TokenShard
+    from lerobot_kepler.training.cache.token_shards import TokenShard
 
     folder = capped(256 * KIB)
     shard = TokenShard(folder, 0, 0, 64, num_tokens=64, vision_dim=192, dtype="float16")  # 1.5 MiB of tokens
@@ -71,7 +71,7 @@ def test_shards_are_preallocated_so_a_full_disk_fails_at_allocation_naming_the_f
 
 def test_a_failed_preallocation_names_the_shard_simulated(tmp_path, monkeypatch):
     """Where no tmpfs can be mounted: the OS's ENOSPC answer to posix_fallocate, through the same code."""
-    from lerobot_kepler.training.cache_shards import TokenShard
+    from lerobot_kepler.training.cache.token_shards import TokenShard
 
     def full(fd, offset, length):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

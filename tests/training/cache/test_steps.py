@@ -20,12 +20,13 @@ import pytest
 from lerobot_kepler.data.shards import owned_shards
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.training.cache import (backbone_identity, bytes_per_frame, cache_features, cache_shards, finalize_cache,
-                                           open_dataset, prepare_cache, read_manifest, token_shape)
-from lerobot_kepler.training.cache_shards import TOKEN_DTYPES
+from lerobot_kepler.training.cache import bytes_per_frame, cache_features, open_dataset, read_manifest
+from lerobot_kepler.training.cache.manifest import backbone_identity
+from lerobot_kepler.training.cache.steps import cache_shards, finalize_cache, prepare_cache, token_shape
+from lerobot_kepler.training.cache.token_shards import TOKEN_DTYPES
 from lerobot_kepler.training.data import CachedRows
 
-from ..conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
+from ...conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
 
 ROWS = 85 + 53  # the SHARDED datasets' rows
 ENV = dict(os.environ, OMP_NUM_THREADS="1")
@@ -33,7 +34,7 @@ ENV = dict(os.environ, OMP_NUM_THREADS="1")
 
 def _torchrun(converted_root: Path, cache: Path) -> list[str]:
     return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-            "-m", "lerobot_kepler.training.cache_cli", "--dataset", *[str(converted_root / n) for n in SHARDED],
+            "-m", "lerobot_kepler.training.cache.cli", "--dataset", *[str(converted_root / n) for n in SHARDED],
             "--cache", str(cache), "--tiny", "--shard-rows", str(SHARD_ROWS), "--batch-size", str(SHARD_BATCH)]
 
 
@@ -157,7 +158,7 @@ def test_caches_of_two_dtypes_never_mix(converted_root, single_process_cache):
 
 
 def test_cli_names_the_token_dtypes_of_the_cache(capsys):
-    from lerobot_kepler.training import cache_cli
+    from lerobot_kepler.training.cache import cli as cache_cli
 
     assert cache_cli.TOKEN_DTYPES == TOKEN_DTYPES
     with pytest.raises(SystemExit):
@@ -178,7 +179,7 @@ def test_shards_starting_mid_video_decode_the_frames_of_a_front_to_back_pass(sin
 
 def test_a_shard_file_that_no_longer_fits_the_plan_is_named(tmp_path):
     """Shard files of a dataset re-converted with another row count, or read under another dtype, are refused."""
-    from lerobot_kepler.training.cache_shards import TokenShard
+    from lerobot_kepler.training.cache.token_shards import TokenShard
 
     TokenShard(tmp_path, 0, 0, 16, 4, 8, "float16").open("r+")
     with pytest.raises(ValueError, match=r"tokens-00000.npy: holds float16 \[16, 4, 8\], the cache plan needs float16 \[20, 4, 8\]"):

@@ -1,9 +1,9 @@
-"""`kepler-cache`: precompute the frozen backbone's patch tokens of converted datasets (see cache.py).
+"""`kepler-cache`: precompute the frozen backbone's patch tokens of converted datasets (lerobot_kepler.training.cache).
 
     kepler-cache --dataset out/rh20t --cache cache/vitb16 [--backbone NAME_OR_WEIGHTS] [--backbone-arch ARCH]
         [--token-dtype float16|bfloat16|int8]
     torchrun --nproc_per_node N $(which kepler-cache) ...     # the N ranks split the token shards
-    kepler-cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]   # datatrove tasks (cache_pipeline.py)
+    kepler-cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]   # datatrove tasks (pipeline.py)
 
 Resumable: rerun the same command after a kill (of any rank; the rerun may use another process count).
 Prints the cache's bytes per frame. One writer per cache folder (a second one is refused, naming the
@@ -18,20 +18,20 @@ import logging
 from lerobot_kepler.cli_args import add_backbone_args, backbone_fields, json_object, positive_int, run_cli
 from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
 
-TOKEN_DTYPES = ("float16", "bfloat16", "int8")  # cache_shards.TOKEN_DTYPES (tests/training/test_cache_dist.py checks), kept here: it imports torch
+TOKEN_DTYPES = ("float16", "bfloat16", "int8")  # token_shards.TOKEN_DTYPES (tests/training/cache/test_steps.py checks), kept here: it imports torch
 
 PROG = "kepler-cache"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    # DEFAULT_SHARD_ROWS lives in cache.py, which imports torch: the default is resolved after parsing.
+    # DEFAULT_SHARD_ROWS lives in manifest.py, which imports torch: the default is resolved after parsing.
     p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
     p.add_argument("--cache", required=True, help="cache folder")
     add_backbone_args(p)
     p.add_argument("--tiny", action="store_true", help="the KeplerEncoderConfig.tiny() backbone")
     p.add_argument("--batch-size", type=positive_int, default=32, help="frames per backbone forward")
-    p.add_argument("--shard-rows", type=positive_int, help="rows per token shard, the unit of work of one task (default cache.DEFAULT_SHARD_ROWS)")
+    p.add_argument("--shard-rows", type=positive_int, help="rows per token shard, the unit of work of one task (default manifest.DEFAULT_SHARD_ROWS)")
     p.add_argument("--token-dtype", choices=TOKEN_DTYPES,
                    help="stored token dtype: float16, bfloat16, or int8 with one scale per token (default: the existing "
                         "cache's, else float16)")
@@ -56,7 +56,9 @@ def main(argv=None) -> int:
         from lerobot_kepler.data.shards import launch_rank
         from lerobot_kepler.model.backbone import FrozenViTBackbone
         from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-        from lerobot_kepler.training.cache import DEFAULT_SHARD_ROWS, bytes_per_frame, cache_features, to_launch_device
+        from lerobot_kepler.training.cache.launch import cache_features, to_launch_device
+        from lerobot_kepler.training.cache.manifest import DEFAULT_SHARD_ROWS
+        from lerobot_kepler.training.cache.reader import bytes_per_frame
 
         fields = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
         if a.backbone_kwargs is not None:
@@ -66,7 +68,7 @@ def main(argv=None) -> int:
         refuse_inside(a.cache, "--cache", {"--dataset": a.dataset})
         options = {"batch_size": a.batch_size, "shard_rows": a.shard_rows or DEFAULT_SHARD_ROWS, "token_dtype": a.token_dtype}
         if a.executor is not None:
-            from lerobot_kepler.training.cache_pipeline import run_cache_pipeline
+            from lerobot_kepler.training.cache.pipeline import run_cache_pipeline
 
             run_cache_pipeline(a.dataset, a.cache, config, a.executor, a.tasks or 2, a.workers, **options, **(a.cluster or {}))
             if a.executor == "slurm":
@@ -78,7 +80,7 @@ def main(argv=None) -> int:
             print(f"{a.cache}: {bytes_per_frame(a.cache):.0f} bytes per frame")
 
     def resume() -> str:
-        from lerobot_kepler.training.cache import resume_point
+        from lerobot_kepler.training.cache.reader import resume_point
 
         return resume_point(a.cache)
 

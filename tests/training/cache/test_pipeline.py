@@ -7,10 +7,10 @@ import pytest
 
 from lerobot_kepler.data.executors import make_executor
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.training import cache_cli
-from lerobot_kepler.training.cache_pipeline import CacheShards, logs_folder, run_cache_pipeline
+from lerobot_kepler.training.cache import cli as cache_cli
+from lerobot_kepler.training.cache.pipeline import CacheShards, logs_folder, run_cache_pipeline
 
-from ..conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
+from ...conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
 
 
 def test_two_local_datatrove_tasks_write_the_single_process_cache(converted_root, single_process_cache, same_cache, tmp_path):

@@ -1,4 +1,4 @@
-"""Token shards of a feature cache (cache.py): their files, their token dtypes, and the backbone pass that fills one.
+"""Token shards of a feature cache: their files, their token dtypes, and the backbone pass that fills one.
 
 A shard is up to `shard_rows` consecutive rows of one dataset:
 

@@ -2,7 +2,7 @@
 
     kepler-cache --dataset ... --cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]
 
-The launching process prepares the cache (cache.prepare_cache, under the writer lock), then datatrove runs
+The launching process prepares the cache (steps.prepare_cache, under the writer lock), then datatrove runs
 `tasks` tasks of `CacheShards`, task `rank` filling the shards `data.shards.owned_shards` gives it; then
 `finalize_cache` checks every row and marks the datasets complete. Local and Ray runs finalize in the
 launching process once the tasks are back. A Slurm launch returns once its jobs are submitted: the finalize
@@ -23,9 +23,10 @@ from lerobot_kepler.data.executors import make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.training.cache import (DEFAULT_SHARD_ROWS, backbone_identity, cache_shards,
-                                           dataset_roots, finalize_cache, is_complete, prepare_cache,
-                                           resolve_token_dtype, to_launch_device, token_shape)
+from lerobot_kepler.training.cache.launch import to_launch_device
+from lerobot_kepler.training.cache.manifest import (DEFAULT_SHARD_ROWS, backbone_identity, dataset_roots, is_complete,
+                                                    resolve_token_dtype)
+from lerobot_kepler.training.cache.steps import cache_shards, finalize_cache, prepare_cache, token_shape
 
 
 def _config(fields: dict) -> KeplerEncoderConfig:
@@ -72,7 +73,7 @@ def run_cache_pipeline(dataset_paths, cache_dir, config: KeplerEncoderConfig, ex
                        workers: int = -1, batch_size: int = 32, shard_rows: int = DEFAULT_SHARD_ROWS,
                        token_dtype: str | None = None, **cluster) -> Path:
     """Cache `dataset_paths` into `cache_dir` with `tasks` datatrove tasks on `executor`; returns `cache_dir`
-    (complete, except after a Slurm launch, whose jobs complete it). `token_dtype` as in `cache.cache_features`."""
+    (complete, except after a Slurm launch, whose jobs complete it). `token_dtype` as in `launch.cache_features`."""
     cache_dir = Path(cache_dir)
     token_dtype = resolve_token_dtype(cache_dir, token_dtype)
     roots = dataset_roots(dataset_paths)
