@@ -20,6 +20,8 @@ SAME_ROLE = {
     "report.py": "its subpackage's results.json and Markdown report, rendered from one list of records",
     "trainer.py": "one training stage's loop and its config (pretraining: the backbone; training: the encoder)",
     "splits.py": "a converter's splits.csv: the group-held-out split of the datasets it wrote",
+    "pipeline.py": "its subpackage's work as a datatrove pipeline on data.executors (the RH20T conversion, the feature cache)",
+    "reader.py": "the reader of its subpackage's on-disk format (RH20T's raw scene files, the feature cache's shards)",
     # transformers' and LeRobot's fixed names for a model folder: model/ holds the encoder, the policy
     # plugin the policy; each file is that model's config or its nn.Module.
     "configuration_kepler.py": "a Kepler model's config (configuration_<name>.py)",

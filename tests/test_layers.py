@@ -22,8 +22,9 @@ FLOORS = [
     "converters.metaworld",
     "lerobot_policy_kepler | lerobot_env_kepler",
     "lerobot_kepler.diagnostics",
-    "lerobot_kepler.monitor | lerobot_kepler.pretraining | lerobot_kepler.encode_dataset",
-    "lerobot_kepler.training | lerobot_kepler.evaluation",
+    "lerobot_kepler.monitor | lerobot_kepler.encode_dataset",
+    "lerobot_kepler.training | lerobot_kepler.pretraining | lerobot_kepler.evaluation",
+    "lerobot_kepler.engine",
     "lerobot_kepler.latent_step",
     "lerobot_kepler.model | converters.rh20t | converters.contact_sheet",
     "lerobot_kepler.data",
@@ -73,6 +74,8 @@ def copy_of_tree(tmp_path_factory) -> Path:
     ("env_plugin/lerobot_env_kepler/latent_tap.py", "import converters.metaworld.record", "floors"),  # the env imports its recorder
     ("converters/rh20t/reader.py", "import kepler_fixtures.rh20t_synth", "floors"),  # a converter imports a fixture
     ("lerobot_kepler/training/cli.py", "import kepler_fixtures", "floors"),  # library code imports a fixture
+    ("lerobot_kepler/pretraining/trainer.py", "import lerobot_kepler.training.objective", "floors"),  # pretraining beside training
+    ("lerobot_kepler/engine/loop.py", "import lerobot_kepler.training.trainer", "floors"),  # the engine imports a trainer
 ])
 def test_a_deliberately_broken_import_breaks_the_contract(copy_of_tree, module, line, broken):
     path = copy_of_tree / module

@@ -6,12 +6,12 @@ train one embodiment-agnostic encoder; only train groups of the split are used (
 read for the RankMe monitor only). Multi-process (DDP) runs through Hugging Face accelerate:
 `accelerate launch --num_processes N -m lerobot_kepler.training.cli ...` (or torchrun); the
 batch size is the global batch and every loss term is its global-batch value (objective.py). The
-feature cache is filled by all ranks together, each its share of the shards (training/cache.py).
+feature cache is filled by all ranks together, each its share of the shards (training/cache/launch.py).
 
-Speed (bench/training.py): each step is `training.step.train_step` (bf16 autocast where native, fused
+Speed (bench/training.py): each step is `engine.step.train_step` (bf16 autocast where native, fused
 AdamW); batches are gathered from the memory-mapped cache on a background thread (`data.prefetch`,
 pinned memory and non-blocking copies on a GPU); the loss terms stay on the device and are read
-(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`training.loop`, the epoch runner
+(one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`engine.loop`, the epoch runner
 both trainers share).
 
 Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; plus monitor.safetensors/.json, the
@@ -42,13 +42,13 @@ from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS, TRAIN_CONFIG
 from lerobot_kepler.model.predictors import save_predictors
-from lerobot_kepler.training.cache import COLLECTIVE_TIMEOUT, cache_features
-from lerobot_kepler.training.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
+from lerobot_kepler.training.cache.launch import COLLECTIVE_TIMEOUT, cache_features
+from lerobot_kepler.engine.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
 from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
 from lerobot_kepler.training.health import heldout_health, sample_rows
-from lerobot_kepler.training.loop import EpochRunner, new_state
+from lerobot_kepler.engine.loop import EpochRunner, new_state
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, KeplerObjective, ObjectiveConfig
-from lerobot_kepler.training.step import make_optimizer, token_dtype, train_step
+from lerobot_kepler.engine.step import make_optimizer, token_dtype, train_step
 from lerobot_kepler.training.vision_only_views import ViewsObjective
 
 logger = logging.getLogger(__name__)
@@ -149,7 +149,7 @@ def train(cfg: TrainConfig) -> Path:
     objective = (ViewsObjective if cfg.variant == "vision_only_views" else KeplerObjective)(encoder.fuser, cfg.objective)
     cache_dir = Path(cfg.cache) if cfg.cache else out / "feature_cache"
     encoder.backbone.to(accelerator.device)  # caching runs the backbone on the accelerator when there is one
-    # Every rank caches its share of the token shards (cache.py); all ranks leave it with the cache complete.
+    # Every rank caches its share of the token shards (cache.launch); all ranks leave it with the cache complete.
     cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress)
     rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
     train_rows = _train_rows(cfg, rows)
