@@ -8,6 +8,9 @@
 - `converted_root`: that corpus converted with `converters.rh20t.convert` (workers=1, fast
   encoder): `rh20t_cfg1` .. `rh20t_cfg7` (LeRobotDataset v3, repo ids `local/rh20t_cfgN`),
   `splits.csv`, `conversion_report.json`.
+- `readable_root`: a demo-style converted corpus (seed 0, one robot, 2 configurations x 10 (cfg, task, user)
+  groups, no traps) whose held-out groups raw pixels can read; the session corpus has one held-out group
+  per config and no feature reads it.
 - `single_process_cache`: the one-process feature cache (tiny ViT) of SHARDED in shards of SHARD_ROWS,
   which every split run (torchrun ranks, datatrove tasks) must equal; `same_cache(a, b)` checks it.
 """
@@ -48,6 +51,18 @@ def converted_root(rh20t_root, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("rh20t_converted")
     convert(rh20t_root, out, workers=1)
     return out
+
+
+@pytest.fixture(scope="session")
+def readable_root(tmp_path_factory) -> Path:
+    from converters.rh20t.convert import convert
+    from kepler_fixtures.rh20t_synth import generate_corpus
+
+    root = tmp_path_factory.mktemp("readable")
+    generate_corpus(root / "src", 0, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",
+                    human_per_config=0, progress=False, fixed_cameras=1)
+    convert(root / "src", root / "lerobot", workers=1)
+    return root / "lerobot"
 
 
 def _free_port() -> int:

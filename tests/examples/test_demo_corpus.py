@@ -28,15 +28,9 @@ def test_demo_corpus_has_held_out_groups_in_every_config():
 
 
 @pytest.mark.slow
-def test_raw_pixels_read_held_out_motor_state(tmp_path):
+def test_raw_pixels_read_held_out_motor_state(readable_root, tmp_path):
     """A demo-style corpus (one robot, 2 configurations x 10 groups) lets raw pixels reach held-out motor state."""
-    from converters.rh20t.convert import convert
-    from kepler_fixtures.rh20t_synth import generate_corpus
-
-    generate_corpus(tmp_path / "src", demo.SEED, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",
-                    human_per_config=0, progress=False, fixed_cameras=1)
-    convert(tmp_path / "src", tmp_path / "lerobot", workers=1)
-    records = probe([tmp_path / "lerobot"], "pixels", tmp_path / "probe", experiments=["main"], n_boot=100, figures=False)
+    records = probe([readable_root], "pixels", tmp_path / "probe", experiments=["main"], n_boot=100, figures=False)
     motor = find(records, feature="pixels", robot="ur5", metric="r2", target="motor")
     assert motor["cluster"] == "group" and motor["ci_low"] > 0.0, motor
     assert "raw pixels (24x24)" in (tmp_path / "probe" / "report.md").read_text()

@@ -33,31 +33,16 @@ def heldout_motor_r2(folder, converted_root) -> float:
     return float(np.mean(scores))
 
 
-@pytest.fixture(scope="module")
-def readable_corpus(tmp_path_factory):
-    """A demo-style corpus (one robot, 2 configurations x 10 (cfg, task, user) groups) whose held-out
-    groups raw pixels can read (tests/examples/test_demo_corpus.py); the session corpus has one held-out
-    group per config and no feature reads it."""
-    from converters.rh20t.convert import convert
-    from kepler_fixtures.rh20t_synth import generate_corpus
-
-    root = tmp_path_factory.mktemp("readable")
-    generate_corpus(root / "src", 0, configs=(3, 4), scenes_per_config=10, frames_per_scene=32, traps="none",
-                    human_per_config=0, progress=False, fixed_cameras=1)
-    convert(root / "src", root / "lerobot", workers=1)
-    return root / "lerobot"
-
-
 @pytest.mark.slow
-def test_pretrained_ptvit_beats_its_random_init_on_heldout_motor(readable_corpus, tmp_path):
+def test_pretrained_ptvit_beats_its_random_init_on_heldout_motor(readable_root, tmp_path):
     """The demo's pretraining recipe (PretrainConfig.tiny, 2 local views) against the same network's
     untrained export (epochs=0, the run's own start) on held-out groups."""
     from lerobot_kepler.pretraining import PretrainConfig, pretrain_backbone
 
     def run(out, epochs):
-        return pretrain_backbone(PretrainConfig.tiny(datasets=[str(readable_corpus)], out=str(out), epochs=epochs,
+        return pretrain_backbone(PretrainConfig.tiny(datasets=[str(readable_root)], out=str(out), epochs=epochs,
                                                      max_frames=640, num_local=2, seed=0, progress=False))
 
     pretrained, random_init = run(tmp_path / "pretrained", 4), run(tmp_path / "random_init", 0)
-    trained_r2, control_r2 = heldout_motor_r2(pretrained, readable_corpus), heldout_motor_r2(random_init, readable_corpus)
+    trained_r2, control_r2 = heldout_motor_r2(pretrained, readable_root), heldout_motor_r2(random_init, readable_root)
     assert trained_r2 > control_r2, (trained_r2, control_r2)
