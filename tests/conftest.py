@@ -11,6 +11,8 @@
 - `readable_root`: a demo-style converted corpus (seed 0, one robot, 2 configurations x 10 (cfg, task, user)
   groups, no traps) whose held-out groups raw pixels can read; the session corpus has one held-out group
   per config and no feature reads it.
+- `tiny_cache`: the feature cache (tiny random ViT) of every converted configuration, the one a tiny
+  `kepler-train` run on `converted_root` fills for itself; training, monitor and matching runs share it.
 - `single_process_cache`: the one-process feature cache (tiny ViT) of SHARDED in shards of SHARD_ROWS,
   which every split run (torchrun ranks, datatrove tasks) must equal; `same_cache(a, b)` checks it.
 """
@@ -107,6 +109,16 @@ def run_two_ranks(tmp_path):
         return out
 
     return run
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(converted_root, tmp_path_factory) -> Path:
+    """Feature cache of all seven converted configurations, made by the tiny random ViT."""
+    from lerobot_kepler.model.backbone import FrozenViTBackbone
+    from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+    from lerobot_kepler.training.cache import cache_features
+
+    return cache_features([converted_root], tmp_path_factory.mktemp("cache"), FrozenViTBackbone(KeplerEncoderConfig.tiny()), progress=False)
 
 
 SHARDED = ("rh20t_cfg3", "rh20t_cfg6")  # 85 + 53 rows: 6 + 4 shards of SHARD_ROWS, several per video file

@@ -55,14 +55,14 @@ def test_train_config_is_found_from_the_run_folder_or_its_pretrained_model(tmp_p
 
 
 @pytest.mark.slow
-def test_the_demo_recipe_trains_a_matched_control_whose_state_terms_are_zero(converted_root, tmp_path):
+def test_the_demo_recipe_trains_a_matched_control_whose_state_terms_are_zero(converted_root, tiny_cache, tmp_path):
     """The demo's two arms (examples/demo.py): the same default objective, fused and vision_only. The
     control's state terms have no sample (state masked in every step) and add exactly 0."""
     from lerobot_kepler.training import TrainConfig, train
     from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, ObjectiveConfig
     from lerobot_kepler.training.trainer import LOG_FILE
 
-    runs = {v: train(TrainConfig(datasets=[str(converted_root)], out=str(tmp_path / v), cache=str(tmp_path / "cache"), tiny=True,
+    runs = {v: train(TrainConfig(datasets=[str(converted_root)], out=str(tmp_path / v), cache=str(tiny_cache), tiny=True,
                                  variant=v, epochs=1, batch_size=64, progress=False, objective=ObjectiveConfig.named(DEFAULT_OBJECTIVE)))
             for v in ("fused", "vision_only")}
     assert matched(train_config(runs["fused"]), train_config(runs["vision_only"]), "state in training") == (True, {})

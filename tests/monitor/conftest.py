@@ -10,9 +10,9 @@ MONITOR_EPOCHS = 8
 
 
 @pytest.fixture(scope="session")
-def trained_run(converted_root, tmp_path_factory) -> Path:
+def trained_run(converted_root, tiny_cache, tmp_path_factory) -> Path:
     from lerobot_kepler.training.trainer import TrainConfig, train
 
     out = tmp_path_factory.mktemp("monitor_run")
-    train(TrainConfig(datasets=[str(converted_root)], out=str(out), tiny=True, epochs=MONITOR_EPOCHS, batch_size=64, progress=False))
+    train(TrainConfig(datasets=[str(converted_root)], out=str(out), cache=str(tiny_cache), tiny=True, epochs=MONITOR_EPOCHS, batch_size=64, progress=False))
     return out

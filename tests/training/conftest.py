@@ -1,4 +1,4 @@
-"""Fixtures for the training tests: a tiny feature cache and train configs over the shared corpus."""
+"""Fixtures for the training tests: train configs over the shared corpus and its tiny feature cache."""
 
 from __future__ import annotations
 
@@ -9,16 +9,6 @@ import pytest
 
 TRAIN_EPOCHS = 4
 TRAIN_BATCH = 64
-
-
-@pytest.fixture(scope="session")
-def tiny_cache(converted_root, tmp_path_factory) -> Path:
-    """Feature cache of all seven converted configurations, made by the tiny random ViT."""
-    from lerobot_kepler.model.backbone import FrozenViTBackbone
-    from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-    from lerobot_kepler.training.cache import cache_features
-
-    return cache_features([converted_root], tmp_path_factory.mktemp("cache"), FrozenViTBackbone(KeplerEncoderConfig.tiny()), progress=False)
 
 
 @pytest.fixture(scope="session")
