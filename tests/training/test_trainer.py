@@ -15,11 +15,16 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from lerobot_kepler.data.datasets import find_datasets
 from lerobot_kepler.metrics import r2_score, ridge_probe
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.training.checkpoint import CHECKPOINT_DIR, MODEL_FILE, STATE_FILE
-from lerobot_kepler.training.data import CachedRows
-from lerobot_kepler.training.trainer import train
+from lerobot_kepler.training.data import CachedRows, epoch_order
+from lerobot_kepler.training.objective import KeplerObjective
+from lerobot_kepler.training.step import make_optimizer
+from lerobot_kepler.training.trainer import _train_rows, train
+
+from .. import tolerances as tol
 
 pytestmark = pytest.mark.slow
 NAMES = [f"rh20t_cfg{i}" for i in range(1, 8)]
@@ -73,44 +78,142 @@ def test_resume_after_a_kill_reaches_the_same_weights(reference_run, train_confi
     assert killed_at < json.loads(state_file.read_text())["global_step"]
     expected, resumed = _weights(reference_run), _weights(out)
     assert expected.keys() == resumed.keys()
-    for k in expected:
-        assert torch.allclose(expected[k], resumed[k], atol=1e-6), k
+    for k in expected:  # the checkpoint holds the exact state: the resumed steps are the same computation
+        torch.testing.assert_close(resumed[k], expected[k], rtol=0, atol=0, msg=k)
     assert load_file(str(out / CHECKPOINT_DIR / MODEL_FILE)).keys() >= {f"target_fuser.{k[len('fuser.'):]}" for k in expected if k.startswith("fuser.")}
 
 
+# Rank-script preamble: every optimizer step, the gradients AdamW is about to apply (DDP's all-reduced
+# ones), saved per rank when `train` returns (`_save_steps()`).
+_KEEP_STEPS = """
+import os
+import torch
+from safetensors.torch import save_file
+from torch.optim.optimizer import register_optimizer_step_pre_hook
+
+STEPS = []
+def _keep(optimizer, args, kwargs):
+    if isinstance(optimizer, torch.optim.AdamW):  # the optimizer itself, not accelerate's wrapper around it
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        STEPS.append({str(i): p.grad.detach().clone() for i, p in enumerate(params) if p.grad is not None})
+register_optimizer_step_pre_hook(_keep)
+
+def _save_steps():
+    save_file({f"{t}/{i}": g for t, grads in enumerate(STEPS) for i, g in grads.items()},
+              os.path.join(OUT, f"grads{os.environ['RANK']}.safetensors"))
+"""
+
+
+def _rank_gradients(ranks) -> list[dict[str, torch.Tensor]]:
+    """The per-step gradients the two ranks applied, [{param index: grad}]; the ranks' are the same bits
+    (an all-reduce leaves one result on every rank)."""
+    saved = [load_file(str(ranks / f"grads{r}.safetensors")) for r in (0, 1)]
+    assert saved[0].keys() == saved[1].keys() and all(torch.equal(saved[0][k], saved[1][k]) for k in saved[0])
+    steps: list[dict[str, torch.Tensor]] = [{} for _ in range(1 + max(int(k.split("/")[0]) for k in saved[0]))]
+    for key, grad in saved[0].items():
+        step, index = key.split("/")
+        steps[int(step)][index] = grad
+    return steps
+
+
+def _replay_on_one_process(cfg, cache, ranks_grads, world=2) -> tuple[dict, list[float], int]:
+    """The two-rank run's training, one step at a time on one process, checked at every step.
+
+    As `train` does it (seeded initialisation, the epochs' global batches, fused AdamW, the EMA target), each
+    step computes the one-process gradient of the global batch at the weights the ranks had, compares it
+    with the ranks' all-reduced gradient, then applies the ranks' gradient. The replayed weights are then
+    the ranks' weights bit for bit (AdamW and the EMA update are elementwise; one thread as on each rank),
+    while every step's gradient is checked against one process: Adam's normalisation, which turns a
+    rounding-sized gradient into a full step, never enters the comparison.
+
+    The two gradients are one function of the same weights and batch, summed in other orders (per rank
+    and across the all-reduce, here over the whole batch). Each gradient element is a sum over the B x N
+    token rows of the global batch (the weight-gradient products; SIGReg's and the target moments' sums
+    over B are shorter), reached through the per-sample sums of the forward and backward passes, fewer
+    than B x N terms more. So n = 2 B N terms bound the rounding of the pair (`tolerances.reordered`),
+    against the tensor's gradient norm; a DDP fault moves whole tensors by a share of their norm (a rank's
+    half batch instead of the global one: 3-70%; gradients summed instead of averaged: 100%).
+    Returns the fuser's weights, the per-epoch mean losses (as the run logs them) and n."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        torch.manual_seed(cfg.seed)
+        encoder = KeplerEncoder(cfg.encoder_config())
+        objective = KeplerObjective(encoder.fuser, cfg.objective).train()
+        names, params = zip(*[(name, p) for name, p in objective.named_parameters() if p.requires_grad])
+        optimizer = make_optimizer(list(params), cfg.lr, cfg.weight_decay)
+        rows = CachedRows(cache, [r.name for r in find_datasets(cfg.datasets)])
+        train_rows = _train_rows(cfg, rows)
+        batch_size = min(cfg.batch_size, len(train_rows) - len(train_rows) % world)
+        steps_per_epoch = len(train_rows) // batch_size
+        assert len(ranks_grads) == cfg.epochs * steps_per_epoch
+        losses, step = [], 0
+        for epoch in range(cfg.epochs):
+            order, loss = epoch_order(train_rows, cfg.seed, epoch), 0.0
+            for i in range(steps_per_epoch):
+                batch = rows.batch(order[i * batch_size : (i + 1) * batch_size])
+                terms = objective(batch, step)
+                terms["loss"].backward()
+                n = 2 * batch_size * (batch["vision_tokens"].shape[1] + batch["motor_mask"].shape[1] + batch["ee_mask"].shape[1] + 1)
+                for index, (name, p) in enumerate(zip(names, params)):
+                    ours, theirs = p.grad, ranks_grads[step].get(str(index))
+                    assert (ours is None) == (theirs is None), (step, name)
+                    if ours is not None:
+                        error = (ours - theirs).norm().item()
+                        assert error <= tol.reordered(n, ours.norm().item(), torch.float32), (step, name, error, ours.norm().item())
+                    p.grad = theirs
+                optimizer.step()
+                optimizer.zero_grad(set_to_none=True)
+                objective.update_target(step + 1, cfg.epochs * steps_per_epoch)
+                loss, step = loss + terms["loss"].item(), step + 1
+            losses.append(loss / steps_per_epoch)
+        return {f"fuser.{k}": v for k, v in encoder.fuser.state_dict().items()}, losses, n
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _assert_trained_like_one_process(cfg, cache, out, ranks) -> None:
+    """The ranks' saved weights are the replay's exactly, and their logged losses the one-process losses
+    of the same weights: every loss term is a sum of non-negative terms, rounded within
+    `tolerances.reordered` of the token rows and steps it sums."""
+    grads = _rank_gradients(ranks)
+    expected, losses, n = _replay_on_one_process(cfg, cache, grads)
+    ddp = _weights(out)
+    for k in expected:
+        torch.testing.assert_close(ddp[k], expected[k], rtol=0, atol=0, msg=k)
+    logged = [json.loads(line)["loss"] for line in (out / "train_log.jsonl").read_text().splitlines()]
+    np.testing.assert_allclose(logged, losses, atol=0, rtol=tol.reordered(n + len(grads), 1.0, torch.float32))
+
+
 def test_two_processes_train_like_one_on_the_global_batch(train_config, converted_root, tiny_cache, tmp_path, run_two_ranks):
-    """In fp32, where the equality is exact up to summation order (in bf16 each process rounds its half-batch
-    gradients to bf16 before the all-reduce, so the runs part by bf16 rounding, not by a DDP error)."""
-    out, reference_run = tmp_path / "ddp", tmp_path / "single"
+    """In fp32, where every step's gradient equals the one-process one up to summation order (in bf16 each
+    process rounds its half-batch gradients to bf16 before the all-reduce, so the runs part by bf16 rounding,
+    not by a DDP error)."""
+    out = tmp_path / "ddp"
     cfg = train_config(out, precision="fp32")
-    train(train_config(reference_run, precision="fp32"))
-    run_two_ranks(f"""
+    ranks = run_two_ranks(_KEEP_STEPS + f"""
 from lerobot_kepler.training.trainer import TrainConfig, train
 train(TrainConfig(datasets=[{str(converted_root)!r}], out={str(out)!r}, cache={str(tiny_cache)!r}, tiny=True,
                   epochs={cfg.epochs}, batch_size={cfg.batch_size}, progress=False, precision="fp32"))
+_save_steps()
 """, timeout=600)
-    expected, ddp = _weights(reference_run), _weights(out)
-    for k in expected:
-        assert torch.allclose(expected[k], ddp[k], atol=1e-4, rtol=1e-3), k
-    single = [json.loads(line)["loss"] for line in (reference_run / "train_log.jsonl").read_text().splitlines()]
-    double = [json.loads(line)["loss"] for line in (out / "train_log.jsonl").read_text().splitlines()]
-    assert np.allclose(single, double, rtol=1e-4)
+    _assert_trained_like_one_process(cfg, tiny_cache, out, ranks)
 
 
 def test_two_processes_cache_their_shares_of_the_shards_then_train_like_one(train_config, converted_root, tiny_cache, tmp_path,
                                                                             run_two_ranks):
     """No cache yet: both ranks fill shards (one dataset each here: one shard per dataset), the cache equals
-    the one-process one, and training on it gives the one-process weights (fp32, as the test above)."""
+    the one-process one, and training on it is one-process training (fp32, as the test above)."""
     datasets = [str(converted_root / n) for n in ("rh20t_cfg3", "rh20t_cfg6")]
-    out, reference_run = tmp_path / "ddp", tmp_path / "single"
+    out = tmp_path / "ddp"
     cfg = train_config(out, datasets=datasets, cache=None, epochs=1, precision="fp32")
-    train(train_config(reference_run, datasets=datasets, epochs=1, precision="fp32"))
-    logs = run_two_ranks(f"""
-import logging, os
+    logs = run_two_ranks(_KEEP_STEPS + f"""
+import logging
 logging.basicConfig(filename=os.path.join(OUT, f"rank{{os.environ['RANK']}}.log"), level=logging.INFO)
 from lerobot_kepler.training.trainer import TrainConfig, train
 train(TrainConfig(datasets={datasets!r}, out={str(out)!r}, tiny=True, epochs=1, batch_size={cfg.batch_size},
                   progress=False, precision="fp32"))
+_save_steps()
 """, timeout=600)
     for rank in (0, 1):
         written = re.findall(rf"task {rank} of 2 wrote (\d+) rows", (logs / f"rank{rank}.log").read_text())
@@ -118,9 +221,7 @@ train(TrainConfig(datasets={datasets!r}, out={str(out)!r}, tiny=True, epochs=1, 
     for name in ("rh20t_cfg3", "rh20t_cfg6"):
         shard = f"{name}/tokens-00000.npy"
         assert (out / "feature_cache" / shard).read_bytes() == (tiny_cache / shard).read_bytes(), name
-    expected, ddp = _weights(reference_run), _weights(out)
-    for k in expected:
-        assert torch.allclose(expected[k], ddp[k], atol=1e-4, rtol=1e-3), k
+    _assert_trained_like_one_process(cfg, out / "feature_cache", out, logs)
 
 
 def test_auto_precision_is_fp32_for_tiny_runs_and_the_hardware_rule_otherwise():
