@@ -1,5 +1,7 @@
 """Split assignment, one-pass frame decoding against LeRobotDataset, and probe targets."""
 
+import inspect
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,6 +13,8 @@ from lerobot_kepler.data import datasets as D
 from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.evaluation.targets import (TargetSpec, add_force_perp_pose, joint_angles, partial_out,
                                                regression_targets)
+
+from .. import tolerances as tol
 
 
 def test_splits_csv_holds_out_whole_groups(tiny_converted_root):
@@ -61,11 +65,21 @@ def test_targets_follow_the_packet_encodings(tiny_converted_root):
     targets = regression_targets(ds)
     assert targets["motor"].shape[1] == 2 * 6 + 1 and targets["ee"].shape[1] == 15
     q = ds.columns[kf.STATE][:, :6]
-    np.testing.assert_allclose(joint_angles(targets["motor"], 6), np.arctan2(np.sin(q), np.cos(q)), atol=1e-5)
+    # float32 sin and cos on both sides and the test's float32 atan2 (the float64 one counted as one more)
+    np.testing.assert_allclose(joint_angles(targets["motor"], 6), np.arctan2(np.sin(q), np.cos(q)), rtol=0,
+                               atol=tol.elementary(np.pi, np.float32, calls=6))
     add_force_perp_pose(targets, ~ds.held_out)
     residual = targets["force_perp_pose"][~ds.held_out]
     design = np.concatenate([targets["pose"][~ds.held_out], np.ones((len(residual), 1))], 1)
-    np.testing.assert_allclose(design.T @ residual, 0, atol=1e-3)  # orthogonal to pose on train rows
+    # Orthogonal to pose on train rows: the ridge fit's normal equations leave design' residual = ridge * coef
+    # exactly, plus the rounding of forming and solving them (gamma_(n + 3m) of |A'||A||c| + |A'||f|, Higham
+    # Thm 9.4) and of the product itself. coef's norm is at most the least-squares fit's.
+    ridge = inspect.signature(partial_out).parameters["ridge"].default
+    force = targets["force"][~ds.held_out]
+    coef = np.linalg.norm(np.linalg.lstsq(design, force, rcond=None)[0])
+    a, f, r = (np.linalg.norm(m) for m in (design, force, residual))
+    bound = ridge * coef + tol.reordered(len(design) + 3 * design.shape[1], a * a * coef + a * f + a * r, np.float64)
+    assert np.linalg.norm(design.T @ residual) <= bound
     custom = regression_targets(ds, [TargetSpec.parse("fz=observation.force_torque:2")])
     np.testing.assert_array_equal(custom["fz"][:, 0], ds.columns[kf.FORCE_TORQUE][:, 2])
 

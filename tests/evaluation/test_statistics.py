@@ -11,6 +11,8 @@ from lerobot_kepler.evaluation.experiments import Runner
 from lerobot_kepler.evaluation.report import objective_table_markdown
 from lerobot_kepler.evaluation.scoring import mean_over_robots, paired_mean_over_robots
 
+from .. import tolerances as tol
+
 ROBOTS = ("flexiv", "ur5", "kuka")
 
 
@@ -75,7 +77,11 @@ def test_robot_mean_interval_of_two_independent_robots_with_equal_group_counts_c
         (mean,) = mean_over_robots(records, robots, reps)
         covered.append(mean["ci_low"] <= truth <= mean["ci_high"])
         strata = np.sqrt(sum(np.var(r, ddof=1) for r in reps.values())) / 2
-        assert mean["se"] == pytest.approx(strata, rel=0.15)  # measured: independent streams <= 0.07 off, shared up to 0.31
+        # se^2 / strata^2 = 1 + 2 cov / (var_a + var_b): 1 + r (at most) for the sample correlation r of the two
+        # streams' replicates, which for independent streams has sd 1 / sqrt(n_boot - 1)
+        r = tol.sampling(1.0, len(reps[("a", "motor", "ridge", None, "flexiv")]) - 1)
+        below = 1 - np.sqrt(1 - r)  # the larger of the two relative deviations, sqrt(1 +- r) - 1
+        assert mean["se"] == pytest.approx(strata, rel=below)
     assert 0.88 <= np.mean(covered) <= 0.99, np.mean(covered)
 
 
@@ -145,7 +151,8 @@ def test_a_paired_difference_over_seeds_has_the_interval_of_its_seed_mean():
     assert rec["value"] == pytest.approx(np.mean(rec["seed_values"]))
     assert rec["seed_values"][0] > 0 > rec["seed_values"][1]  # one seed better than b, one worse
     assert rec["ci_low"] <= rec["value"] <= rec["ci_high"] and rec["ci_high"] < rec["seed_values"][0]
-    assert reps.mean() == pytest.approx(rec["value"], abs=0.05)
+    # the replicates centre on the seed mean: within a few of their sd (a bootstrap's bias is of smaller order)
+    assert reps.mean() == pytest.approx(rec["value"], abs=tol.sampling(reps.std(ddof=1), 1))
 
 
 def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference():

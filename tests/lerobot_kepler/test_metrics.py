@@ -2,8 +2,11 @@
 
 import numpy as np
 import pytest
+from scipy import special
 
 from lerobot_kepler import metrics
+
+from .. import tolerances as tol
 
 
 def test_rankme_isotropic_sample_is_near_its_width():
@@ -14,7 +17,11 @@ def test_rankme_isotropic_sample_is_near_its_width():
 def test_rankme_of_rank_one_matrix_is_near_one():
     rng = np.random.default_rng(0)
     z = np.outer(rng.normal(size=1000), rng.normal(size=16))
-    assert metrics.rankme(z) == pytest.approx(1.0, abs=0.01)
+    # The 15 zero singular values come out within gamma_(N D) ||z|| (a backward-stable SVD, Weyl), so each
+    # of their p is at most q = eps + that share, and each adds at most -q log q to the entropy.
+    q = metrics.RANKME_EPS + tol.gamma(z.size, np.float64)
+    entropy = (z.shape[1] - 1) * -q * np.log(q)
+    assert metrics.rankme(z) == pytest.approx(1.0, abs=np.expm1(entropy))
 
 
 def test_r2_exact_predictor_is_one_mean_predictor_zero_and_constant_columns_skipped():
@@ -54,8 +61,15 @@ def test_alignment_and_uniformity_closed_forms():
     z = rng.normal(size=(300, 8))
     assert metrics.alignment(z, 2 * z) == pytest.approx(0.0)
     assert metrics.uniformity(np.ones((50, 8))) == pytest.approx(0.0)  # collapsed: log E exp(0)
-    # Uniform on a high-dimensional sphere: ||u - v||^2 concentrates at 2, so uniformity -> -4.
-    assert metrics.uniformity(rng.normal(size=(2000, 512))) == pytest.approx(-4.0, abs=0.1)
+    # Uniform on a high-dimensional sphere: ||u - v||^2 = 2 - 2c concentrates at 2, so uniformity -> -4. At
+    # d = 512 it is -4 + log E exp(4c), c = u.v, whose moment function on the sphere is E exp(tc) = 0F1(; d/2; t^2/4);
+    # the mean of exp(4c) over n_pairs independent pairs has the relative sampling error
+    # sqrt(E exp(8c) / E^2 exp(4c) - 1) / sqrt(n_pairs), which the log keeps.
+    d, n_pairs = 512, 20_000
+    moment = special.hyp0f1(d / 2, 4.0), special.hyp0f1(d / 2, 16.0)  # E exp(4c), E exp(8c)
+    sd = np.sqrt(moment[1] / moment[0] ** 2 - 1)
+    assert metrics.uniformity(rng.normal(size=(2000, d)), n_pairs=n_pairs) == pytest.approx(-4.0 + np.log(moment[0]),
+                                                                                            abs=tol.sampling(sd, n_pairs))
 
 
 def test_temporal_neighbour_pairs_link_consecutive_frames_only():

@@ -6,6 +6,8 @@ from lerobot_kepler.spec.encodings import quat_to_rot6d, sincos_to_angle, symexp
 from lerobot_kepler.spec.packet import build_packet
 from lerobot_kepler.spec.robots import get_robot
 
+from ... import tolerances as tol
+
 
 def _frame(batch=3, seed=0):
     rng = np.random.default_rng(seed)
@@ -31,9 +33,12 @@ def test_motor_grid_decodes_back_to_the_state():
     frame = _frame()
     motor = build_packet(frame, get_robot("kuka"))["motor"][:, 0]
     q = frame[kf.STATE][:, :7]
-    np.testing.assert_allclose(sincos_to_angle(motor[:, :7, :2]), np.angle(np.exp(1j * q)), atol=1e-5)
-    np.testing.assert_allclose(symexp(motor[:, :7, 2]), frame[kf.JOINT_VELOCITY], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(symexp(motor[:, 7, 0]), frame[kf.STATE][:, 7] * 1000, rtol=1e-5)
+    # float32 sin, cos and atan2 (the float64 reference counted as one more), angles within pi
+    np.testing.assert_allclose(sincos_to_angle(motor[:, :7, :2]), np.angle(np.exp(1j * q)), rtol=0,
+                               atol=tol.elementary(np.pi, np.float32, calls=4))
+    # float32 log1p then expm1: log1p's error in y = symlog(v) grows by y through expm1 (test_encodings)
+    for y, value in ((motor[:, :7, 2], frame[kf.JOINT_VELOCITY]), (motor[:, 7, 0], frame[kf.STATE][:, 7] * 1000)):
+        np.testing.assert_allclose(symexp(y), value, atol=0, rtol=tol.elementary(1 + np.abs(y).max(), np.float32, calls=2))
 
 
 def test_invalid_entries_are_zero():
@@ -53,16 +58,22 @@ def test_ee_row_layout():
     frame = _frame(batch=1)
     ee = build_packet(frame, get_robot("flexiv"))["ee"][0, 0]
     row = frame[kf.EE_WINDOW][0, 0]
-    np.testing.assert_allclose(symexp(ee[:9]), row[:9], rtol=1e-4)
-    np.testing.assert_allclose(ee[9:], quat_to_rot6d(row[9:13]), atol=1e-6)
+    np.testing.assert_allclose(symexp(ee[:9]), row[:9], atol=0, rtol=tol.elementary(1 + np.abs(ee[:9]).max(), np.float32, calls=2))
+    np.testing.assert_array_equal(ee[9:], quat_to_rot6d(row[9:13]))  # the same function of the same float32 values
 
 
 def test_torch_batch_equals_numpy():
     frame = _frame()
     torch_packet = build_packet({k: torch.from_numpy(v) for k, v in frame.items()}, get_robot("ur5"))
     numpy_packet = build_packet(frame, get_robot("ur5"))
-    for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
-        np.testing.assert_allclose(torch_packet[key].numpy(), numpy_packet[key], atol=1e-6)
+    for key in ("motor_mask", "ee_mask", "robot_id", "ts"):
+        np.testing.assert_array_equal(torch_packet[key].numpy(), numpy_packet[key], err_msg=key)
+    for key in ("motor", "ee"):
+        # torch's and numpy's float32 sin, cos and log1p (one call each side), and the 6-D rotation's fewer than
+        # 32 roundings each side (test_encodings)
+        scale = np.abs(numpy_packet[key]).max()
+        bound = tol.elementary(scale, np.float32, calls=2) + tol.rounded(scale, np.float32, roundings=64)
+        np.testing.assert_allclose(torch_packet[key].numpy(), numpy_packet[key], rtol=0, atol=bound, err_msg=key)
 
 
 def test_single_reader_frame_with_squeezed_timestamp():
