@@ -23,6 +23,8 @@ from safetensors.torch import load_file
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
 
+from .. import tolerances as tol
+
 ENV = "observation.environment_state"
 SHARD = "rh20t_cfg1"
 STEPS = 2
@@ -85,7 +87,8 @@ def test_builtin_policy_trains_reloads_and_acts_on_the_live_latent(policy, varia
     assert ENV not in observation
     after_step = list(preprocessor.step_through(observation))[preprocessor.steps.index(step) + 1]
     column = np.stack(pq.read_table(root / "data" / "chunk-000" / "file-000.parquet").column(ENV).to_numpy(zero_copy_only=False))
-    torch.testing.assert_close(after_step[TransitionKey.OBSERVATION][ENV][0], torch.from_numpy(column[row]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(after_step[TransitionKey.OBSERVATION][ENV][0], torch.from_numpy(column[row]), rtol=0,
+                               atol=tol.encoder_outputs(np.abs(column).max(), step.encoder))  # one frame against batches of 32
 
     batch = preprocessor(observation)
     loaded.reset()
@@ -96,4 +99,4 @@ def test_builtin_policy_trains_reloads_and_acts_on_the_live_latent(policy, varia
     loaded.reset()
     torch.manual_seed(0)
     moved = postprocessor(loaded.select_action({**batch, ENV: batch[ENV] + 1.0}))
-    assert not torch.allclose(moved, action)
+    assert not torch.equal(moved, action)  # the same computation on the same noise: any change is the latent's

@@ -17,6 +17,8 @@ import pytest
 
 from lerobot_kepler.encode_dataset.cli import main
 
+from .. import tolerances as tol
+
 SHARD = "rh20t_cfg1"
 ENV = "observation.environment_state"
 
@@ -97,7 +99,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def test_killed_run_resumes_and_matches_an_uninterrupted_one(converted_root, cfg1_encoded, encoder_dir, tmp_path):
+def test_killed_run_resumes_and_matches_an_uninterrupted_one(converted_root, cfg1_encoded, encoder, encoder_dir, tmp_path):
     out = tmp_path / "resumed"
     workdir = tmp_path / f".{out.name}.kepler-encode"
     args = ["--dataset", str(converted_root / SHARD), "--encoder", str(encoder_dir), "--out", str(out), "--batch-size", "1"]
@@ -113,7 +115,8 @@ def test_killed_run_resumes_and_matches_an_uninterrupted_one(converted_root, cfg
     assert not workdir.exists()
     resumed = np.stack(pq.read_table(out / "data" / "chunk-000" / "file-000.parquet").column(ENV).to_numpy(zero_copy_only=False))
     reference = np.stack(pq.read_table(cfg1_encoded / "data" / "chunk-000" / "file-000.parquet").column(ENV).to_numpy(zero_copy_only=False))
-    np.testing.assert_allclose(resumed, reference, atol=1e-5, rtol=0)
+    # batches of 1 against the reference's 32
+    np.testing.assert_allclose(resumed, reference, rtol=0, atol=tol.encoder_outputs(np.abs(reference).max(), encoder))
 
 
 def test_unfinished_run_with_other_arguments_is_not_mixed_in(converted_root, encoder_dir, tmp_path, capsys):

@@ -17,6 +17,8 @@ from lerobot_kepler.spec.packet import motor_grid
 from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
 from lerobot_kepler.spec.robots import get_robot
 
+from .. import tolerances as tol
+
 ENV = "observation.environment_state"
 SHARD = "rh20t_cfg1"
 FRANKA_CAMERA = "observation.images.wrist"
@@ -56,10 +58,13 @@ def _assert_rest_unchanged(source: Path, out: Path, dropped: tuple[str, ...] = (
 
 
 def _assert_stats_describe(out: Path, column: torch.Tensor):
+    """Means of N float32 values summed in other orders; the std's variance is a mean of N squared
+    deviations, whose error (relative to max|x|^2) the square root divides by 2 std."""
     stats = json.loads((out / "meta" / "stats.json").read_text())[ENV]
-    np.testing.assert_allclose(stats["mean"], column.mean(0).numpy(), atol=1e-5)
-    np.testing.assert_allclose(stats["std"], column.std(0, unbiased=False).numpy(), atol=1e-5)
-    np.testing.assert_allclose(stats["min"], column.min(0).values.numpy(), atol=0)
+    n, scale, std = len(column), column.abs().max().item(), column.std(0, unbiased=False).numpy()
+    np.testing.assert_allclose(stats["mean"], column.mean(0).numpy(), rtol=0, atol=tol.reordered(n, scale, np.float32))
+    np.testing.assert_allclose(stats["std"], std, rtol=0, atol=tol.reordered(2 * n + 1, scale * scale / std.min(), np.float32))
+    np.testing.assert_array_equal(stats["min"], column.min(0).values.numpy())
 
 
 def test_converted_shard_gains_z_v_beside_everything_it_had(converted_root, cfg1_encoded, encoder, encoder_dir, open_dataset):
@@ -69,7 +74,8 @@ def test_converted_shard_gains_z_v_beside_everything_it_had(converted_root, cfg1
     column = _column(cfg1_encoded, ENV)
     with torch.no_grad():
         expected = encoder.encode_images(_frames(source, kf.IMAGE))
-    torch.testing.assert_close(column, expected, atol=1e-5, rtol=0)  # the reader's frames and the tool's decode agree
+    # the reader's frames and the tool's decode agree: the latents differ by the batches only (32 rows a call)
+    torch.testing.assert_close(column, expected, rtol=0, atol=tol.encoder_outputs(expected.abs().max(), encoder))
     assert (column.std(0) > 0).all()  # one latent per frame, not a constant
     torch.testing.assert_close(out[5][ENV], column[5])  # LeRobot's reader serves the column
     _assert_rest_unchanged(converted_root / SHARD, cfg1_encoded)
@@ -93,7 +99,7 @@ def test_plain_lerobot_dataset_with_a_named_camera(franka_root, encoder, encoder
     column = _column(out, ENV)
     with torch.no_grad():
         expected = encoder.encode_images(_frames(open_dataset(franka_root), FRANKA_CAMERA))
-    torch.testing.assert_close(column, expected, atol=1e-5, rtol=0)
+    torch.testing.assert_close(column, expected, rtol=0, atol=tol.encoder_outputs(expected.abs().max(), encoder))
     _assert_rest_unchanged(franka_root, out)
     _assert_stats_describe(out, column)
 
@@ -110,9 +116,13 @@ def test_z_and_z_state_read_the_state_streams_through_the_robot_schema(franka_ro
     with torch.no_grad():
         z, z_state = encoder.encode(packet), encoder.encode(packet, hide=("v",))
         z_v = encoder.encode_images(packet["rgb"])
-    torch.testing.assert_close(_column(tmp_path / "z", "observation.kepler_z"), z, atol=1e-5, rtol=0)
-    torch.testing.assert_close(_column(tmp_path / "z_state", "observation.kepler_z"), z_state, atol=1e-5, rtol=0)
-    assert not torch.allclose(z, z_v, atol=1e-3) and not torch.allclose(z_state, z, atol=1e-3)
+    torch.testing.assert_close(_column(tmp_path / "z", "observation.kepler_z"), z, rtol=0,
+                               atol=tol.encoder_outputs(z.abs().max(), encoder))
+    # z_state sees no frame (its masked tokens get exactly zero attention): the fuser's rounding only
+    fuser_rounding = tol.encoder_outputs(z.abs().max(), encoder, images=False)
+    torch.testing.assert_close(_column(tmp_path / "z_state", "observation.kepler_z"), z_state, rtol=0, atol=fuser_rounding)
+    # the same tokens under other masks: they differ by more than the fuser's rounding could
+    assert (z - z_v).abs().max() > fuser_rounding and (z_state - z).abs().max() > fuser_rounding
     assert json.loads((tmp_path / "z_state" / ENCODING_FILE).read_text())["camera"] is None  # z_state decodes no video
 
 
@@ -122,7 +132,8 @@ def test_run_time_step_gives_the_dataset_column(converted_root, cfg1_encoded, en
     step = KeplerLatentProcessorStep(encoder_path=str(encoder_dir), output_key=ENV)
     for row in (0, len(source) // 2, len(source) - 1):
         observation = {k: v for k, v in source[row].items() if k.startswith("observation.")}
-        torch.testing.assert_close(step.observation(observation)[ENV], column[row], atol=1e-5, rtol=0)
+        torch.testing.assert_close(step.observation(observation)[ENV], column[row], rtol=0,  # one frame against batches of 32
+                                   atol=tol.encoder_outputs(column.abs().max(), step.encoder))
 
 
 def test_existing_feature_is_replaced_only_with_overwrite(cfg1_encoded, encode, tmp_path, open_dataset):
@@ -141,5 +152,5 @@ def test_existing_feature_is_replaced_only_with_overwrite(cfg1_encoded, encode, 
     assert not (out / "stale").exists()
     with torch.no_grad():
         expected = other.encode_images(_frames(open_dataset(cfg1_encoded), kf.IMAGE))
-    torch.testing.assert_close(_column(out, ENV), expected, atol=1e-5, rtol=0)
+    torch.testing.assert_close(_column(out, ENV), expected, rtol=0, atol=tol.encoder_outputs(expected.abs().max(), other))
     assert _column(out, ENV).shape == _column(cfg1_encoded, ENV).shape

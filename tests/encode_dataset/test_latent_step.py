@@ -10,6 +10,8 @@ from lerobot.processor import PolicyProcessorPipeline
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.processor_kepler import KeplerLatentProcessorStep
 
+from .. import tolerances as tol
+
 ENV = "observation.environment_state"
 CAMERA = "observation.images.wrist"
 
@@ -33,8 +35,9 @@ def test_z_state_needs_no_camera_and_z_depends_on_both(encoder_dir):
     assert z_state.shape == z.shape == z_v.shape == (64,)
     other_frame = {**observation, CAMERA: _robot_observation(seed=1)[CAMERA]}
     other_state = {**observation, kf.STATE: observation[kf.STATE] + 0.5}
-    assert not torch.allclose(_step(encoder_dir, latent="z", robot_type="franka").observation(other_frame)[ENV], z)
-    assert not torch.allclose(_step(encoder_dir, latent="z", robot_type="franka").observation(other_state)[ENV], z)
+    # the same computation of the same shapes: a latent that ignored the change would be the same bits
+    assert not torch.equal(_step(encoder_dir, latent="z", robot_type="franka").observation(other_frame)[ENV], z)
+    assert not torch.equal(_step(encoder_dir, latent="z", robot_type="franka").observation(other_state)[ENV], z)
     # z_state ignores the frame entirely; z_v ignores the state.
     torch.testing.assert_close(_step(encoder_dir, latent="z_state", robot_type="franka").observation(other_frame)[ENV], z_state)
     torch.testing.assert_close(_step(encoder_dir).observation(other_state)[ENV], z_v)
@@ -47,7 +50,7 @@ def test_batched_tensors_give_the_unbatched_latents(encoder_dir):
     batch = {CAMERA: torch.stack([torch.from_numpy(o[CAMERA]).permute(2, 0, 1) for o in observations]),
              kf.STATE: torch.tensor(np.stack([o[kf.STATE] for o in observations]), dtype=torch.float32),
              kf.JOINT_VELOCITY: torch.tensor(np.stack([o[kf.JOINT_VELOCITY] for o in observations]), dtype=torch.float32)}
-    torch.testing.assert_close(step.observation(batch)[ENV], single, atol=1e-5, rtol=0)
+    torch.testing.assert_close(step.observation(batch)[ENV], single, rtol=0, atol=tol.encoder_outputs(single.abs().max(), step.encoder))
 
 
 def test_latent_options_survive_a_pipeline_round_trip(encoder_dir, tmp_path):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from .. import tolerances as tol
 from .conftest import SHARD
 
 SHARD_ROWS = "16"  # rh20t_cfg1's 61 rows: 4 shards, 2 per rank
@@ -21,7 +22,7 @@ def _files(root: Path) -> dict[str, str]:
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encoder_dir, cfg1_encoded, tmp_path):
+def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encoder, encoder_dir, cfg1_encoded, tmp_path):
     args = ["--dataset", str(converted_root / SHARD), "--encoder", str(encoder_dir), "--batch-size", "8", "--shard-rows", SHARD_ROWS]
     one_thread = dict(os.environ, OMP_NUM_THREADS="1")  # torchrun's per-rank default, for the reference too:
     # fp32 kernels may split their sums by thread count (with AVX2 kernels the last bits moved)
@@ -36,8 +37,8 @@ def test_two_torchrun_ranks_write_the_one_process_dataset(converted_root, encode
     assert not (tmp_path / ".ranks.kepler-encode").exists()
     assert _files(tmp_path / "ranks") == _files(tmp_path / "single")  # every file, latents included, byte for byte
     # and the shard size changes the batches only: the latents stay those of the default run, up to the rounding
-    # of a bf16 backbone, whose kernels differ with the batch size (7.4e-5 seen on the crf-24 frames, AMX)
+    # of kernels that sum in other orders for other batch sizes (a bf16 backbone's also rounds each stage)
     table = "data/chunk-000/file-000.parquet"
     got, default = (np.stack(pq.read_table(root / table).column(ENV_FEATURE).to_numpy(zero_copy_only=False))
                     for root in (tmp_path / "ranks", cfg1_encoded))
-    np.testing.assert_allclose(got, default, atol=5e-4, rtol=0)
+    np.testing.assert_allclose(got, default, rtol=0, atol=tol.encoder_outputs(np.abs(default).max(), encoder))

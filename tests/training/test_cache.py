@@ -16,6 +16,8 @@ from lerobot_kepler.spec.packet import build_packet
 from lerobot_kepler.spec.robots import get_robot
 from lerobot_kepler.training.cache import bytes_per_frame, cache_features, open_dataset, read_manifest
 
+from .. import tolerances as tol
+
 
 def test_cache_records_backbone_and_every_dataset(tiny_cache, converted_root):
     manifest = read_manifest(tiny_cache)
@@ -36,13 +38,20 @@ def test_tokens_and_packet_fields_match_the_dataset_frames(tiny_cache, converted
     frames = [ds[i] for i in rows]
     images = torch.stack([f[kf.IMAGE] for f in frames])  # float [0, 1] from LeRobot's own decoder
     expected = backbone((images * 255).round().to(torch.uint8)).numpy()
-    assert np.allclose(tokens[0][rows].astype(np.float32), expected, atol=2e-2, rtol=1e-2)
+    # the same frames through the backbone in the cache's batches and here in one of 3, then stored as fp16
+    scale = np.abs(expected).max()
+    bound = tol.backbone_outputs(scale, backbone) + tol.rounded(scale, np.float16)
+    np.testing.assert_allclose(tokens[0][rows].astype(np.float32), expected, rtol=0, atol=bound)
     robot = get_robot(read_manifest(tiny_cache)["datasets"][name]["robot_type"])
     for i, frame in zip(rows, frames):
         state = {k: v.numpy() for k, v in frame.items() if k.startswith("observation.") and k != kf.IMAGE}
         packet = build_packet(state, robot)
-        for key in ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts"):
-            assert np.allclose(fields[key][i], packet[key]), key
+        for key in ("motor_mask", "ee_mask", "robot_id", "ts"):
+            np.testing.assert_array_equal(fields[key][i], packet[key], err_msg=key)
+        for key in ("motor", "ee"):  # float32 sin, cos, log1p and 6-D rotations of all rows here, of one row there
+            scale = np.abs(packet[key]).max()
+            bound = tol.elementary(scale, np.float32, calls=2) + tol.rounded(scale, np.float32, roundings=64)
+            np.testing.assert_allclose(fields[key][i], packet[key], rtol=0, atol=bound, err_msg=key)
         assert fields["episode_index"][i] == int(frame["episode_index"])
 
 

@@ -25,6 +25,7 @@ from lerobot_kepler.training.cache import (backbone_identity, bytes_per_frame, c
 from lerobot_kepler.training.cache_shards import TOKEN_DTYPES
 from lerobot_kepler.training.data import CachedRows
 
+from .. import tolerances as tol
 from ..conftest import SHARD_BATCH, SHARD_ROWS, SHARDED
 
 ROWS = 85 + 53  # the SHARDED datasets' rows
@@ -123,8 +124,10 @@ def test_a_task_whose_backbone_resolves_another_precision_is_refused(converted_r
     assert cache_shards(cache, roots, launcher, 0, 1, SHARD_BATCH, progress=False) > 0
 
 
-# bf16 keeps 8 significant bits (unit roundoff 2^-8), fp16 11; int8 rounds to half a step of absmax / 127
-@pytest.mark.parametrize(("dtype", "tolerance"), [("bfloat16", 2**-8 + 2**-11), ("int8", 0.5 / 127 + 2**-11)])
+# Both caches round the same float32 tokens once: to fp16 (u = 2^-11) and to bf16 (2^-8) or int8 (half a step of
+# the token's absmax / 127); relative to the token's absmax, they differ by at most the sum.
+@pytest.mark.parametrize(("dtype", "tolerance"), [("bfloat16", tol.rounded(1.0, torch.bfloat16) + tol.rounded(1.0, torch.float16)),
+                                                  ("int8", tol.quantized(1.0) + tol.rounded(1.0, torch.float16))])
 def test_bf16_and_int8_tokens_stay_within_their_rounding_of_fp16(converted_root, single_process_cache, tmp_path, dtype, tolerance):
     name = "rh20t_cfg6"
     _, fp16 = open_dataset(single_process_cache, name)
@@ -168,12 +171,15 @@ def test_cli_names_the_token_dtypes_of_the_cache(capsys):
 def test_shards_starting_mid_video_decode_the_frames_of_a_front_to_back_pass(single_process_cache, tiny_cache):
     """Shards of 16 rows start mid-file, where decoding seeks to the keyframe before them (data.frames);
     tiny_cache has one shard per dataset, decoded from each file's first frame."""
+    backbone = FrozenViTBackbone(KeplerEncoderConfig.tiny())  # the precision both caches resolved
     for name in SHARDED:
         _, sharded = open_dataset(single_process_cache, name)
         _, whole = open_dataset(tiny_cache, name)
         assert len(sharded) > 1
-        np.testing.assert_allclose(np.concatenate([np.asarray(s, dtype=np.float32) for s in sharded]),
-                                   np.asarray(whole[0], dtype=np.float32), atol=1e-3, rtol=0)
+        # the same frames through the backbone in batches of SHARD_BATCH against one pass, each stored as fp16
+        expected = np.asarray(whole[0], dtype=np.float32)
+        bound = tol.backbone_outputs(np.abs(expected).max(), backbone) + tol.rounded(np.abs(expected).max(), np.float16, roundings=2)
+        np.testing.assert_allclose(np.concatenate([np.asarray(s, dtype=np.float32) for s in sharded]), expected, rtol=0, atol=bound)
 
 
 def test_a_shard_file_that_no_longer_fits_the_plan_is_named(tmp_path):
