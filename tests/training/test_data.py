@@ -40,7 +40,7 @@ def test_batch_gathers_tokens_and_vision_only_masks_state(tiny_cache):
     batch = rows.batch(pick)
     assert batch["vision_tokens"].shape == (16, 196, 192) and batch["motor_mask"].any()
     first = rows.dataset_id[pick[0]], rows.local_row[pick[0]]
-    assert np.allclose(batch["vision_tokens"][0].numpy(), rows.tokens[first[0]][0][first[1]].astype(np.float32))
+    assert np.array_equal(batch["vision_tokens"][0].numpy(), rows.tokens[first[0]][0][first[1]].astype(np.float32))  # fp16 -> fp32 is exact
     masked = rows.batch(pick, state_masked=True)
     assert not masked["motor_mask"].any() and not masked["ee_mask"].any()
     assert np.array_equal(epoch_order(np.arange(50), 0, 3), epoch_order(np.arange(50), 0, 3))

@@ -8,6 +8,8 @@ from torch import nn
 
 from lerobot_kepler.training.ema import ema_update, make_target, momentum_at
 
+from .. import tolerances as tol
+
 
 @pytest.mark.parametrize("schedule", ["cosine", "linear"])
 def test_momentum_goes_from_start_to_end_monotonically(schedule):
@@ -26,7 +28,15 @@ def test_update_is_the_convex_combination_and_target_is_frozen():
         for p in online.parameters():
             p.add_(1.0)
     ema_update(target, online, momentum=0.9)
+
+    def expected(k):
+        """The rule as written, and how far a float32 evaluation of it in another form (lerp: t + w (o - t)) may lie:
+        the weights 0.9 and 0.1 rounded to float32, three operations on either side, of terms within |t| + |o|."""
+        t, o = before[k], online.state_dict()[k]
+        return 0.9 * t + 0.1 * o, tol.rounded(t.abs().max() + o.abs().max(), torch.float32, roundings=8).item()
+
     for k, v in target.state_dict().items():
-        assert torch.allclose(v, 0.9 * before[k] + 0.1 * online.state_dict()[k])
+        torch.testing.assert_close(v, expected(k)[0], rtol=0, atol=expected(k)[1], msg=k)
+    after = target.weight.clone()
     ema_update(target, online, momentum=1.0)  # m = 1 freezes the target
-    assert torch.allclose(target.weight, 0.9 * before["weight"] + 0.1 * online.weight)
+    assert torch.equal(target.weight, after)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import pytest
 import torch
 
@@ -9,6 +11,8 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.training.objective import KeplerObjective, ObjectiveConfig
 from lerobot_kepler.training.reference import ReferenceObjective
+
+from .. import tolerances as tol
 
 
 def _batch(b=48, seed=0, ee_rows=None):
@@ -36,12 +40,21 @@ def test_batched_objective_equals_the_plain_reference_in_value_and_gradient(targ
     ref = ReferenceObjective(fast)
     batch = _batch(ee_rows=30)
     a, b = fast(batch, step=3), ref(batch, step=3)
+    # Two implementations of the same network (online and target fusers, heads): `tolerances.network` bounds
+    # their outputs relative to their scale; every term is a mean of non-negative squares of differences of
+    # such outputs (SIGReg's of a characteristic function's error), which doubles that relative error.
+    keys = batch["vision_tokens"].shape[1] + batch["motor_mask"].shape[1] + batch["ee_mask"].shape[1] + 1  # context, null key
+    stages, terms = tol.matrix_products(fast, keys)
+    relative = tol.network(2.0, stages, terms)
     for k in a:
-        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-5), k
+        torch.testing.assert_close(a[k], b[k], rtol=relative, atol=0, msg=k)
     a["loss"].backward()
     b["loss"].backward()
-    assert torch.allclose(fast.fuser.proj_v.weight.grad, ref.fuser.proj_v.weight.grad, rtol=1e-3, atol=1e-6)
-    assert torch.allclose(fast.heads["m"][1].weight.grad, ref.heads["m"][1].weight.grad, rtol=1e-3, atol=1e-6)
+    # the gradients: the backward pass through the same stages, then sums over the B x N token rows
+    for name in ("fuser.proj_v.weight", "heads.m.1.weight"):
+        ours, theirs = fast.get_parameter(name).grad, ref.get_parameter(name).grad
+        bound = (relative + tol.reordered(2 * len(batch["vision_tokens"]) * keys, 1.0, torch.float32)) * theirs.norm()
+        assert (ours - theirs).norm() <= bound, name
 
 
 def test_ee_terms_ignore_samples_without_a_force_sensor():
@@ -52,7 +65,7 @@ def test_ee_terms_ignore_samples_without_a_force_sensor():
     changed["ee"][20:] = 100.0  # values behind an all-False ee mask
     after = objective(changed, step=0)
     for k in ("pred_e", "sigreg_e"):
-        assert torch.allclose(base[k], after[k])
+        assert torch.equal(base[k], after[k]), k  # masked rows enter as zeros: the same computation
     assert base["sigreg_e"] > 0
     few = objective(_batch(ee_rows=8), step=0)  # fewer sensored samples than min_sigreg_samples
     assert few["sigreg_e"] == 0 and few["pred_e"] > 0
@@ -92,8 +105,9 @@ def test_online_z_v_equals_the_encoders_exported_latent():
     ctx = encoder.fuser.embed(batch["vision_tokens"], batch["motor"], batch["motor_mask"], batch["ee"], batch["ee_mask"])
     online, _ = objective.online_latents(ctx, step=0)
     exported = encoder.encode(batch, hide=("m", "e"))
-    assert torch.allclose(online["z_v"], exported, atol=1e-5)
-    assert not torch.allclose(online["z_v"], online["z"], atol=1e-3)  # the state really is hidden
+    rounding = tol.encoder_outputs(exported.abs().max(), encoder, images=False)  # one batched attention against one
+    torch.testing.assert_close(online["z_v"], exported, rtol=0, atol=rounding)
+    assert (online["z_v"] - online["z"]).abs().max() > rounding  # the state really is hidden
     terms = objective(batch, step=0)
     assert {"pred_m_zv", "pred_e_zv"} <= set(terms) and terms["pred_m_zv"] > 0
 
@@ -128,9 +142,25 @@ def test_batch_standardised_targets_make_prediction_terms_scale_free():
     present = torch.rand(40) > 0.3
     a = standardise(t, *_moments(t, present)[1:])
     b = standardise(5.0 + 3.0 * t, *_moments(5.0 + 3.0 * t, present)[1:])
-    assert torch.allclose(a, b, atol=1e-4)
-    assert torch.allclose(a[present].mean(0), torch.zeros(8), atol=1e-5)
-    assert torch.allclose(a[present].std(0, unbiased=False), torch.ones(8), atol=1e-3)
+    # standardise divides by std + eps: exactly, b = (t - m) / (std + eps / 3), so a and b part by |t - m| (2 eps / 3) / std^2.
+    # In float32, _moments' sums of n values and squares give the mean within gamma_n mean|x| and the variance
+    # E x^2 - m^2 within gamma_(n + 2) (E x^2 + m^2), which the square root halves relative to the variance;
+    # b's inputs 5 + 3t carry a rounding of their own.
+    eps = inspect.signature(standardise).parameters["eps"].default
+    std, n = t[present].std(0, unbiased=False), int(present.sum())
+
+    def rounding(x):
+        m, second = x[present].mean(0), x[present].square().mean(0)
+        s = x[present].std(0, unbiased=False)
+        error_std = tol.summed(n + 2, second + m.square(), torch.float32) / (2 * s)
+        return ((tol.summed(n, x[present].abs().mean(0), torch.float32) + (x - m).abs() * error_std / s) / s
+                + tol.rounded(x.abs(), torch.float32) / s)
+
+    bound = (t - t[present].mean(0)).abs() * (2 * eps / 3) / std.square() + rounding(t) + rounding(5.0 + 3.0 * t)
+    assert ((a - b).abs() <= bound).all()
+    # mean 0 and std std / (std + eps) of the standardised present rows, within their values' rounding and n-term sums
+    assert (a[present].mean(0).abs() <= rounding(t).max() + tol.summed(n, a[present].abs().mean(0), torch.float32)).all()
+    assert ((a[present].std(0, unbiased=False) - std / (std + eps)).abs() <= rounding(t).max() + tol.summed(2 * n + 2, 1.0, torch.float32)).all()
 
 
 def test_views_control_never_sees_state_and_crops_follow_the_scales():
@@ -167,8 +197,11 @@ def test_the_joint_sigreg_ablation_removes_exactly_sigreg_z_from_the_loss(name):
     assert set(a) == set(b)
     for k in a:
         if k != "loss":
-            assert torch.allclose(a[k], b[k]), k
-    assert torch.allclose(a["loss"] - b["loss"], full.config.sigreg_weight * a["sigreg_z"])
+            assert torch.equal(a[k], b[k]), k  # the same computation on the same weights
+    # the totals add the same terms in the same order but one: each sum of the <= 12 weighted terms rounds within
+    # gamma_12 of the sum of their magnitudes (all terms are non-negative)
+    rounding = tol.summed(len(a), a["loss"] + b["loss"], torch.float32).item()
+    torch.testing.assert_close(a["loss"] - b["loss"], full.config.sigreg_weight * a["sigreg_z"], rtol=0, atol=rounding)
     assert not b["sigreg_z"].requires_grad and a["sigreg_z"].requires_grad
     b["loss"].backward()
     assert ablated.fuser.proj_v.weight.grad.abs().sum() > 0
