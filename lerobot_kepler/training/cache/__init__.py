@@ -11,7 +11,7 @@ ranks of a torchrun launch), pipeline.py (the same steps as datatrove tasks), re
 cache), cli.py (`kepler-cache`). Exports load lazily, so that the CLI parses its arguments before torch loads.
 """
 
-from importlib import import_module
+from lerobot_kepler._lazy import lazy_exports
 
 _EXPORTS = {
     "bytes_per_frame": "lerobot_kepler.training.cache.reader",
@@ -21,8 +21,4 @@ _EXPORTS = {
 }
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'lerobot_kepler.training.cache' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
