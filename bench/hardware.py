@@ -14,10 +14,11 @@ from pathlib import Path
 
 import torch
 
-from bench.kernel_paths import PATHS
-
-# Environment variables that hold torch's CPU kernels below what the CPU has (the avx2 path sets all four).
-ISA_CAPS = tuple(PATHS["avx2"])
+# The environment variables that hold torch's CPU kernel libraries to AVX2 on any x86 CPU (aten, oneDNN, MKL,
+# fbgemm): bench/kernel_paths.py's avx2 path, which bench/avx2.sh exports.
+AVX2_CAPS = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+             "FBGEMM_ENABLE_INSTRUCTIONS": "AVX2"}
+ISA_CAPS = tuple(AVX2_CAPS)  # recorded by describe() when set
 FLAG_PATTERN = re.compile(r"^(avx2|avx512\w*|amx\w*|avx_vnni\w*|fma|f16c)$")
 GEMM_SIZE = 2048
 

@@ -26,14 +26,11 @@ import sys
 import time
 from pathlib import Path
 
+from bench import hardware
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "test_isa"
-PATHS = {
-    "native": {},
-    "avx512_bf16": {"ONEDNN_MAX_CPU_ISA": "AVX512_CORE_BF16"},
-    "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
-             "FBGEMM_ENABLE_INSTRUCTIONS": "AVX2"},
-}
+PATHS = {"native": {}, "avx512_bf16": {"ONEDNN_MAX_CPU_ISA": "AVX512_CORE_BF16"}, "avx2": hardware.AVX2_CAPS}
 # oneDNN's CPU ISA levels, lowest first, each with the /proc/cpuinfo flag that provides it.
 ONEDNN_LEVELS = (("AVX2", "avx2"), ("AVX512_CORE", "avx512f"), ("AVX512_CORE_VNNI", "avx512_vnni"),
                  ("AVX512_CORE_BF16", "avx512_bf16"), ("AVX512_CORE_AMX", "amx_tile"))
@@ -111,8 +108,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.env:
         print(" ".join(f"{k}={v}" for k, v in PATHS[args.env].items()))
         return 0
-    from bench import hardware
-
     flags = set(hardware.cpu_flags())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip() or None
     record = {"command": "make test-isa", "commit": commit, "machine": hardware.describe(), "paths": {}}

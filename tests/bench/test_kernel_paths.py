@@ -63,3 +63,16 @@ def test_the_readme_table_shows_each_paths_caps_kernels_and_result():
     assert rows[0] == "`make test-isa` at 0123456 on AMD EPYC (2 cores, torch 2.11):"
     assert rows[4] == "| native | none | AVX2 / AVX2 / AVX2 / AVX2 | 1 failed, 9 passed | 1.5 min |"
     assert rows[5] == "| avx2 | `ONEDNN_MAX_CPU_ISA=AVX2` | AVX2 / AVX2 / AVX2 / AVX2 | not run: the same kernels as native on this CPU |  |"
+
+
+def test_the_readme_kernel_path_tables_are_the_committed_records_rendered():
+    """README holds one block per committed bench/results/test_isa/<kind>.json, between
+    `<!-- test-isa: PATH -->` and `<!-- /test-isa -->`, equal to readme_table of that file."""
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    blocks = dict(re.findall(r"<!-- test-isa: (\S+) -->\n(.*?)\n<!-- /test-isa -->", readme, re.S))
+    records = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "bench/results/test_isa").glob("*.json"))
+    assert records and sorted(blocks) == records, (sorted(blocks), records)
+    for path, body in blocks.items():
+        assert body.strip() == readme_table(json.loads((ROOT / path).read_text())).strip(), path
