@@ -8,7 +8,8 @@ The model (Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed., 20
 floating-point operation returns its exact result times (1 + d), |d| <= u, the unit roundoff of its
 dtype, u = eps / 2 (round to nearest): 2^-24 for float32, 2^-53 for float64, 2^-8 for bfloat16,
 2^-11 for float16. A chain of n such factors stays within gamma_n = n u / (1 - n u) (Lemma 3.1).
-Every bound below is a worst case over summation orders, so it also covers a comparison of two orders.
+The rounding bounds below are worst cases over summation orders, so they also cover two orders compared;
+`sampling` is the one statistical tolerance, for checks of random draws.
 """
 
 from __future__ import annotations
@@ -114,6 +115,19 @@ def elementary(magnitude, dtype, calls: int = 1):
     return calls * ELEMENTARY_ULPS * 2 * unit_roundoff(dtype) * magnitude
 
 
+def rotation(dtype, magnitude=2.0):
+    """Rotation-matrix and 6-D rotation entries (within [-2, 2]) computed two ways, from quaternions or 6-D
+    rotations: fewer than 32 roundings on either side (a normalisation, products and sums of 4 terms;
+    Gram-Schmidt's normalisations, projection and cross product), first order. `magnitude`: a larger scale
+    of the values compared, if any."""
+    return rounded(magnitude, dtype, roundings=64)
+
+
+def decimals(places: int) -> float:
+    """A number written with `places` decimals lies within half a unit of its last place of the one it writes."""
+    return 0.5 * 10.0**-places
+
+
 def adam_step(step: int, betas: tuple[float, float] = (0.9, 0.999)) -> float:
     """The largest |update| / lr of Adam / AdamW at step t (1-based), over every gradient history.
 
@@ -121,7 +135,7 @@ def adam_step(step: int, betas: tuple[float, float] = (0.9, 0.999)) -> float:
     and the bias corrections 1 - b^t. Cauchy-Schwarz on m_t, pairing b1^(t-i) = (b1 / sqrt b2)^(t-i) sqrt(b2)^(t-i):
         |m_t| <= (1 - b1) sqrt(sum_(k<t) (b1^2 / b2)^k) sqrt(v_t / (1 - b2)),
     so |update| <= (1 - b1) / (1 - b1^t) * sqrt((1 - b2^t) / (1 - b2)) * sqrt(sum_(k<t) (b1^2 / b2)^k),
-    with equality for g_i growing like (b1 / b2)^i (eps only lowers it). Step 1 gives exactly 1 (the update is
+    with equality for g_i growing like (b2 / b1)^i (eps only lowers it). Step 1 gives exactly 1 (the update is
     g / |g|); at the default betas the bound rises to 7.3 (the often quoted (1 - b1) / sqrt(1 - b2) = 3.2
     holds for a single non-zero gradient only)."""
     b1, b2 = betas
