@@ -23,6 +23,8 @@ from lerobot_kepler.data.datasets import hash_split, load_dataset
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.spec.robots import get_robot
 
+from .. import tolerances as tol
+
 TASK = "reach-v3"
 SEED = 100
 SIZE = 64
@@ -77,7 +79,7 @@ def test_replaying_the_actions_from_the_seed_succeeds_again(dataset, episode):
         for i, frame in enumerate(frames):
             # Lossless video: the decoded frame is the rendered one; the state streams are the env's.
             np.testing.assert_array_equal(_uint8(frame[kf.IMAGE]), obs["pixels"]["primary"])
-            np.testing.assert_allclose(frame[kf.STATE].numpy(), obs["agent_pos"], atol=1e-6)
+            np.testing.assert_allclose(frame[kf.STATE].numpy(), obs["agent_pos"], atol=0, rtol=tol.unit_roundoff(np.float32))  # stored as float32
             obs, _, terminated, _, info = env.step(frame[kf.ACTION].numpy())
             assert info["is_success"] == (i == len(frames) - 1)
         assert terminated
@@ -106,7 +108,8 @@ def test_sawyer_schema_limits_are_the_model_files():
         model_limits = [tuple(env._env.model.joint(j).range) for j in SAWYER_JOINTS]
     finally:
         env.close()
-    np.testing.assert_allclose(np.array(robot.joint_limits_rad), np.array(model_limits), atol=1e-4)
+    # the schema writes the model's ranges with 4 decimals
+    np.testing.assert_allclose(np.array(robot.joint_limits_rad), np.array(model_limits), rtol=0, atol=tol.decimals(4))
     assert robot.dof == 7 and robot.joint_velocity and not robot.force_sensor
 
 

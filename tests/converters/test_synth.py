@@ -27,6 +27,8 @@ from converters.rh20t.synth.traps import TRAPS, check_traps
 from converters.rh20t.synth.write import render_camera_frames
 from lerobot_kepler.spec.robots import get_robot
 
+from .. import tolerances as tol
+
 
 def load(path: Path):
     return np.load(path, allow_pickle=True).item()
@@ -111,7 +113,8 @@ def test_clean_scene_layout_matches_format_doc(corpus):
             assert [item["timestamp"] for item in stream[s]] == ticks[s]  # camera-aligned, one to one
             assert all(set(item) == fields for item in stream[s])
     tcp = load(t / "tcp_base.npy")[serials[0]][0]["tcp"]
-    assert tcp.shape == (7,) and np.isclose(np.linalg.norm(tcp[3:]), 1.0)
+    # a normalised quaternion: a normalisation and this norm, fewer than 16 roundings of values <= 1
+    assert tcp.shape == (7,) and np.isclose(np.linalg.norm(tcp[3:]), 1.0, rtol=0, atol=tol.rounded(1.0, tcp.dtype, roundings=16))
     joint, gripper = load(t / "joint.npy"), load(t / "gripper.npy")
     for s in serials:
         assert list(joint[s]) == ticks[s] and all(v.shape == (14,) for v in joint[s].values())
@@ -247,12 +250,18 @@ def test_tcp_is_forward_kinematics_of_joints_in_every_frame(tmp_path):
         q = np.stack(list(joint[s].values()))[:, :7]
         points, _ = forward_kinematics(q)
         base = np.stack([i["tcp"] for i in tcp_base[s]])
-        assert np.allclose(points[:, -1], base[:, :3], atol=1e-9)
+        assert np.array_equal(points[:, -1], base[:, :3])  # the generator's forward kinematics of the same joints
         cam = np.stack([i["tcp"] for i in tcp_cam[s]])
         extr = data.cameras[s].extrinsics
-        assert np.allclose((extr @ pose_matrix(base[:, :3], base[:, 3:]))[:, :3, 3], cam[:, :3], atol=1e-9)
+        # a 4 x 4 product after the pose's rotation matrix
+        pose = pose_matrix(base[:, :3], base[:, 3:])
+        bound = tol.summed(4, np.abs(extr) @ np.abs(pose), np.float64) + tol.rotation(np.float64, np.abs(extr) @ np.abs(pose))
+        assert (np.abs((extr @ pose)[:, :3, 3] - cam[:, :3]) <= bound[:, :3, 3]).all()
         raw_minus_zeroed = np.stack([i["raw"] - i["zeroed"] for i in load(t / "force_torque_base.npy")[s]])
-        assert np.allclose(raw_minus_zeroed, raw_minus_zeroed[0]) and np.abs(raw_minus_zeroed[0]).max() > 0.05
+        raw = np.stack([i["raw"] for i in load(t / "force_torque_base.npy")[s]])
+        # zeroed = raw - offset, subtracted back here: two roundings of values within |raw| + |offset|, per frame
+        offset = tol.rounded(np.abs(raw).max() + np.abs(raw_minus_zeroed).max(), raw.dtype, roundings=4)
+        assert np.allclose(raw_minus_zeroed, raw_minus_zeroed[0], rtol=0, atol=offset) and np.abs(raw_minus_zeroed[0]).max() > 0.05
 
 
 def test_joints_move_in_the_arms_synergies_and_cover_every_joint(tmp_path):
@@ -354,4 +363,4 @@ def test_matrix_to_quat_round_trips_every_rotation():
     quat[:4] = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [1, 0, 0, 0]]  # 180-degree turns and identity
     rot = quat_to_matrix(quat)
     back = matrix_to_quat(rot)
-    assert np.allclose(quat_to_matrix(back), rot, atol=1e-12) and (back[:, 0] >= 0).all()
+    assert np.allclose(quat_to_matrix(back), rot, rtol=0, atol=tol.rotation(np.float64)) and (back[:, 0] >= 0).all()

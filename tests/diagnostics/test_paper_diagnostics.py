@@ -13,6 +13,8 @@ from lerobot_kepler.diagnostics.loss_curve import find_log, loss_figure, read_lo
 from lerobot_kepler.diagnostics.patch_pca import adjacent_sharpness, patch_sharpness
 from lerobot_kepler.diagnostics.registers import attention_and_norms, pick_frames, register_stats
 
+from .. import tolerances as tol
+
 PATCHES = 196
 
 
@@ -54,8 +56,11 @@ def test_fuser_attention_from_cached_tokens_equals_attention_from_images():
     images = torch.randint(0, 255, (2, 3, 64, 64), dtype=torch.uint8)
     tokens = encoder.backbone(images)
     attention, norms = attention_and_norms(encoder, tokens)
-    np.testing.assert_allclose(attention, fuser_attention(encoder, images).numpy(), rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(norms, tokens.norm(dim=-1).numpy(), rtol=1e-6)
+    # the same tokens through the fuser twice; attention weights lie in [0, 1]
+    np.testing.assert_allclose(attention, fuser_attention(encoder, images).numpy(), rtol=0,
+                               atol=tol.encoder_outputs(1.0, encoder, images=False))
+    # norms: sums of D non-negative squares in other orders, then a square root
+    np.testing.assert_allclose(norms, tokens.norm(dim=-1).numpy(), atol=0, rtol=tol.reordered(tokens.shape[-1] + 1, 1.0, torch.float32))
 
 
 def test_adjacent_sharpness_of_known_grids():

@@ -10,6 +10,8 @@ from lerobot_kepler.evaluation.extractors import (CallableFeature, KeplerLatents
                                                   parse_features)
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
+from .. import tolerances as tol
+
 
 @pytest.fixture(scope="module")
 def seed_dirs(tmp_path_factory):
@@ -42,7 +44,7 @@ def test_weight_shuffled_control_keeps_each_tensors_values_but_not_their_places(
     assert all(torch.equal(a, b) for a, b in zip(plain.backbone.parameters(), shuffled.backbone.parameters()))
     tokens = torch.randn(3, 196, plain.encoder.config.vision_dim)
     z, z_shuffled = (e(tokens, None, None) for e in (plain, shuffled))
-    assert not torch.allclose(z["kepler.z_v#0"], z_shuffled["export_shuffled.z_v#0"])
+    assert not torch.equal(z["kepler.z_v#0"], z_shuffled["export_shuffled.z_v#0"])  # the same computation, other weights
 
 
 def test_extract_streams_every_row_and_reuses_the_cache(tiny_converted_root, seed_dirs, tmp_path):
@@ -57,7 +59,9 @@ def test_extract_streams_every_row_and_reuses_the_cache(tiny_converted_root, see
     first = extract(data, extractors, cache_dir=tmp_path, batch_size=16)
     assert sum(calls) == len(data)
     assert first["kepler.z_v#0"].shape == (len(data), 64) and first["bright"].shape == (len(data), 3)
-    assert not np.allclose(first["kepler.z_v#0"], first["kepler.z#0"])  # state visible changes the latent
+    # state visible changes the latent: the same tokens under other masks differ by more than the fuser's rounding
+    z, z_v = first["kepler.z#0"], first["kepler.z_v#0"]
+    assert np.abs(z - z_v).max() > tol.encoder_outputs(np.abs(z).max(), extractors[0].encoder, images=False)
     renamed = [KeplerLatents(seed_dirs / "seed0", name="other"), extractors[1]]
     second = extract(data, renamed, cache_dir=tmp_path)
     assert sum(calls) == len(data)  # served from the cache

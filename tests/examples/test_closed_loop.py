@@ -26,6 +26,8 @@ from examples.closed_loop.stats import paired, wilson
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.spec.features import IMAGE
 
+from .. import tolerances as tol
+
 TASK = "reach-v3"
 EPISODES = 2
 LENGTH = 80
@@ -99,17 +101,19 @@ def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
     row = int(np.flatnonzero((table["episode_index"] == 0).to_numpy() & (table["frame_index"] == 0).to_numpy())[0])
     assert live.shape == (3, columns.shape[1])
     # Same pixels, same computation: the decoded demo frame through the same encoder, one frame per call
-    # as in lerobot-eval, gives the live latent to float precision.
+    # as in lerobot-eval (in its own process, whose kernels may split sums otherwise), gives the live latent.
     demo = LeRobotDataset(f"local/{TASK}", root=study / TASK / "demos" / TASK, video_backend="pyav")
     encoder = KeplerEncoder.from_pretrained(study / TASK / "encoder" / "pretrained_model").eval()
     with torch.no_grad():
         offline = encoder.encode_images(demo[row][IMAGE][None]).numpy()[0]
-    np.testing.assert_allclose(live[0], offline, atol=1e-6, rtol=0)
-    # The column was encoded 32 frames per call; fp32 kernels differ with the batch size by ~1e-4 here.
-    np.testing.assert_allclose(live[0], columns[row], atol=1e-3, rtol=0)
+    rounding = tol.encoder_outputs(np.abs(offline).max(), encoder)
+    np.testing.assert_allclose(live[0], offline, rtol=0, atol=rounding)
+    # The column was encoded 32 frames per call: kernels sum in other orders for other batch sizes.
+    np.testing.assert_allclose(live[0], columns[row], rtol=0, atol=rounding)
     assert int(np.argmin(np.abs(columns - live[0]).max(1))) == row
-    # The latent follows the frame: after the policy's first actions, the live latent moves.
-    assert np.abs(live[2] - live[0]).max() > 1e-4
+    # The latent follows the frame: after the policy's first actions, the live latent moves (one frame per call
+    # each time: an unchanged latent would repeat its bits).
+    assert not np.array_equal(live[2], live[0])
 
 
 def test_wilson_and_paired_statistics():

@@ -176,4 +176,4 @@ def test_encoding_interrupted_then_rerun_equals_an_uninterrupted_encoding(two_da
         table = pq.read_table(sorted((root / "data").glob("*/*.parquet"))[0])
         return np.stack(table.column("observation.environment_state").to_numpy(zero_copy_only=False))
 
-    np.testing.assert_allclose(latents(out), latents(tmp_path / "reference"), atol=1e-5, rtol=0)
+    np.testing.assert_array_equal(latents(out), latents(tmp_path / "reference"))  # batches of 1 both: the same computation

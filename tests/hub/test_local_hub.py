@@ -47,7 +47,7 @@ def test_download_by_branch_tag_and_commit_matches_local_folders(local_hub, two_
     assert commit_v1 != commit_v2
 
     expected_v1, expected_v2 = _z_v(KeplerEncoder.from_pretrained(v1), images), _z_v(KeplerEncoder.from_pretrained(v2), images)
-    assert not torch.allclose(expected_v1, expected_v2)  # the versions are distinguishable
+    assert not torch.equal(expected_v1, expected_v2)  # the versions are distinguishable, bit for bit as compared below
 
     assert torch.equal(_z_v(KeplerEncoder.from_pretrained(REPO_ID), images), expected_v2)  # main = newest
     assert torch.equal(_z_v(KeplerEncoder.from_pretrained(REPO_ID, revision="v1"), images), expected_v1)

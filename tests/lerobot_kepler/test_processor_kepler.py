@@ -43,7 +43,7 @@ def test_step_in_a_pipeline_adds_z_v_and_keeps_the_rest(encoder_dir, tiny_encode
     z_v = out[KEPLER_LATENT]
     assert z_v.shape == (2, tiny_encoder.config.dim) and z_v.dtype == torch.float32
     torch.testing.assert_close(z_v, _z_v(tiny_encoder, images))
-    assert not torch.allclose(z_v[0], z_v[1])  # depends on the frame
+    assert not torch.equal(_z_v(tiny_encoder, images.flip(0))[0], _z_v(tiny_encoder, images)[0])  # depends on the frame in its row
     assert torch.equal(out[kf.IMAGE], images) and torch.equal(out[kf.STATE], state)
 
 
@@ -125,4 +125,4 @@ def test_in_a_built_in_policy_preprocessor_on_dataset_batches(encoder_dir, tiny_
     out = preprocessor(batch)
     assert out[KEPLER_LATENT].shape == (4, tiny_encoder.config.dim)
     torch.testing.assert_close(out[KEPLER_LATENT], _z_v(tiny_encoder, batch[kf.IMAGE]))
-    assert not torch.allclose(out[kf.IMAGE], batch[kf.IMAGE])  # ACT's normaliser still ran after the step
+    assert not torch.equal(out[kf.IMAGE], batch[kf.IMAGE])  # ACT's normaliser still ran after the step

@@ -7,6 +7,8 @@ from safetensors.torch import load_file, save_file
 
 from lerobot_kepler.losses.sigreg import GAUSSIAN_EXPECTATION, SlicedEppsPulley
 
+from .. import tolerances as tol
+
 
 def _gaussian(n, d, seed):
     return torch.randn(n, d, generator=torch.Generator().manual_seed(seed))
@@ -33,7 +35,7 @@ def test_wrong_scale_and_shift_are_penalised_and_valid_rows_select():
     assert sigreg(x + 2.0, step=0) > 10 * sigreg(x, step=0)
     junk = torch.cat([x, torch.full((64, 32), 50.0)])
     keep = torch.arange(576) < 512
-    assert torch.allclose(sigreg(junk, step=0, valid=keep), sigreg(x, step=0))
+    assert torch.equal(sigreg(junk, step=0, valid=keep), sigreg(x, step=0))  # the same rows, the same computation
 
 
 def test_slices_are_redrawn_per_step_and_reproducible():
@@ -66,11 +68,23 @@ def test_two_gloo_processes_equal_one_process_on_the_concatenated_batch(run_two_
     out = run_two_ranks(_RANK_CODE)
 
     whole = x.clone().requires_grad_(True)
-    expected = SlicedEppsPulley(num_slices=64)(whole, step=7, valid=valid)
+    sigreg = SlicedEppsPulley(num_slices=64)
+    expected = sigreg(whole, step=7, valid=valid)
     expected.backward()
     ranks = [load_file(str(out / f"rank{r}.safetensors")) for r in range(2)]
+    # Only the [S, T] sums over the n valid rows of cos and sin (each <= 1) are regrouped across ranks: by at most
+    # `reordered(n, n)`, plus what each row's terms may move by with other batch sizes (a projection on D coordinates
+    # summed in another order, times t; cos and sin by other kernels). The statistic n sum_t w_t ((c / n - phi)^2 +
+    # (s / n)^2), with |c / n - phi| <= 2 and |s / n| <= 1, moves by 6 sum_t w_t that; a row's gradient takes those
+    # sums / n through terms of at most (2 + 1) 2 w_t t, and sums S T of them.
+    n, w, t = int(valid.sum()), sigreg.weights, sigreg.t
+    size = n * (1 + t.max().item() * x.norm(dim=1).max().item())
+    sums = tol.reordered(n + x.shape[1], size, torch.float32) + tol.elementary(n, torch.float32, calls=2)
+    value_bound = 6 * w.sum().item() * sums
     for result in ranks:
-        assert torch.allclose(result["value"], expected.detach(), rtol=1e-5)
+        torch.testing.assert_close(result["value"], expected.detach().reshape(1), rtol=0, atol=value_bound)
     # DDP averages gradients over ranks; each rank's gradient is the global one times the world size
     ranks_grad = torch.cat([r["grad"] for r in ranks]) / 2
-    assert torch.allclose(ranks_grad, whole.grad, rtol=1e-4, atol=1e-7)
+    row = (6 * w * t).sum().item()
+    bound = row * sums / n + tol.reordered(sigreg.num_slices * len(t), row, torch.float32)
+    torch.testing.assert_close(ranks_grad, whole.grad, rtol=0, atol=bound)

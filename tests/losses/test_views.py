@@ -8,6 +8,8 @@ import torch
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 from lerobot_kepler.losses.views import lejepa_terms
 
+from .. import tolerances as tol
+
 
 def _views(v=6, b=128, k=16, seed=0):
     return torch.randn(v, b, k, generator=torch.Generator().manual_seed(seed))
@@ -25,19 +27,22 @@ def test_the_target_is_the_mean_of_the_global_views_only():
     sigreg = SlicedEppsPulley(64)
     target = z[:2].mean(0)
     expected = (z - target).square().mean()
-    assert torch.allclose(lejepa_terms(z, 2, sigreg, step=0)["invariance"], expected)
+    assert torch.equal(lejepa_terms(z, 2, sigreg, step=0)["invariance"], expected)  # the same operations
     moved_local = z.clone()
     moved_local[5] += 10.0  # a local view moves: only its own error grows, the target stays
-    grown = lejepa_terms(moved_local, 2, sigreg, step=0)["invariance"] - expected
-    assert torch.allclose(grown, ((moved_local[5] - target).square().mean() - (z[5] - target).square().mean()) / 6)
+    moved = lejepa_terms(moved_local, 2, sigreg, step=0)["invariance"]
+    # means of V B K non-negative squares against means of B K of them, each within gamma of its size
+    rounding = tol.reordered(z.numel(), moved + expected, torch.float32).item()
+    torch.testing.assert_close(moved - expected, ((moved_local[5] - target).square().mean() - (z[5] - target).square().mean()) / 6,
+                               rtol=0, atol=rounding)
 
 
 def test_loss_is_the_lambda_mix_and_lambda_zero_ignores_sigreg():
     z = _views()
     sigreg = SlicedEppsPulley(64)
     terms = lejepa_terms(z, 2, sigreg, step=3, lam=0.05)
-    assert torch.allclose(terms["loss"], 0.95 * terms["invariance"] + 0.05 * terms["sigreg"])
-    assert torch.allclose(lejepa_terms(z, 2, sigreg, step=3, lam=0.0)["loss"], terms["invariance"])
+    assert torch.equal(terms["loss"], 0.95 * terms["invariance"] + 0.05 * terms["sigreg"])  # 1 - 0.05 is the double 0.95
+    assert torch.equal(lejepa_terms(z, 2, sigreg, step=3, lam=0.0)["loss"], terms["invariance"])  # 1 * x + 0 * y = x
 
 
 def test_sigreg_term_separates_spread_from_collapsed_views():

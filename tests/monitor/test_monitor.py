@@ -15,6 +15,8 @@ from lerobot_kepler.monitor.api import calibration_rows
 from lerobot_kepler.monitor.cli import main
 from lerobot_kepler.model.predictors import PREDICTORS_WEIGHTS
 
+from .. import tolerances as tol
+
 
 def test_trainer_exports_the_predictors_and_they_load_strictly(trained_run, tmp_path):
     folder = trained_run / "pretrained_model"
@@ -44,16 +46,22 @@ def test_streaming_score_equals_batch_score(trained_run):
     packet["ee_mask"][2] = False  # a frame without F/T: no ee score
     batch = monitor.score(packet)
     stream = monitor.stream()
+    # one frame against five through the fuser, the EMA target and the heads (`tolerances.network`); a score is a
+    # mean of squares of differences of their outputs, which doubles their relative error
+    keys = packet["vision_tokens"].shape[1] + packet["motor_mask"].shape[1] + packet["ee_mask"].shape[1] + 1
+    scored = torch.nn.ModuleList([monitor.encoder.fuser, monitor.predictors])
     for i in range(5):
         step = stream.step({k: v[i] for k, v in packet.items()})
         for name, value in step.items():
-            np.testing.assert_allclose(value, batch[name][i], rtol=1e-5, equal_nan=True)
+            np.testing.assert_allclose(value, batch[name][i], atol=0, rtol=tol.network(2.0, *tol.matrix_products(scored, keys)),
+                                       equal_nan=True, err_msg=name)
     for score in ("e", "e_from_v"):
         assert np.isnan(batch[score][2]) and np.isfinite(batch[score][[0, 1, 3, 4]]).all()
-    np.testing.assert_allclose(batch["combined"][2], np.mean([batch[s][2] for s in ("v", "m", "m_from_v")]), rtol=1e-6)
-    np.testing.assert_allclose(batch["eq2"][2], np.mean([batch[s][2] for s in ("v", "m")]), rtol=1e-6)
-    np.testing.assert_allclose(batch["eq2"][0], np.mean([batch[s][0] for s in ("v", "m", "e")]), rtol=1e-6)
-    np.testing.assert_allclose(batch["combined"][0], np.mean([batch[s][0] for s in ("v", "m", "e", "m_from_v", "e_from_v")]), rtol=1e-6)
+    mean = tol.reordered(5, 1.0, np.float64)  # means of at most 5 non-negative float64 scores, summed in other orders
+    np.testing.assert_allclose(batch["combined"][2], np.mean([batch[s][2] for s in ("v", "m", "m_from_v")]), rtol=mean)
+    np.testing.assert_allclose(batch["eq2"][2], np.mean([batch[s][2] for s in ("v", "m")]), rtol=mean)
+    np.testing.assert_allclose(batch["eq2"][0], np.mean([batch[s][0] for s in ("v", "m", "e")]), rtol=mean)
+    np.testing.assert_allclose(batch["combined"][0], np.mean([batch[s][0] for s in ("v", "m", "e", "m_from_v", "e_from_v")]), rtol=mean)
 
 
 def test_calibration_reads_held_out_valid_rows_only(trained_run, converted_root):

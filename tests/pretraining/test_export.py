@@ -11,6 +11,7 @@ from safetensors.torch import load_file
 from lerobot_kepler.model.backbone import IMAGENET_MEAN, FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
+from .. import tolerances as tol
 from .conftest import TEST_RUN
 
 
@@ -56,4 +57,5 @@ def test_kepler_config_takes_the_folder_and_its_tokens_are_timms(pretrained_dir)
     with torch.no_grad():
         expected = vit.forward_features(backbone.preprocess(images))[:, vit.num_prefix_tokens:]
     assert backbone(images).shape == (4, 16, 192)
-    assert torch.allclose(backbone(images), expected, atol=1e-5)
+    tokens = backbone(images)  # the same fp32 ViT as timm's, through the backbone's own forward
+    torch.testing.assert_close(tokens, expected, rtol=0, atol=tol.network(expected.abs().max(), *tol.matrix_products(vit, tokens.shape[1] + 1)))

@@ -25,7 +25,7 @@ def test_embedding_is_the_mean_of_patch_tokens_and_views_of_two_sizes_pass(tmp_p
     x = torch.randn(3, 3, 32, 32)
     with torch.no_grad():
         tokens = net.vit.forward_features(x)[:, net.vit.num_prefix_tokens:]
-        assert torch.allclose(net.embed(x), tokens.mean(1))
+        assert torch.equal(net.embed(x), tokens.mean(1))  # the same operations
         local = local_view_size(cfg, net.patch_size)
         assert local == 16  # 96/224 of 32 px, in whole 8 px patches
         emb, proj = net(torch.randn(2, 3, 3, 32, 32), torch.randn(4, 3, 3, local, local))

@@ -50,7 +50,7 @@ def test_tokens_and_packet_fields_match_the_dataset_frames(tiny_cache, converted
             np.testing.assert_array_equal(fields[key][i], packet[key], err_msg=key)
         for key in ("motor", "ee"):  # float32 sin, cos, log1p and 6-D rotations of all rows here, of one row there
             scale = np.abs(packet[key]).max()
-            bound = tol.elementary(scale, np.float32, calls=2) + tol.rounded(scale, np.float32, roundings=64)
+            bound = tol.elementary(scale, np.float32, calls=2) + tol.rotation(np.float32, scale)
             np.testing.assert_allclose(fields[key][i], packet[key], rtol=0, atol=bound, err_msg=key)
         assert fields["episode_index"][i] == int(frame["episode_index"])
 

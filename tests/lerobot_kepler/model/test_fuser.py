@@ -4,6 +4,8 @@ from torch import nn
 
 from lerobot_kepler.model.fuser import CrossAttention
 
+from ... import tolerances as tol
+
 
 def _perturbed(packet, key, rows=None):
     out = dict(packet)
@@ -23,7 +25,7 @@ def test_hidden_modalities_have_no_influence(tiny_encoder, random_packet, hidden
     for key in keys:
         assert torch.equal(tiny_encoder.encode(_perturbed(packet, key), hide=hidden), z)
     visible = next(k for k in ("vision_tokens", "motor", "ee") if k not in keys)
-    assert not torch.allclose(tiny_encoder.encode(_perturbed(packet, visible), hide=hidden), z)
+    assert not torch.equal(tiny_encoder.encode(_perturbed(packet, visible), hide=hidden), z)  # same computation, other input
 
 
 def test_invalid_tokens_have_no_influence(tiny_encoder, random_packet):
@@ -50,9 +52,10 @@ def test_latents_match_separate_encodes(tiny_encoder, random_packet):
     packet = random_packet()
     latents = tiny_encoder.latents(packet)
     expected = {"z": (), "z_hide_v": ("v",), "z_hide_m": ("m",), "z_hide_e": ("e",), "z_v": ("m", "e")}
+    rounding = tol.encoder_outputs(latents["z"].abs().max(), tiny_encoder, images=False)  # one batched attention against five
     for name, hide in expected.items():
-        torch.testing.assert_close(latents[name], tiny_encoder.encode(packet, hide=hide), atol=1e-5, rtol=1e-5)
-    assert not torch.allclose(latents["z"], latents["z_v"])
+        torch.testing.assert_close(latents[name], tiny_encoder.encode(packet, hide=hide), rtol=0, atol=rounding, msg=name)
+    assert (latents["z"] - latents["z_v"]).abs().max() > rounding
 
 
 def test_unknown_modality_is_an_error(tiny_encoder, random_packet):
@@ -76,7 +79,8 @@ def test_cross_attention_matches_torch_multihead_attention_convention():
     attend = torch.rand(b, n) > 0.4
     attend[:, 0] = True
     expected, _ = ref(queries, context, context, key_padding_mask=~attend)
-    torch.testing.assert_close(ours(queries[None], context, attend[None])[0], expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(ours(queries[None], context, attend[None])[0], expected, rtol=0,
+                               atol=tol.network(expected.abs().max(), *tol.matrix_products(ours, n)))
 
 
 def test_paper_size_has_about_two_million_trainable_parameters():
@@ -110,14 +114,16 @@ def test_attention_weights_sum_to_one_over_visible_keys_and_are_zero_on_blocked(
 def test_sdpa_path_equals_explicit_softmax_path():
     attn, queries, context, attend = _attention_case(seed=1)
     explicit, _ = attn(queries, context, attend, return_attention=True)
-    torch.testing.assert_close(attn(queries, context, attend), explicit, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(attn(queries, context, attend), explicit, rtol=0,
+                               atol=tol.network(explicit.abs().max(), *tol.matrix_products(attn, context.shape[1])))
 
 
 def test_fuser_pool_returns_the_same_latent_with_attention(tiny_encoder, random_packet):
     ctx = tiny_encoder.context(random_packet())
     attend = tiny_encoder.fuser.attend_mask(ctx, ("m", "e"))
     z, weights = tiny_encoder.fuser.pool(ctx.tokens, attend, return_attention=True)
-    torch.testing.assert_close(z, tiny_encoder.fuser.pool(ctx.tokens, attend), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(z, tiny_encoder.fuser.pool(ctx.tokens, attend), rtol=0,
+                               atol=tol.encoder_outputs(z.abs().max(), tiny_encoder, images=False))
     cfg = tiny_encoder.config
     assert len(weights) == cfg.depth and weights[-1].shape == (attend.shape[0], cfg.heads, cfg.num_queries, attend.shape[1] + 1)
     assert (weights[-1][..., ctx.slices["m"]] == 0).all()  # hidden motor tokens get no weight

@@ -7,6 +7,8 @@ from safetensors.torch import load_file, save_file
 
 from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 
+from ... import tolerances as tol
+
 
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory, tiny_encoder):
@@ -37,7 +39,8 @@ def test_encode_images_takes_any_batch_and_dtype(tiny_encoder):
     z_v = tiny_encoder.encode_images(images)
     assert z_v.shape == (7, 64) and torch.isfinite(z_v).all()
     torch.testing.assert_close(tiny_encoder.encode_images(images.float() / 255), z_v)
-    torch.testing.assert_close(tiny_encoder.encode_images(images[:1])[0], z_v[0], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(tiny_encoder.encode_images(images[:1])[0], z_v[0], rtol=0,  # a batch of 1 against 7
+                               atol=tol.encoder_outputs(z_v.abs().max(), tiny_encoder))
 
 
 def test_z_v_ignores_state_but_z_does_not(tiny_encoder, random_packet):
@@ -45,7 +48,8 @@ def test_z_v_ignores_state_but_z_does_not(tiny_encoder, random_packet):
     images = torch.rand(packet["motor"].shape[0], 3, 64, 64)
     with_images = {k: v for k, v in packet.items() if k != "vision_tokens"} | {"rgb": images}
     assert torch.equal(tiny_encoder.encode(with_images, hide=("m", "e")), tiny_encoder.encode_images(images))
-    assert not torch.allclose(tiny_encoder.encode(with_images), tiny_encoder.encode_images(images))
+    z, z_v = tiny_encoder.encode(with_images), tiny_encoder.encode_images(images)  # the same tokens under other masks
+    assert (z - z_v).abs().max() > tol.encoder_outputs(z_v.abs().max(), tiny_encoder, images=False)
 
 
 def _copy(saved, tmp_path):

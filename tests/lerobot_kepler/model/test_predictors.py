@@ -1,9 +1,13 @@
 """The predictors that travel with an encoder: running target moments, and errors in target-variance units."""
 
+import inspect
+
 import torch
 
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.model.predictors import Predictors, TargetMoments, load_predictors, save_predictors
+from lerobot_kepler.model.predictors import Predictors, TargetMoments, load_predictors, save_predictors, standardise
+
+from ... import tolerances as tol
 
 
 def test_running_moments_average_the_batches_then_follow_them():
@@ -32,7 +36,15 @@ def test_error_is_in_units_of_the_target_variance_for_both_head_kinds():
         last.weight /= 3.0
         last.bias.copy_((last.bias - 5.0) / 3.0)
     torch.testing.assert_close(raw.error("m", latent, target), std.error("m", latent, target))
-    torch.testing.assert_close(raw.error("m", latent, target), ((raw.heads["m"](latent) - target) / 3.0).square().mean(-1), rtol=1e-5, atol=1e-6)
+    prediction = raw.heads["m"](latent)
+    expected = ((prediction - target) / 3.0).square().mean(-1)
+    # error() standardises both by (x - 5) / (3 + eps): exactly (3 / (3 + eps))^2 times `expected`; in float32
+    # each standardised value is within a few roundings of its size |x - 5| / 3, which the difference e and its
+    # square carry into the mean as 2 |e| times that
+    eps = inspect.signature(standardise).parameters["eps"].default
+    e, size = (prediction - target).abs() / 3.0, ((prediction - 5.0).abs() + (target - 5.0).abs()) / 3.0
+    bound = expected * (1 - (3.0 / (3.0 + eps)) ** 2) + tol.rounded(2 * (e * size).mean(-1) + expected, torch.float32, roundings=6)
+    assert ((raw.error("m", latent, target) - expected).abs() <= bound).all()
 
 
 def test_moments_and_target_norm_round_trip(tmp_path):

@@ -6,9 +6,7 @@ from lerobot_kepler.spec import encodings as E
 
 from ... import tolerances as tol
 
-# Rotation entries lie in [-2, 2], reached by fewer than 32 roundings on either side of a comparison (a normalisation,
-# products and sums of 4 terms; Gram-Schmidt's normalisations, projection and cross product).
-ROTATION = tol.rounded(2.0, np.float64, roundings=64)
+ROTATION = tol.rotation(np.float64)
 
 
 @pytest.mark.parametrize("to", [np.asarray, torch.as_tensor])

@@ -69,10 +69,9 @@ def test_torch_batch_equals_numpy():
     for key in ("motor_mask", "ee_mask", "robot_id", "ts"):
         np.testing.assert_array_equal(torch_packet[key].numpy(), numpy_packet[key], err_msg=key)
     for key in ("motor", "ee"):
-        # torch's and numpy's float32 sin, cos and log1p (one call each side), and the 6-D rotation's fewer than
-        # 32 roundings each side (test_encodings)
+        # torch's and numpy's float32 sin, cos and log1p (one call each side), and the 6-D rotation's rounding
         scale = np.abs(numpy_packet[key]).max()
-        bound = tol.elementary(scale, np.float32, calls=2) + tol.rounded(scale, np.float32, roundings=64)
+        bound = tol.elementary(scale, np.float32, calls=2) + tol.rotation(np.float32, scale)
         np.testing.assert_allclose(torch_packet[key].numpy(), numpy_packet[key], rtol=0, atol=bound, err_msg=key)
 
 
