@@ -108,7 +108,9 @@ def _rank_gradients(ranks) -> list[dict[str, torch.Tensor]]:
     """The per-step gradients the two ranks applied, [{param index: grad}]; the ranks' are the same bits
     (an all-reduce leaves one result on every rank)."""
     saved = [load_file(str(ranks / f"grads{r}.safetensors")) for r in (0, 1)]
-    assert saved[0].keys() == saved[1].keys() and all(torch.equal(saved[0][k], saved[1][k]) for k in saved[0])
+    assert saved[0].keys() == saved[1].keys()
+    differ = [k for k in saved[0] if not torch.equal(saved[0][k], saved[1][k])]
+    assert not differ, f"the ranks applied other gradients at step/parameter {differ[:3]}"
     steps: list[dict[str, torch.Tensor]] = [{} for _ in range(1 + max(int(k.split("/")[0]) for k in saved[0]))]
     for key, grad in saved[0].items():
         step, index = key.split("/")
@@ -116,7 +118,7 @@ def _rank_gradients(ranks) -> list[dict[str, torch.Tensor]]:
     return steps
 
 
-def _replay_on_one_process(cfg, cache, ranks_grads, world=2) -> tuple[dict, list[float], int]:
+def _replay_on_one_process(cfg, cache, ranks_grads, world=2) -> tuple[dict, dict, list[float], int]:
     """The two-rank run's training, one step at a time on one process, checked at every step.
 
     As `train` does it (seeded initialisation, the epochs' global batches, fused AdamW, the EMA target), each
@@ -133,13 +135,14 @@ def _replay_on_one_process(cfg, cache, ranks_grads, world=2) -> tuple[dict, list
     than B x N terms more. So n = 2 B N terms bound the rounding of the pair (`tolerances.reordered`),
     against the tensor's gradient norm; a DDP fault moves whole tensors by a share of their norm (a rank's
     half batch instead of the global one: 3-70%; gradients summed instead of averaged: 100%).
-    Returns the fuser's weights, the per-epoch mean losses (as the run logs them) and n."""
+    Returns the fuser's weights at the start and at the end, the per-epoch mean losses (as the run logs them) and n."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         torch.manual_seed(cfg.seed)
         encoder = KeplerEncoder(cfg.encoder_config())
         objective = KeplerObjective(encoder.fuser, cfg.objective).train()
+        start = {f"fuser.{k}": v.clone() for k, v in encoder.fuser.state_dict().items()}
         names, params = zip(*[(name, p) for name, p in objective.named_parameters() if p.requires_grad])
         optimizer = make_optimizer(list(params), cfg.lr, cfg.weight_decay)
         rows = CachedRows(cache, [r.name for r in find_datasets(cfg.datasets)])
@@ -167,7 +170,7 @@ def _replay_on_one_process(cfg, cache, ranks_grads, world=2) -> tuple[dict, list
                 objective.update_target(step + 1, cfg.epochs * steps_per_epoch)
                 loss, step = loss + terms["loss"].item(), step + 1
             losses.append(loss / steps_per_epoch)
-        return {f"fuser.{k}": v for k, v in encoder.fuser.state_dict().items()}, losses, n
+        return start, {f"fuser.{k}": v for k, v in encoder.fuser.state_dict().items()}, losses, n
     finally:
         torch.set_num_threads(threads)
 
@@ -175,12 +178,17 @@ def _replay_on_one_process(cfg, cache, ranks_grads, world=2) -> tuple[dict, list
 def _assert_trained_like_one_process(cfg, cache, out, ranks) -> None:
     """The ranks' saved weights are the replay's exactly, and their logged losses the one-process losses
     of the same weights: every loss term is a sum of non-negative terms, rounded within
-    `tolerances.reordered` of the token rows and steps it sums."""
+    `tolerances.reordered` of the token rows and steps it sums. No weight moved further than the steps' AdamW
+    updates can move it (`tolerances.adam_drift`) beside the decay's pull towards 0, |w| (1 - (1 - lr wd)^steps)."""
     grads = _rank_gradients(ranks)
-    expected, losses, n = _replay_on_one_process(cfg, cache, grads)
+    start, expected, losses, n = _replay_on_one_process(cfg, cache, grads)
     ddp = _weights(out)
+    steps = len(grads)
     for k in expected:
         torch.testing.assert_close(ddp[k], expected[k], rtol=0, atol=0, msg=k)
+        decay = start[k].abs() * (1 - (1 - cfg.lr * cfg.weight_decay) ** steps)
+        moved = tol.adam_drift(cfg.lr, steps) + decay + tol.rounded(start[k].abs() + cfg.lr, torch.float32, roundings=3 * steps)
+        assert ((ddp[k] - start[k]).abs() <= moved).all(), k
     logged = [json.loads(line)["loss"] for line in (out / "train_log.jsonl").read_text().splitlines()]
     np.testing.assert_allclose(logged, losses, atol=0, rtol=tol.reordered(n + len(grads), 1.0, torch.float32))
 
