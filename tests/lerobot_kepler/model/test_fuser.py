@@ -107,7 +107,8 @@ def test_attention_weights_sum_to_one_over_visible_keys_and_are_zero_on_blocked(
     assert weights.shape == (3, 4, 4, 5, 13)
     blocked = ~attend[:, :, None, None, :].expand_as(weights)
     assert blocked.any() and (weights[blocked] == 0).all()
-    torch.testing.assert_close(weights.sum(-1), torch.ones(weights.shape[:-1]))
+    # softmax's sum of N exponentials and its divisions, then this sum of N weights in [0, 1]
+    torch.testing.assert_close(weights.sum(-1), torch.ones(weights.shape[:-1]), rtol=0, atol=tol.summed(2 * attend.shape[-1] + 2, 1.0, torch.float32))
     assert (weights[~blocked] > 0).all()
 
 

@@ -10,6 +10,8 @@ import torch
 from lerobot_kepler import KeplerEncoder, KeplerEncoderConfig
 from lerobot_kepler.spec.latents import EXPORTED, HIDDEN, MODALITIES, ONLINE, Z_V
 
+from ... import tolerances as tol
+
 ROOT = Path(__file__).resolve().parents[3]
 # A hidden set written out as a literal tuple of modality names, e.g. ("m", "e") or ("v",).
 LITERAL_SET = re.compile(r"""\(\s*["'][vme]["']\s*(,\s*["'][vme]["']\s*)*,?\s*\)""")
@@ -39,4 +41,5 @@ def test_the_encoder_returns_every_latent_of_the_table_and_z_v_is_its_hidden_set
     tokens = torch.randn(2, encoder.backbone.num_tokens, encoder.backbone.vision_dim)
     latents = encoder.latents({"vision_tokens": tokens})
     assert list(latents) == list(HIDDEN)
-    torch.testing.assert_close(latents["z_v"], encoder.encode({"vision_tokens": tokens}, hide=Z_V))
+    z_v = encoder.encode({"vision_tokens": tokens}, hide=Z_V)  # one attention against the batched five
+    torch.testing.assert_close(latents["z_v"], z_v, rtol=0, atol=tol.encoder_outputs(z_v.abs().max(), encoder, images=False))
