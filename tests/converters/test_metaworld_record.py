@@ -22,6 +22,8 @@ from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
 from lerobot_kepler.data.datasets import hash_split, load_dataset
 from lerobot_kepler.spec import features as kf
 
+from .. import tolerances as tol
+
 TASK = "reach-v3"
 SEED = 100
 SIZE = 64
@@ -76,7 +78,7 @@ def test_replaying_the_actions_from_the_seed_succeeds_again(dataset, episode):
         for i, frame in enumerate(frames):
             # Lossless video: the decoded frame is the rendered one; the state streams are the env's.
             np.testing.assert_array_equal(_uint8(frame[kf.IMAGE]), obs["pixels"]["primary"])
-            np.testing.assert_allclose(frame[kf.STATE].numpy(), obs["agent_pos"], atol=1e-6)
+            np.testing.assert_allclose(frame[kf.STATE].numpy(), obs["agent_pos"], atol=0, rtol=tol.unit_roundoff(np.float32))  # stored as float32
             obs, _, terminated, _, info = env.step(frame[kf.ACTION].numpy())
             assert info["is_success"] == (i == len(frames) - 1)
         assert terminated

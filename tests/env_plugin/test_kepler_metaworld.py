@@ -12,6 +12,8 @@ from lerobot_env_kepler.kepler_metaworld import SAWYER_JOINTS, STREAM_KEYS, Kepl
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.spec.robots import get_robot
 
+from .. import tolerances as tol
+
 TASK = "reach-v3"
 SIZE = 32
 
@@ -48,5 +50,6 @@ def test_sawyer_schema_limits_are_the_model_files():
         model_limits = [tuple(env._env.model.joint(j).range) for j in SAWYER_JOINTS]
     finally:
         env.close()
-    np.testing.assert_allclose(np.array(robot.joint_limits_rad), np.array(model_limits), atol=1e-4)
+    # the schema writes the model's ranges with 4 decimals
+    np.testing.assert_allclose(np.array(robot.joint_limits_rad), np.array(model_limits), rtol=0, atol=tol.decimals(4))
     assert robot.dof == 7 and robot.joint_velocity and not robot.force_sensor

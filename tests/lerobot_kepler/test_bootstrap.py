@@ -8,6 +8,8 @@ import pytest
 from lerobot_kepler import bootstrap
 from lerobot_kepler.bootstrap import paired_successes, wilson
 
+from .. import tolerances as tol
+
 
 def test_wilson_and_paired_statistics():
     low, high = wilson(0, 50)
@@ -32,7 +34,10 @@ def test_the_paired_interval_resamples_seeds_with_their_two_outcomes_together():
     draws = np.random.default_rng(0).integers(0, len(diff), (bootstrap.N_BOOT, len(diff)))
     tail = (1 - bootstrap.CI_LEVEL) / 2
     low, high = np.quantile(diff[draws].mean(1), [tail, 1 - tail])
-    assert result["ci_low"] == pytest.approx(low, abs=1e-12) and result["ci_high"] == pytest.approx(high, abs=1e-12)
+    # the same draws: each mean sums 40 terms of |x| <= 1 in an order of its library's own, then the
+    # percentile interpolates two of them (3 more roundings of values <= 1)
+    bound = tol.reordered(len(diff), 1.0, np.float64) + tol.rounded(1.0, np.float64, roundings=3)
+    assert result["ci_low"] == pytest.approx(low, abs=bound) and result["ci_high"] == pytest.approx(high, abs=bound)
     assert result["ci_low"] < result["difference"] < result["ci_high"]
 
 
