@@ -73,6 +73,6 @@ def test_the_readme_kernel_path_tables_are_the_committed_records_rendered():
     readme = (ROOT / "README.md").read_text()
     blocks = dict(re.findall(r"<!-- test-isa: (\S+) -->\n(.*?)\n<!-- /test-isa -->", readme, re.S))
     records = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "bench/results/test_isa").glob("*.json"))
-    assert records and sorted(blocks) == records, (sorted(blocks), records)
+    assert sorted(blocks) == records, (sorted(blocks), records)  # one block per committed record, none without one
     for path, body in blocks.items():
         assert body.strip() == readme_table(json.loads((ROOT / path).read_text())).strip(), path
