@@ -111,9 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     flags = set(hardware.cpu_flags())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip() or None
     record = {"command": "make test-isa", "commit": commit, "machine": hardware.describe(), "paths": {}}
+    # each path's kernels asked once (a torch start-up each); native's also names the results file
+    used_by = {path: kernels(path, flags) for path in dict.fromkeys(["native", *args.paths])}
     seen: dict[str, str] = {}
     for path in args.paths:
-        used = kernels(path, flags)
+        used = used_by[path]
         key = json.dumps(used, sort_keys=True)
         entry = {"caps": PATHS[path], "kernels": used}
         if key in seen:  # a cap above what the CPU has changes nothing: the run would repeat an earlier one
@@ -124,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"== {path}: {used}", flush=True)
             entry.update(run_suite(path, args.pytest_args))
         record["paths"][path] = entry
-    kind = kernels("native", flags)["onednn"].lower()
+    kind = used_by["native"]["onednn"].lower()
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / f"{kind}.json").write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps({p: e.get("summary", e.get("same_kernels_as")) for p, e in record["paths"].items()}, indent=1))
