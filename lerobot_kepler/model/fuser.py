@@ -149,6 +149,14 @@ class KeplerFuser(nn.Module):
 
         With return_attention=True also the per-block weights, a list of L tensors [B, h, M, N + 1]
         (or [V, B, h, M, N + 1]) whose last key is the null token."""
+        queries = self.attend(tokens, attend, return_attention=return_attention)
+        queries, weights = queries if return_attention else (queries, None)
+        z = queries.mean(dim=-2)  # eq. (7) [eq:pool]: mean over the M queries
+        return (z, weights) if return_attention else z
+
+    def attend(self, tokens: torch.Tensor, attend: torch.Tensor, return_attention: bool = False):
+        """The M query outputs Q^(L) of eq. (6) before the pool: tokens [B, N, d], attend [B, N] or
+        [V, B, N] -> [B, M, d] or [V, B, M, d] (`pool` is their mean over M)."""
         single = attend.ndim == 2
         attend = attend[None] if single else attend
         n_variants, b = attend.shape[:2]
@@ -161,9 +169,8 @@ class KeplerFuser(nn.Module):
             if return_attention:
                 queries, w = queries
                 weights.append(w[0] if single else w)
-        z = queries.mean(dim=2)  # eq. (7) [eq:pool]: mean over the M queries
-        z = z[0] if single else z
-        return (z, weights) if return_attention else z
+        queries = queries[0] if single else queries
+        return (queries, weights) if return_attention else queries
 
     def forward(self, ctx: Context, hide: Iterable[str] = ()) -> torch.Tensor:
         """z = Fuse(C, M_hide(S)) [B, d] (eq. (8))."""

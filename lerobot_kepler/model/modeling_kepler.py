@@ -2,6 +2,7 @@
 
     encoder = KeplerEncoder.from_pretrained("user/kepler-encoder")   # or a local folder
     z_v = encoder.encode_images(images)                               # [B, 3, H, W] -> [B, d]
+    tokens = encoder.encode_tokens(images)                            # [B, M, d]; tokens.mean(1) == z_v
     z = encoder.encode(packet)                                        # all modalities
     encoder.save_pretrained("out/")                                   # config.json, model.safetensors, README.md
 
@@ -17,6 +18,8 @@ from pathlib import Path
 from collections.abc import Iterable
 
 import torch
+import torch.nn.functional as F
+from einops import rearrange
 from torch import nn
 
 from lerobot_kepler.model import hub
@@ -81,6 +84,26 @@ class KeplerEncoder(nn.Module):
             return torch.zeros(0, self.config.dim, device=self.device)
         return self.encode({"rgb": pixels}, hide=Z_V)
 
+    def encode_tokens(self, images, patch_grid: int | None = None):
+        """The vision-only pass's M query outputs before the pool, [B, M, d]: z_v is their mean over M
+        (eq. (7)), so `encode_tokens(x).mean(1)` is `encode_images(x)`. Same image contract as
+        `encode_images`.
+
+        With `patch_grid=k` also the backbone's patch tokens (before W_v) average-pooled to a k x k grid,
+        [B, k*k, D_v] row-major, as a second value (the backbone resizes every frame to its input size, so
+        the patch grid, and k's upper bound, is the backbone's)."""
+        pixels = as_image_batch(images, patch=self.backbone.patch_size)
+        b = len(pixels)
+        vision = self.backbone(pixels) if b else torch.zeros(0, 0, self.config.vision_dim, device=self.device)
+        if b:
+            ctx = self.context({"vision_tokens": vision})
+            queries = self.fuser.attend(ctx.tokens, self.fuser.attend_mask(ctx, Z_V))
+        else:
+            queries = torch.zeros(0, self.config.num_queries, self.config.dim, device=self.device)
+        if not patch_grid:
+            return queries
+        return queries, pooled_patch_grid(vision, self.backbone.vit.patch_embed.grid_size, patch_grid)
+
     def latents(self, packet: dict) -> dict[str, torch.Tensor]:
         """z, z^(\\k) for k in v, m, e, and z_v (eq. (8)), each [B, d], from one shared context."""
         ctx = self.context(packet)
@@ -132,3 +155,14 @@ class KeplerEncoder(nn.Module):
         with tempfile.TemporaryDirectory() as tmp:
             self.save_pretrained(tmp)
             return str(api.upload_folder(repo_id=repo_id, folder_path=tmp, commit_message=commit_message))
+
+
+def pooled_patch_grid(vision: torch.Tensor, grid_size: tuple[int, int], k: int) -> torch.Tensor:
+    """Patch tokens [B, rows*cols, D_v] on a `grid_size` = (rows, cols) grid -> their k x k average pool [B, k*k, D_v]."""
+    rows, cols = grid_size
+    if k < 1 or k > min(rows, cols):
+        raise ValueError(f"patch_grid={k}: must be between 1 and the frame's patch grid {rows}x{cols}")
+    if vision.shape[0] == 0:
+        return vision.new_zeros(0, k * k, vision.shape[-1])
+    grid = rearrange(vision, "b (h w) c -> b c h w", h=rows, w=cols)
+    return rearrange(F.adaptive_avg_pool2d(grid, k), "b c h w -> b (h w) c")

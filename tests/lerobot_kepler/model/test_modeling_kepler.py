@@ -108,3 +108,25 @@ def test_checkpoint_without_backbone_reloads_it_from_backbone_weights(tmp_path):
     assert torch.equal(KeplerEncoder.from_pretrained(tmp_path / "slim").encode_images(images), encoder.encode_images(images))
     with pytest.raises(ValueError, match="random backbone must travel"):
         KeplerEncoder(KeplerEncoderConfig.tiny()).save_pretrained(tmp_path / "x", include_backbone=False)
+
+
+def test_encode_tokens_are_the_queries_that_z_v_pools(tiny_encoder):
+    images = torch.randint(0, 256, (3, 3, 64, 96), dtype=torch.uint8)
+    tokens = tiny_encoder.encode_tokens(images)
+    cfg = tiny_encoder.config
+    assert tokens.shape == (3, cfg.num_queries, cfg.dim)
+    assert torch.equal(tokens.mean(1), tiny_encoder.encode_images(images))  # eq. (7): z_v is their mean, same kernels
+    assert tiny_encoder.encode_tokens(images[:0]).shape == (0, cfg.num_queries, cfg.dim)
+
+
+def test_encode_tokens_pools_the_patch_grid_and_refuses_a_grid_finer_than_the_patches(tiny_encoder):
+    images = torch.randint(0, 256, (2, 3, 64, 96), dtype=torch.uint8)
+    tokens, grid = tiny_encoder.encode_tokens(images, patch_grid=2)
+    patches = tiny_encoder.backbone(images)  # [B, rows*cols, D_v] on the backbone's grid (it resizes every frame)
+    rows, cols = tiny_encoder.backbone.vit.patch_embed.grid_size
+    quadrant = patches.view(2, rows, cols, -1)[:, : rows // 2, : cols // 2].mean(dim=(1, 2))  # top-left cell
+    assert grid.shape == (2, 4, tiny_encoder.config.vision_dim)
+    torch.testing.assert_close(grid[:, 0], quadrant, rtol=0, atol=tol.summed(rows * cols // 4, patches.abs().max(), torch.float32))
+    assert torch.equal(tokens, tiny_encoder.encode_tokens(images))
+    with pytest.raises(ValueError, match=f"patch_grid={rows + 1}"):
+        tiny_encoder.encode_tokens(images, patch_grid=rows + 1)
