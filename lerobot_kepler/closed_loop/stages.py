@@ -1,4 +1,4 @@
-"""Resumable stages of the study, per task: demos -> backbone -> encoder -> encoded and state-only datasets.
+"""Resumable stages of the study, per task: demos -> backbone -> encoder -> z_v, token and state-only datasets.
 
 Each stage writes its folder, then `DONE.json` last; a folder without it is a killed stage and is
 redone from scratch. DONE.json also records the stage's settings (`settings`: its own options, those of
@@ -25,21 +25,23 @@ from lerobot.utils.constants import DEFAULT_FEATURES
 
 from converters.metaworld.record import RecordConfig, record
 from lerobot_kepler.closed_loop.config import DEMO_SEED, StudyConfig
+from lerobot_kepler.closed_loop.recipes import train_run
+from lerobot_kepler.closed_loop.rows import BASELINES, ENV_STATE, KEPLER_TOKENS, ROWS
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 from lerobot_kepler.spec import features as kf
 
 logger = logging.getLogger(__name__)
 
-ENV_STATE = "observation.environment_state"
 DONE = "DONE.json"
 SETTINGS = "settings"  # DONE.json's record of what the stage was made with
 
 
-def settings(cfg: StudyConfig, stage: str, policy: str | None = None) -> dict:
-    """What the result of `stage` ("demos", "backbone", "encoder", "data_z_v", "data_state", "train",
-    "eval") depends on: its own options and those of the stages it reads (so a change upstream is caught
-    at every stage below it), and the device it ran on."""
-    demos = {"demos": cfg.demos, "demo_seed": DEMO_SEED, "size": cfg.size}
+def settings(cfg: StudyConfig, stage: str, policy: str | None = None, run: dict | None = None) -> dict:
+    """What the result of `stage` ("demos", "backbone", "encoder", "data_z_v", "data_tokens", "data_state",
+    "train", "eval") depends on: its own options and those of the stages it reads (so a change upstream is
+    caught at every stage below it), and the device it ran on. `run` is a training run's own settings
+    (recipes.train_run: steps, learning rate, training seed, budget; evaluation seeds), cfg's first by default."""
+    demos = {"demos": cfg.n_demos, "demo_seed": DEMO_SEED, "size": cfg.size}
     backbone = {**demos, "backbone_epochs": 1 if cfg.tiny else cfg.backbone_epochs, "tiny": cfg.tiny, "device": cfg.device}
     encoder = {**backbone, "pretrain_backbone": cfg.pretrain_backbone, "encoder_epochs": 1 if cfg.tiny else cfg.encoder_epochs,
                "kepler_train_args": list(cfg.kepler_train_args)}
@@ -49,16 +51,20 @@ def settings(cfg: StudyConfig, stage: str, policy: str | None = None) -> dict:
         return demos
     if stage == "backbone":
         return backbone
-    if stage in ("encoder", "data_z_v"):
+    if stage in ("encoder", "data_z_v", "data_tokens"):
         return encoder
-    if policy in ("expert", "random"):
+    if policy in BASELINES:
         return {**evaluation, "policy": policy}
-    data = encoder if policy in ("act_z_v", "kepler_plugin") else demos
-    train = {**data, "policy": policy, "train_steps": cfg.train_steps, "batch_size": cfg.batch_size, "tiny": cfg.tiny,
-             "device": cfg.device, "tap_latents": cfg.tap_latents and policy == "act_z_v"}
+    row = ROWS[policy]
+    run = train_run(cfg, policy) if run is None else run
+    own = {k: v for k, v in run.items() if k != "eval_seeds"}
+    train = {**(encoder if row.needs_encoder else demos), "policy": policy, **own, "batch_size": cfg.batch_size,
+             "tiny": cfg.tiny, "device": cfg.device, "augment": row.augment, "tap_latents": cfg.tap_latents and policy == "act_z_v"}
     if stage == "train":
         return train
     if stage == "eval":
+        if "eval_seeds" in run:  # the recipe search: validation seeds
+            evaluation = {**evaluation, "eval_episodes": len(run["eval_seeds"]), "eval_seed": run["eval_seeds"][0]}
         return {**train, **evaluation, "eval_batch_size": cfg.eval_batch_size}
     raise KeyError(f"unknown stage {stage!r}")
 
@@ -157,7 +163,7 @@ def demos(cfg: StudyConfig, task: str) -> Path:
     folder = cfg.task_dir(task) / "demos"
     made_with = settings(cfg, "demos")
     if not reusable(folder, made_with, cfg.resume_anyway):
-        report = record(RecordConfig(tasks=[task], episodes=cfg.demos, seed=DEMO_SEED, out=fresh(folder), size=cfg.size,
+        report = record(RecordConfig(tasks=[task], episodes=cfg.n_demos, seed=DEMO_SEED, out=fresh(folder), size=cfg.size,
                                      progress=cfg.progress))
         mark_done(folder, report["tasks"][0], made_with)
     return folder / task
@@ -199,17 +205,20 @@ def encoder(cfg: StudyConfig, task: str, demos_root: Path, backbone_info: dict) 
     return folder / "pretrained_model"
 
 
-def encoded_dataset(cfg: StudyConfig, task: str, demos_root: Path, encoder_dir: Path) -> Path:
-    """`kepler-encode-dataset`: z_v as observation.environment_state, cameras dropped, then only the
-    columns ACT reads kept (policy_dataset): the Kepler streams it ignores cost a third of its data time."""
-    folder = cfg.task_dir(task) / "data_z_v"
-    made_with = settings(cfg, "data_z_v")
+def encoded_dataset(cfg: StudyConfig, task: str, demos_root: Path, encoder_dir: Path, tokens: bool = False) -> Path:
+    """`kepler-encode-dataset`: z_v as observation.environment_state (and, with `tokens`, the Kepler tokens
+    as observation.kepler_tokens), cameras dropped, then only the columns the policy reads kept
+    (policy_dataset): the Kepler streams it ignores cost a third of ACT's data time."""
+    name = "data_tokens" if tokens else "data_z_v"
+    folder = cfg.task_dir(task) / name
+    made_with = settings(cfg, name)
     if not reusable(folder, made_with, cfg.resume_anyway):
         encoded = fresh(folder) / "encoded" / task
         seconds = run_cli([bin_path("kepler-encode-dataset"), "--dataset", str(demos_root), "--encoder", str(encoder_dir),
-                           "--out", str(encoded), "--drop-cameras", "--device", cfg.device],
-                          cfg.task_dir(task) / "logs" / "encode.log")
-        rows = policy_dataset(encoded, folder / task, ENV_STATE)
+                           "--out", str(encoded), "--drop-cameras", "--device", cfg.device, *(["--tokens"] if tokens else [])],
+                          cfg.task_dir(task) / "logs" / f"encode_{name}.log")
+        columns = {kf.STATE: kf.STATE, **({KEPLER_TOKENS: KEPLER_TOKENS} if tokens else {ENV_STATE: ENV_STATE})}
+        rows = policy_dataset(encoded, folder / task, columns)
         shutil.rmtree(encoded.parent)
         mark_done(folder, {"seconds": seconds, "rows": rows}, made_with)
     return folder / task
@@ -223,21 +232,20 @@ def state_only_dataset(cfg: StudyConfig, task: str, demos_root: Path) -> Path:
     folder = cfg.task_dir(task) / "data_state"
     made_with = settings(cfg, "data_state")
     if not reusable(folder, made_with, cfg.resume_anyway):
-        rows = policy_dataset(demos_root, fresh(folder) / task, kf.TCP_POSE)
+        rows = policy_dataset(demos_root, fresh(folder) / task, {kf.STATE: kf.STATE, ENV_STATE: kf.TCP_POSE})
         mark_done(folder, {"rows": rows}, made_with)
     return folder / task
 
 
-def policy_dataset(source_root: Path, out: Path, env_state_from: str) -> int:
-    """A copy of `source_root` with what an ACT policy without a camera reads: observation.state, the
-    column `env_state_from` as observation.environment_state, and the non-observation columns (action,
-    success, reward, seed). Written frame by frame with LeRobot's writer (dataset_tools.modify_features
-    fails on the 2-D ee_window in pandas). Returns the number of rows."""
+def policy_dataset(source_root: Path, out: Path, columns: dict[str, str]) -> int:
+    """A copy of `source_root` with only what a policy without a camera reads: `columns` ({new name: source
+    column}) and the non-observation columns (action, success, reward, seed); any other observation (the
+    Kepler streams, a scene state) is left out. Written frame by frame with LeRobot's writer
+    (dataset_tools.modify_features fails on the 2-D ee_window in pandas). Returns the number of rows."""
     source = LeRobotDataset(f"local/{source_root.name}", root=source_root, video_backend="pyav")
     keep = {k: v for k, v in source.meta.features.items()
             if not k.startswith("observation.") and v["dtype"] not in ("video", "image") and k not in DEFAULT_FEATURES}
-    keep[kf.STATE] = source.meta.features[kf.STATE]
-    features = {**keep, ENV_STATE: source.meta.features[env_state_from]}
+    features = {**keep, **{new: source.meta.features[old] for new, old in columns.items()}}
     target = LeRobotDataset.create(f"local/{out.name}_policy", fps=source.fps, features=features, root=out,
                                    robot_type=source.meta.robot_type, use_videos=False, video_backend="pyav")
     rows = source.hf_dataset.with_format("numpy")
@@ -249,7 +257,9 @@ def policy_dataset(source_root: Path, out: Path, env_state_from: str) -> int:
             target.save_episode()
             episode = row["episode_index"]
         frame = {k: np.asarray(row[k]).reshape(spec["shape"]) for k, spec in keep.items()}
-        frame[ENV_STATE] = np.asarray(row[env_state_from], dtype=np.float32).reshape(features[ENV_STATE]["shape"])
+        for new, old in columns.items():
+            spec = features[new]
+            frame[new] = np.asarray(row[old], dtype=np.float32 if spec["dtype"] == "float32" else None).reshape(spec["shape"])
         target.add_frame({**frame, "task": tasks[int(row["task_index"])]})
     target.save_episode()
     target.finalize()

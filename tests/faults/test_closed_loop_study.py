@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -30,10 +31,7 @@ def _one_error_line(capsys) -> str:
 def _config(out, **changes):
     from lerobot_kepler.closed_loop.cli import build_parser, study_config
 
-    cfg = study_config(build_parser().parse_args(_argv(out)))
-    for name, value in changes.items():
-        setattr(cfg, name, value)
-    return cfg
+    return replace(study_config(build_parser().parse_args(_argv(out))), **changes)  # checked again, as the CLI checks
 
 
 def _finished_demos_stage(cfg) -> None:

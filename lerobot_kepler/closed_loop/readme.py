@@ -1,0 +1,96 @@
+"""The README's closed-loop tables, rendered from a study's results.json (never typed by hand).
+
+The README holds them between `<!-- closed-loop-results: PATH -->` and `<!-- /closed-loop-results -->`,
+PATH a committed results.json; tests/examples/test_closed_loop.py checks the block equals
+`readme_section` of that file. The study also writes the block to DIR/readme_section.md. Reads results of
+every version: records without demonstration counts, budgets or training seeds are one-seed,
+equal-steps rows.
+"""
+
+from __future__ import annotations
+
+from lerobot_kepler.closed_loop.report import BUDGETS, GROUPS, ORDER
+
+BLOCK_OPEN = "<!-- closed-loop-results: {path} -->"
+BLOCK_CLOSE = "<!-- /closed-loop-results -->"
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None or x != x else f"{100 * x:.0f}"
+
+
+def _cell(r: dict) -> str:
+    return f"{_pct(r['value'])}% [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]"
+
+
+def _rows(records: list[dict], demos, budget) -> list[dict]:
+    return [r for r in records if r.get("demos") == demos and r.get("budget", "equal_steps") == budget]
+
+
+def _main(results: dict) -> tuple[object, str]:
+    """The table's (demonstration count, budget): the largest count, the first budget the study ran."""
+    records = results["records"]
+    demos = max((r.get("demos") for r in records if r.get("demos") is not None), default=None)
+    budgets = [b for b in BUDGETS if any(r.get("budget", "equal_steps") == b for r in records)]
+    return demos, budgets[0] if budgets else "equal_steps"
+
+
+def _short(task: str) -> str:
+    return task.removesuffix("-v3")
+
+
+def readme_section(results: dict) -> str:
+    records, tasks = results["records"], results["config"]["tasks"]
+    demos, budget = _main(results)
+    main = _rows(records, demos, budget)
+    policies = [p for p in ORDER if any(r["policy"] == p for r in main)]
+    seeds = sorted({r.get("n_train_seeds", 1) for r in main if r["policy"] not in ("expert", "random")})
+    episodes = sorted({r["n_episodes"] for r in main})
+    lines = [f"Success rate (%) and 95% interval, {'/'.join(map(str, episodes))} episodes per row on unseen seeds, "
+             f"{'/'.join(map(str, seeds))} training seed(s) per trained row ({budget.replace('_', ' ')}"
+             f"{f', {demos} demonstrations' if demos else ''}); Wilson with one seed, a two-level bootstrap "
+             "(training seeds, then episodes) with more:", "",
+             "| task (group) | " + " | ".join(policies) + " |", "|---" * (len(policies) + 1) + "|"]
+    for task in tasks:
+        cells = {r["policy"]: r for r in main if r["task"] == task}
+        if cells:
+            group = f" ({GROUPS[task]})" if task in GROUPS else ""
+            lines.append(f"| {task}{group} | " + " | ".join(_cell(cells[p]) if p in cells else "-" for p in policies) + " |")
+    pairs = [c for c in results["comparisons"] if c.get("demos") == demos and c.get("budget", "equal_steps") == budget
+             and "random" not in (c["a"], c["b"])]
+    if pairs:
+        lines += ["", "Paired over the shared evaluation seeds (a minus b, 95% interval, p):", "",
+                  "| task | a − b | difference | 95% CI | p |", "|---|---|---|---|---|"]
+        for c in sorted(pairs, key=lambda c: (tasks.index(c["task"]) if c["task"] in tasks else 99, c["a"], c["b"])):
+            p = c.get("p", c.get("mcnemar_p"))
+            lines.append(f"| {_short(c['task'])} | {c['a']} − {c['b']} | {c['difference']:+.2f} | "
+                         f"[{c['ci_low']:+.2f}, {c['ci_high']:+.2f}] | {p:.2g} |")
+    wall = _rows(records, demos, "wall_clock")
+    if wall:
+        lines += ["", f"Equal training wall-clock ({results['config'].get('wall_clock_budget'):g} s of lerobot-train's timed steps "
+                  "per row: the steps each row's measured samples/s buys):", "",
+                  "| task | policy | samples/s | steps | success |", "|---|---|---|---|---|"]
+        for r in sorted(wall, key=lambda r: (tasks.index(r["task"]), ORDER.index(r["policy"]))):
+            if r["policy"] in ("expert", "random"):
+                continue
+            sps = results.get("wall_clock", {}).get(r["task"], {}).get(r["policy"], {}).get("samples_per_s")
+            lines.append(f"| {_short(r['task'])} | {r['policy']} | {'-' if sps is None else f'{sps:.1f}'} | {r['train_steps']} | "
+                         f"{_cell(r)} |")
+    counts = sorted({r["demos"] for r in records if r.get("demos") is not None})
+    if len(counts) > 1:
+        lines += ["", f"Success against demonstrations ({budget.replace('_', ' ')}):", "",
+                  "| task | policy | " + " | ".join(f"{n} demos" for n in counts) + " |", "|---" * (len(counts) + 2) + "|"]
+        for task in tasks:
+            for p in policies:
+                if p in ("expert", "random"):
+                    continue
+                at = {r["demos"]: r for r in records if r["task"] == task and r["policy"] == p
+                      and r.get("budget", "equal_steps") == budget}
+                if len(at) > 1:
+                    lines.append(f"| {_short(task)} | {p} | " + " | ".join(_cell(at[n]) if n in at else "-" for n in counts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def block(results: dict, path: str) -> str:
+    """The README block: the opening marker naming `path`, the tables, the closing marker."""
+    return f"{BLOCK_OPEN.format(path=path)}\n{readme_section(results).strip()}\n{BLOCK_CLOSE}"
