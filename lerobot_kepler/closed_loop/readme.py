@@ -47,9 +47,9 @@ def readme_section(results: dict) -> str:
     seeds = sorted({r.get("n_train_seeds", 1) for r in main if r["policy"] not in ("expert", "random")})
     episodes = sorted({r["n_episodes"] for r in main})
     lines = [f"Success rate (%) and 95% interval, {'/'.join(map(str, episodes))} episodes per row on unseen seeds, "
-             f"{'/'.join(map(str, seeds))} training seed(s) per trained row ({budget.replace('_', ' ')}"
-             f"{f', {demos} demonstrations' if demos else ''}); Wilson with one seed, a two-level bootstrap "
-             "(training seeds, then episodes) with more:", "",
+             f"{'/'.join(map(str, seeds))} training seed{'s' if seeds and seeds[-1] > 1 else ''} per trained row "
+             f"({budget.replace('_', ' ')}{f', {demos} demonstrations' if demos else ''}); Wilson with one seed, "
+             "a two-level bootstrap (training seeds, then episodes) with more:", "",
              "| task (group) | " + " | ".join(policies) + " |", "|---" * (len(policies) + 1) + "|"]
     for task in tasks:
         cells = {r["policy"]: r for r in main if r["task"] == task}
@@ -59,7 +59,8 @@ def readme_section(results: dict) -> str:
     pairs = [c for c in results["comparisons"] if c.get("demos") == demos and c.get("budget", "equal_steps") == budget
              and "random" not in (c["a"], c["b"])]
     if pairs:
-        lines += ["", "Paired over the shared evaluation seeds (a minus b, 95% interval, p):", "",
+        lines += ["", "Paired over the shared evaluation seeds (a minus b, 95% interval; p: McNemar exact with one training "
+                  "seed each, the two-level paired bootstrap's with more):", "",
                   "| task | a − b | difference | 95% CI | p |", "|---|---|---|---|---|"]
         for c in sorted(pairs, key=lambda c: (tasks.index(c["task"]) if c["task"] in tasks else 99, c["a"], c["b"])):
             p = c.get("p", c.get("mcnemar_p"))

@@ -12,10 +12,13 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
-from lerobot_kepler.closed_loop import evaluate, policies, recipes, report, stages
+from lerobot_kepler.closed_loop import evaluate, policies, readme, recipes, report, stages
 from lerobot_kepler.closed_loop.budget import wall_clock_steps
 from lerobot_kepler.closed_loop.config import StudyConfig
 from lerobot_kepler.closed_loop.rows import BASELINES, ROWS, missing
+
+README_FILE = "readme_section.md"  # the README's tables (closed_loop.readme), rewritten with results.json
+
 
 class StageError(RuntimeError):
     """A stage of one task failed (a CLI's exit status, a seed clash, a refused overwrite); the message
@@ -135,6 +138,7 @@ def run(cfg: StudyConfig) -> dict:
             results = report.write_results(cfg.out, asdict(cfg), records, report.comparisons(evaluations), {
                 "demos": {t: {k: v for k, v in d["expert_demos"].items() if k not in ("tried", "config")} for t, d in per_task.items()},
                 "wall_clock": {t: d["wall_clock"] for t, d in per_task.items() if d["wall_clock"]}})
+            (cfg.out / README_FILE).write_text(readme.readme_section(results))
             report.plot([r for r in records if r["demos"] == cfg.n_demos and r["budget"] == records[0]["budget"]],
                         cfg.out / "success_rate.png")
     return results

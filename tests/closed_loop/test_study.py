@@ -1,7 +1,8 @@
 """The closed-loop study end to end at toy size (2 demos, 2 lerobot-train steps, 2 lerobot-eval episodes):
 its reported success counts are the env's own `is_success` records, a rerun resumes without redoing a
-stage, and the z_v that `lerobot-eval` computes live from the rendered frame (the `kepler_latent` step
-saved in the act_z_v checkpoint) equals the dataset column `kepler-encode-dataset` wrote for that frame."""
+stage, the z_v that `lerobot-eval` computes live from the rendered frame (the `kepler_latent` step
+saved in the act_z_v checkpoint) equals the dataset column `kepler-encode-dataset` wrote for that frame,
+and a row trained at two seeds and again for the steps a wall-clock budget buys reports both."""
 
 from __future__ import annotations
 
@@ -19,7 +20,10 @@ from lerobot.datasets import LeRobotDataset
 
 from lerobot_env_kepler.constants import ENV_TYPE
 from lerobot_env_kepler.latent_tap import read_tap
+from lerobot_kepler.closed_loop import stages
+from lerobot_kepler.closed_loop.budget import wall_clock_steps
 from lerobot_kepler.closed_loop.cli import main
+from lerobot_kepler.closed_loop.config import TRAIN_SEED
 from lerobot_kepler.closed_loop.evaluate import env_success_count
 from lerobot_kepler.closed_loop.policies import LATENT_TAP_FILE
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
@@ -52,7 +56,8 @@ def test_reported_successes_are_the_envs_own(study):
         assert r["metric"] == "success_rate" and r["n_episodes"] == EPISODES
         assert r["ci_low"] <= r["value"] <= r["ci_high"]
         # The env plugin logs every step whose info has is_success (lerobot-eval's own env for act_z_v).
-        assert r["successes"] == env_success_count(study / TASK / "eval" / policy), policy
+        folder = study / TASK / "eval" / policy
+        assert r["successes"] == env_success_count(folder / "seed0" if policy == "act_z_v" else folder), policy
     assert records["expert"]["successes"] == EPISODES  # reach-v3's expert succeeds well within 80 steps
     assert records["act_z_v"]["train_samples_per_s"] > 0 and records["act_z_v"]["eval_s_per_episode"] > 0
     for png in ("success_rate.png", f"rollout_strip_{TASK}.png"):
@@ -84,8 +89,8 @@ def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
     """lerobot-eval from a demonstration's seed: its first frame is that demo's frame 0 (same env, same seed),
     so the latent the checkpoint's kepler_latent step computed from the render must equal the column."""
     kept = json.loads((study / TASK / "demos" / "DONE.json").read_text())["kept_seeds"]
-    checkpoint = json.loads((study / TASK / "policies" / "act_z_v" / "DONE.json").read_text())["checkpoint"]
-    tap = study / TASK / "policies" / "act_z_v" / LATENT_TAP_FILE
+    checkpoint = json.loads((study / TASK / "policies" / "act_z_v" / "seed0" / "DONE.json").read_text())["checkpoint"]
+    tap = study / TASK / "policies" / "act_z_v" / "seed0" / LATENT_TAP_FILE
     tap.unlink()
     # No --env.discover_packages_path: lerobot-eval imports the installed lerobot_env_kepler by its name.
     command = [str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={checkpoint}", f"--env.type={ENV_TYPE}", f"--env.task={TASK}",
@@ -113,3 +118,30 @@ def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
     # The latent follows the frame: after the policy's first actions, the live latent moves (one frame per call
     # each time: an unchanged latent would repeat its bits).
     assert not np.array_equal(live[2], live[0])
+
+
+@pytest.mark.slow
+def test_training_seeds_and_the_wall_clock_budget(study):
+    """act_state (no encoder: the demos stage is reused) at 2 training seeds, then for the steps 2 s buy at
+    its measured rate: both budgets reported over both seeds, the allotment in results.json. Last: it
+    rewrites results.json with this run's rows."""
+    budget = 2.0
+    assert main(["--task", TASK, "--demos", "2", "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
+                 "--policies", "act_state", "--tiny", "--episode-length", str(LENGTH), "--batch-size", "4",
+                 "--train-seeds", "2", "--wall-clock-budget", str(budget), "--no-progress"]) == 0
+    results = json.loads((study / "results.json").read_text())
+    rows = {(r["policy"], r["budget"]): r for r in results["records"]}
+    assert sorted(rows) == [("act_state", "equal_steps"), ("act_state", "wall_clock"), ("expert", "equal_steps"),
+                            ("random", "equal_steps")]
+    trained = [stages.read_done(study / TASK / "policies" / "act_state" / f"seed{k}") for k in range(2)]
+    assert [t["train_seed"] for t in trained] == [TRAIN_SEED, TRAIN_SEED + 1]
+    rate = sum(t["train_samples_per_s"] for t in trained) / 2
+    allotted = results["wall_clock"][TASK]["act_state"]
+    assert allotted["samples_per_s"] == pytest.approx(rate) and allotted["steps"] == wall_clock_steps(rate, 4, budget)
+    for k in range(2):
+        assert stages.read_done(study / TASK / "policies" / "act_state" / "wall_clock" / f"seed{k}")["train_steps"] == allotted["steps"]
+    for r in (rows[("act_state", "equal_steps")], rows[("act_state", "wall_clock")]):
+        assert r["n_train_seeds"] == 2 and r["interval"].startswith("two-level") and len(r["successes_per_seed"]) == 2
+        assert r["ci_low"] <= r["value"] <= r["ci_high"]
+    assert rows[("act_state", "wall_clock")]["train_steps"] == allotted["steps"]
+    assert (study / "readme_section.md").read_text().count("act_state") >= 2

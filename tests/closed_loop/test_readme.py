@@ -1,0 +1,58 @@
+"""The README's closed-loop tables (closed_loop.readme) are rendered from a results.json: every record's
+rate and interval appears in its row, training seeds and the two-level interval are named, and the
+wall-clock and demonstration-sweep tables appear only where the study ran them. Results of the earlier
+format (no seeds, budgets or demonstration counts) still render."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from lerobot_kepler.closed_loop.readme import block, readme_section
+
+REPO = Path(__file__).resolve().parents[2]
+COMMITTED = REPO / "examples" / "results" / "closed_loop" / "results.json"
+
+
+def _record(task, policy, value, low, high, demos=20, budget="equal_steps", seeds=3, steps=400):
+    return {"task": task, "policy": policy, "value": value, "ci_low": low, "ci_high": high, "n_episodes": 50,
+            "n_train_seeds": 0 if policy in ("expert", "random") else seeds, "demos": demos, "budget": budget,
+            "train_steps": None if policy in ("expert", "random") else steps}
+
+
+def _results() -> dict:
+    records = [_record("pick-place-v3", "expert", 1.0, 0.93, 1.0), _record("pick-place-v3", "random", 0.0, 0.0, 0.07),
+               _record("pick-place-v3", "act_images", 0.42, 0.30, 0.55), _record("pick-place-v3", "kepler_tokens", 0.58, 0.45, 0.70),
+               _record("pick-place-v3", "act_images", 0.2, 0.1, 0.3, demos=5), _record("pick-place-v3", "kepler_tokens", 0.3, 0.2, 0.4, demos=5),
+               _record("pick-place-v3", "act_images", 0.3, 0.2, 0.4, budget="wall_clock", steps=300),
+               _record("pick-place-v3", "kepler_tokens", 0.7, 0.6, 0.8, budget="wall_clock", steps=2100)]
+    comparisons = [{"task": "pick-place-v3", "a": "kepler_tokens", "b": "act_images", "difference": 0.16, "ci_low": 0.02,
+                    "ci_high": 0.30, "p": 0.03, "demos": 20, "budget": "equal_steps"}]
+    return {"config": {"tasks": ["pick-place-v3"], "wall_clock_budget": 600.0}, "records": records, "comparisons": comparisons,
+            "wall_clock": {"pick-place-v3": {"act_images": {"samples_per_s": 8.0, "steps": 300},
+                                             "kepler_tokens": {"samples_per_s": 56.0, "steps": 2100}}}}
+
+
+def test_every_table_comes_from_the_records():
+    text = readme_section(_results())
+    assert "| task (group) | expert | act_images | kepler_tokens | random |" in text
+    assert "| pick-place-v3 (hard) | 100% [93, 100] | 42% [30, 55] | 58% [45, 70] | 0% [0, 7] |" in text
+    assert "3 training seeds per trained row" in text and "two-level bootstrap" in text and "20 demonstrations" in text
+    assert "| pick-place | kepler_tokens − act_images | +0.16 | [+0.02, +0.30] | 0.03 |" in text
+    assert "| pick-place | kepler_tokens | 56.0 | 2100 | 70% [60, 80] |" in text  # equal wall-clock: 7x the steps
+    assert "| pick-place | act_images | 20% [10, 30] | 42% [30, 55] |" in text  # 5 then 20 demonstrations
+
+
+def test_tables_a_study_did_not_run_are_left_out():
+    results = _results()
+    results["records"] = [r for r in results["records"] if r["demos"] == 20 and r["budget"] == "equal_steps"]
+    text = readme_section(results)
+    assert "wall-clock" not in text and "against demonstrations" not in text
+
+
+def test_results_of_the_earlier_format_render():
+    results = json.loads(COMMITTED.read_text())
+    text = block(results, "examples/results/closed_loop/results.json")
+    assert text.startswith("<!-- closed-loop-results: examples/results/closed_loop/results.json -->")
+    for r in results["records"]:
+        assert f"{100 * r['value']:.0f}% [{100 * r['ci_low']:.0f}, {100 * r['ci_high']:.0f}]" in text
