@@ -21,7 +21,7 @@ from pathlib import Path
 
 from lerobot_kepler.closed_loop import evaluate, policies, recipes, study
 from lerobot_kepler.closed_loop.config import TRAIN_SEED, StudyConfig
-from lerobot_kepler.closed_loop.rows import ROWS
+from lerobot_kepler.closed_loop.rows import ROWS, missing
 
 SEARCH_FILE = "search.json"
 RECIPES_FILE = "recipes.json"
@@ -48,25 +48,38 @@ def choose(cells: list[dict]) -> tuple[dict[str, dict], list[dict]]:
     return {r: {"optimizer_lr": s["optimizer_lr"], "steps": s["steps"]} for r, s in chosen.items()}, table
 
 
-def run(cfg: StudyConfig, lrs: list[float], grid: list[int]) -> dict:
-    grid = sorted(set(grid))
+def task_cells(cfg: StudyConfig, task: str, lrs: list[float], grid: list[int], seeds: list[int]) -> list[dict]:
+    """Every (row, learning rate, steps) cell of one task: its validation successes."""
     total, every = grid[-1], reduce(math.gcd, grid)
+    _, encoder_dir, _, data = study.prepare(cfg, task)
+    cells = []
+    for p in cfg.policies:
+        for lr in lrs:
+            folder = cfg.task_dir(task) / "search" / p / f"lr{lr:g}"
+            train = {"train_steps": total, "optimizer_lr": lr, "train_seed": TRAIN_SEED, "budget": "search"}
+            policies.train_policy(cfg, task, p, data[p], encoder_dir, train, folder=folder / "train", save_freq=every)
+            for n in grid:
+                run_n = {**train, "train_steps": n, "eval_seeds": seeds}
+                ckpt = checkpoint_dir(folder / "train" / "run", n, total)
+                done = evaluate.eval_policy(cfg, task, p, str(ckpt), run_n, folder=folder / f"eval_{n}")
+                cells.append({"task": task, "policy": p, "recipe": ROWS[p].recipe, "optimizer_lr": lr, "steps": n,
+                              "successes": sum(done["successes"]), "n": done["n_episodes"],
+                              "success_rate": sum(done["successes"]) / done["n_episodes"]})
+    return cells
+
+
+def run(cfg: StudyConfig, lrs: list[float], grid: list[int]) -> dict:
+    lacking = missing(cfg.policies)
+    if lacking:
+        raise study.StageError(f"--policies: not installed here: {'; '.join(lacking)}")
+    grid = sorted(set(grid))
     seeds = evaluate.validation_seeds(cfg)
     cells = []
     for task in cfg.tasks:
-        _, encoder_dir, _, data = study.prepare(cfg, task)
-        for p in cfg.policies:
-            for lr in lrs:
-                folder = cfg.task_dir(task) / "search" / p / f"lr{lr:g}"
-                train = {"train_steps": total, "optimizer_lr": lr, "train_seed": TRAIN_SEED, "budget": "search"}
-                policies.train_policy(cfg, task, p, data[p], encoder_dir, train, folder=folder / "train", save_freq=every)
-                for n in grid:
-                    run_n = {**train, "train_steps": n, "eval_seeds": seeds}
-                    ckpt = checkpoint_dir(folder / "train" / "run", n, total)
-                    done = evaluate.eval_policy(cfg, task, p, str(ckpt), run_n, folder=folder / f"eval_{n}")
-                    cells.append({"task": task, "policy": p, "recipe": ROWS[p].recipe, "optimizer_lr": lr, "steps": n,
-                                  "successes": sum(done["successes"]), "n": done["n_episodes"],
-                                  "success_rate": sum(done["successes"]) / done["n_episodes"]})
+        try:
+            cells += task_cells(cfg, task, lrs, grid, seeds)
+        except (RuntimeError, ValueError, FileExistsError) as err:
+            raise study.StageError(f"{task} (search): {err}") from err
         chosen, scores = choose(cells)
         result = {"validation_seeds": [seeds[0], seeds[-1]], "eval_seeds": [cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes - 1],
                   "tasks": cfg.tasks, "demos": cfg.n_demos, "policies": cfg.policies, "lrs": lrs, "steps": grid,

@@ -23,7 +23,7 @@ from lerobot_env_kepler.latent_tap import read_tap
 from lerobot_kepler.closed_loop import stages
 from lerobot_kepler.closed_loop.budget import wall_clock_steps
 from lerobot_kepler.closed_loop.cli import main
-from lerobot_kepler.closed_loop.config import TRAIN_SEED
+from lerobot_kepler.closed_loop.config import TRAIN_SEED, VALIDATION_SEED
 from lerobot_kepler.closed_loop.evaluate import env_success_count
 from lerobot_kepler.closed_loop.policies import LATENT_TAP_FILE
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
@@ -120,27 +120,49 @@ def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
     assert not np.array_equal(live[2], live[0])
 
 
+@pytest.fixture(scope="module")
+def searched(study) -> Path:
+    """The recipe search on act_state (no encoder: the demos stage is reused), one learning rate, checkpoints
+    at steps 1 and 2, scored on 2 validation episodes."""
+    assert main(["--search", "--task", TASK, "--demos", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
+                 "--policies", "act_state", "--tiny", "--episode-length", str(LENGTH), "--batch-size", "4",
+                 "--search-lr", "1e-4", "--search-steps", "1", "2", "--validation-episodes", "2", "--no-progress"]) == 0
+    return study / "recipes.json"
+
+
 @pytest.mark.slow
-def test_training_seeds_and_the_wall_clock_budget(study):
-    """act_state (no encoder: the demos stage is reused) at 2 training seeds, then for the steps 2 s buy at
-    its measured rate: both budgets reported over both seeds, the allotment in results.json. Last: it
-    rewrites results.json with this run's rows."""
+def test_the_search_scores_each_checkpoint_on_validation_seeds(study, searched):
+    search = json.loads((study / "search.json").read_text())
+    assert search["validation_seeds"] == [VALIDATION_SEED, VALIDATION_SEED + 1]
+    assert [(c["steps"], c["n"]) for c in search["cells"]] == [(1, 2), (2, 2)]
+    for c in search["cells"]:
+        done = stages.read_done(study / TASK / "search" / "act_state" / "lr0.0001" / f"eval_{c['steps']}")
+        assert done["seeds"] == [VALIDATION_SEED, VALIDATION_SEED + 1] and sum(done["successes"]) == c["successes"]
+    best = max(search["cells"], key=lambda c: (c["success_rate"], -c["steps"]))
+    assert json.loads(searched.read_text())["recipes"] == {"act": {"optimizer_lr": 1e-4, "steps": best["steps"]}}
+
+
+@pytest.mark.slow
+def test_training_seeds_and_the_wall_clock_budget(study, searched):
+    """act_state with the search's recipe at 2 training seeds, then for the steps 2 s buy at its measured
+    rate: both budgets reported over both seeds, the allotment in results.json. Last: it rewrites
+    results.json with this run's rows."""
     budget = 2.0
-    assert main(["--task", TASK, "--demos", "2", "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
+    steps = json.loads(searched.read_text())["recipes"]["act"]["steps"]
+    assert main(["--task", TASK, "--demos", "2", "--recipes", str(searched), "--eval-episodes", str(EPISODES), "--out", str(study),
                  "--policies", "act_state", "--tiny", "--episode-length", str(LENGTH), "--batch-size", "4",
                  "--train-seeds", "2", "--wall-clock-budget", str(budget), "--no-progress"]) == 0
     results = json.loads((study / "results.json").read_text())
     rows = {(r["policy"], r["budget"]): r for r in results["records"]}
-    assert sorted(rows) == [("act_state", "equal_steps"), ("act_state", "wall_clock"), ("expert", "equal_steps"),
-                            ("random", "equal_steps")]
+    assert sorted(rows) == [("act_state", "recipe"), ("act_state", "wall_clock"), ("expert", "recipe"), ("random", "recipe")]
     trained = [stages.read_done(study / TASK / "policies" / "act_state" / f"seed{k}") for k in range(2)]
-    assert [t["train_seed"] for t in trained] == [TRAIN_SEED, TRAIN_SEED + 1]
+    assert [(t["train_seed"], t["train_steps"], t["optimizer_lr"]) for t in trained] == [(TRAIN_SEED + k, steps, 1e-4) for k in range(2)]
     rate = sum(t["train_samples_per_s"] for t in trained) / 2
     allotted = results["wall_clock"][TASK]["act_state"]
     assert allotted["samples_per_s"] == pytest.approx(rate) and allotted["steps"] == wall_clock_steps(rate, 4, budget)
     for k in range(2):
         assert stages.read_done(study / TASK / "policies" / "act_state" / "wall_clock" / f"seed{k}")["train_steps"] == allotted["steps"]
-    for r in (rows[("act_state", "equal_steps")], rows[("act_state", "wall_clock")]):
+    for r in (rows[("act_state", "recipe")], rows[("act_state", "wall_clock")]):
         assert r["n_train_seeds"] == 2 and r["interval"].startswith("two-level") and len(r["successes_per_seed"]) == 2
         assert r["ci_low"] <= r["value"] <= r["ci_high"]
     assert rows[("act_state", "wall_clock")]["train_steps"] == allotted["steps"]
