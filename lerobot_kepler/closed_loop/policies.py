@@ -45,10 +45,11 @@ def input_features(row: Row, dataset: Path) -> dict:
     return {k: {"type": f.type.value, "shape": list(f.shape)} for k, f in policy.items()}
 
 
-def augment_args(size: int) -> list[str]:
-    """LeRobot's `--dataset.image_transforms` as one random shift per sample (every camera, training only)."""
+def augment_args(height: int, width: int) -> list[str]:
+    """LeRobot's `--dataset.image_transforms` as one random shift per sample (every camera, training only),
+    cropping back to the dataset's frame size."""
     shift = {"shift": {"weight": 1.0, "type": "RandomCrop",
-                       "kwargs": {"size": [size, size], "padding": SHIFT_PAD, "padding_mode": "edge"}}}
+                       "kwargs": {"size": [height, width], "padding": SHIFT_PAD, "padding_mode": "edge"}}}
     return ["--dataset.image_transforms.enable=true", "--dataset.image_transforms.max_num_transforms=1",
             f"--dataset.image_transforms.tfs={json.dumps(shift)}"]
 
@@ -60,10 +61,10 @@ def train_command(cfg: StudyConfig, policy: str, dataset: Path, encoder_dir: Pat
     if row.policy_type == "kepler":
         policy_args = ["--policy.type=kepler", f"--policy.encoder_path={encoder_dir}", *cfg.kepler_policy_args(), *row.args]
     else:
-        policy_args = ["--policy.type=act", *cfg.act_args(), *row.args,
-                       f"--policy.input_features={json.dumps(input_features(row, dataset))}"]
-    if row.augment:
-        policy_args += augment_args(cfg.size)
+        inputs = input_features(row, dataset)
+        policy_args = ["--policy.type=act", *cfg.act_args(), *row.args, f"--policy.input_features={json.dumps(inputs)}"]
+        if row.augment:
+            policy_args += augment_args(*inputs[kf.IMAGE]["shape"][1:])
     steps = run["train_steps"]
     log_freq = max(1, min(200, steps // 5))
     return [stages.bin_path("lerobot-train"), *policy_args, *lr_args(row, run["optimizer_lr"]),

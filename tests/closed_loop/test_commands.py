@@ -33,7 +33,7 @@ def dataset(tmp_path) -> Path:
 
 
 def _cfg(tmp_path, **kw) -> StudyConfig:
-    return StudyConfig(tasks=["reach-v3"], demos=2, eval_episodes=3, out=tmp_path / "out", size=SIZE, **{"train_steps": 10, **kw})
+    return StudyConfig(tasks=["reach-v3"], demos=2, eval_episodes=3, out=tmp_path / "out", **{"train_steps": 10, "size": SIZE, **kw})
 
 
 def _options(command: list[str]) -> dict[str, str]:
@@ -61,13 +61,14 @@ def test_each_row_trains_its_own_policy_on_its_inputs(tmp_path, dataset, policy)
 
 def test_the_random_shift_is_what_lerobots_parser_builds(tmp_path, dataset):
     """The camera rows' options, read by lerobot-train's own config parser, give one transform: torchvision's
-    RandomCrop back to the frame size after a 4-pixel edge pad, so frames move by up to 4 pixels."""
+    RandomCrop back to the dataset's frame size after a 4-pixel edge pad, so frames move by up to 4 pixels."""
     import draccus
     import torch
     from lerobot.configs.train import TrainPipelineConfig
     from lerobot.transforms import ImageTransforms
 
-    command = policies.train_command(_cfg(tmp_path), "act_images", dataset, None, tmp_path / "run")
+    cfg = _cfg(tmp_path, size=2 * SIZE)  # the crop follows the dataset's frames, not the study's render size
+    command = policies.train_command(cfg, "act_images", dataset, None, tmp_path / "run")
     cfg = draccus.parse(TrainPipelineConfig, args=[a for a in command[1:] if a.startswith(("--dataset.", "--policy.type"))])
     transforms = cfg.dataset.image_transforms
     assert transforms.enable and transforms.max_num_transforms == 1 and list(transforms.tfs) == ["shift"]
