@@ -8,7 +8,7 @@
 6. train the Kepler encoder and the vision-only control on its tokens,    -> demo_out/train/, demo_out/train_vo/ (tokens: demo_out/feature_cache/)
    matched: same objective, epochs, seed, batch, backbone; only the state differs
 7. probe report: raw pixels, PT-ViT random-init and self-pretrained,      -> demo_out/report/
-   PCA-256, Kepler z_v, its weight-shuffled copy, vision-only control;
+   PCA-64, Kepler z_v, its weight-shuffled copy, vision-only control;
    paired bootstrap of the two PT-ViTs and of z_v against every row
    + the README's demo tables rendered from results.json                -> demo_out/report/readme_section.md
 8. gallery: monitor ROC (vs the untrained encoder), attention, patch PCA,  -> demo_out/gallery/
@@ -36,8 +36,8 @@ from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import find_datasets
 
 SEED = 0
-# 14 robot scenes per configuration, each its own (cfg, task, user) group: with seed 0 the split holds
-# 2-8 groups out per configuration (tests/examples/test_demo_corpus.py). Two fixed cameras per scene:
+# 14 robot scenes per configuration, each its own (cfg, task, user) group: with seed 0 the split gives each
+# configuration 2-8 test, 1-3 validation and 5-10 train groups (tests/examples/test_demo_corpus.py). Two fixed cameras per scene:
 # the converter reads one, the second is the fallback the camera traps need.
 SCENES_PER_CONFIG, FRAMES, FIXED_CAMERAS = 14, 36, 2
 PRETRAIN_LOCAL_VIEWS = 2

@@ -1,5 +1,5 @@
 """The probe report of `make demo` (examples/demo.py, step 7): the main table of pixels, PT-ViT
-(random-init and self-pretrained), PCA-256, Kepler z_v, its weight-shuffled copy and the vision-only
+(random-init and self-pretrained), PCA-64, Kepler z_v, its weight-shuffled copy and the vision-only
 control, on motor, ee and force, with the paired cluster bootstrap of the self-pretrained backbone
 against its random initialisation and of Kepler z_v against every other row (the main experiment's pairs).
 
@@ -22,9 +22,9 @@ import numpy as np
 
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from lerobot_kepler.evaluation import report
-from lerobot_kepler.evaluation.api import pca_feature, probe
+from lerobot_kepler.evaluation.api import probe
 from lerobot_kepler.evaluation.experiments import CONTROL, MAIN_ENCODER, Runner, main_features
-from lerobot_kepler.evaluation.extractors import PTViT, RawPixels, by_seed, extract, feature_labels, parse_features
+from lerobot_kepler.evaluation.extractors import PTViT, RawPixels, by_seed, extract, feature_labels, parse_features, pca_feature, pca_width
 from lerobot_kepler.evaluation.matching import describe, matched, train_config
 from lerobot_kepler.evaluation.scoring import assemble, mean_over_robots, paired_mean_over_robots, paired_r2_records, r2_records
 from lerobot_kepler.model.backbone import FrozenViTBackbone
@@ -32,6 +32,7 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 
 TABLE_TARGETS = ["motor", "ee", "force"]
 RANDOM, PRETRAINED = "ptvit_random", "ptvit"
+PCA = "pca64"  # a third of the demo ViT-Tiny's 192-d tokens, as the paper's PCA-256 is of ViT-B's 768
 SHUFFLED_PAIR = "kepler.z_v - kepler_shuffled.z_v"  # what training added over the same weights without their structure
 CONTROL_PAIR = f"{MAIN_ENCODER} - {CONTROL}"  # what state seen in training added, all else matched
 PTVIT_FACTOR = "backbone pretraining (LeJEPA on the demo corpus vs the same ViT at random init)"
@@ -41,7 +42,7 @@ def _features(encoder_dir, control_dir, random_backbone: KeplerEncoderConfig):
     """(probe's feature list, the same extractors parsed here, derived names); the two lists share
     cache keys, so the second extraction reads probe's cache."""
     own = [RawPixels(), PTViT(FrozenViTBackbone(random_backbone), RANDOM, label="PT-ViT (random-init ViT)")]
-    spec = f"kepler:{encoder_dir},kepler_shuffled=shuffled:{encoder_dir},vo:{control_dir},{PRETRAINED},pca256"
+    spec = f"kepler:{encoder_dir},kepler_shuffled=shuffled:{encoder_dir},vo:{control_dir},{PRETRAINED},{PCA}"
     parsed, derived = parse_features(spec)
     return [*own, spec], [*own, *parsed], derived
 
@@ -59,8 +60,8 @@ def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, rand
     records = probe(datasets, features, out, experiments=["main"], n_boot=n_boot, figures=False)
     loaded = [load_dataset(p) for p in find_datasets([datasets] if isinstance(datasets, (str, Path)) else datasets)]
     per_dataset = [by_seed(extract(d, extractors, out / "cache")) for d in loaded]
-    for name in derived:
-        for f, p in zip(per_dataset, pca_feature([f[PRETRAINED][0] for f in per_dataset], [~d.held_out for d in loaded])[0]):
+    for name, kind in derived:
+        for f, p in zip(per_dataset, pca_feature([f[PRETRAINED][0] for f in per_dataset], [~d.held_out for d in loaded], pca_width(kind))[0]):
             f[name] = [p]
     robots = {}
     for robot in sorted({d.robot_type for d in loaded}):
@@ -76,7 +77,7 @@ def demo_report(datasets, encoder_dir: str | Path, control_dir: str | Path, rand
         elif r["feature"] == f"{MAIN_ENCODER} - {RANDOM}":
             r["factor"] = "not matched: the trained fuser on the pretrained backbone vs the random-init ViT's pooled tokens"
     labels = feature_labels(extractors, derived) | {PRETRAINED: f"PT-ViT ({pretrained_label})"} | arms["labels"]
-    labels |= {name: f"PCA-256 of PT-ViT ({pretrained_label})" for name in derived}
+    labels |= {name: f"PCA-{pca_width(kind)} of PT-ViT ({pretrained_label})" for name, kind in derived}
     groups = {r: int(len(np.unique(rows.group[rows.held_out]))) for r, rows in robots.items()}
     train_groups = {r: int(len(np.unique(rows.group[rows.train]))) for r, rows in robots.items()}
     notes = [f"held-out (cfg, task, user) groups per robot: {groups}; train groups: {train_groups}",

@@ -25,10 +25,10 @@ COLUMNS = ["dataset", "task", "episode_index", "seed", "group_key", "split"]
 def splits_table(task: str, seeds: list[int]) -> pd.DataFrame:
     """Rows of one task's dataset (folder name = task): episode i was recorded from seeds[i]."""
     episode_index = list(range(len(seeds)))
-    groups, held_out = hash_split(task, "episode_index", pd.Series(episode_index).to_numpy())
+    groups, labels = hash_split(task, "episode_index", pd.Series(episode_index).to_numpy())
     return pd.DataFrame({"dataset": task, "task": task, "episode_index": episode_index, "seed": seeds,
                          "group_key": [f"metaworld/{task}/seed{s}" for s in seeds],
-                         "split": ["test" if h else "train" for h in held_out]}, columns=COLUMNS)
+                         "split": labels}, columns=COLUMNS)
 
 
 def foreign_split(out: Path) -> str | None:

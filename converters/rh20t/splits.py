@@ -1,11 +1,11 @@
-"""Group-held-out train/test split of converted RH20T data, one row per (cfg, task, user) group.
+"""Group-held-out train/validation/test split of converted RH20T data, one row per (cfg, task, user) group.
 
 Rule: key = "rh20t/cfg{cfg}/task{task:04d}/user{user:04d}"; u = the project's split hash of the key
 (lerobot_kepler.spec.split_hash: the first 8 bytes of sha256(key) / 2**64, in [0, 1), written as
-`hash_u`); the group is "test" when u < TEST_FRACTION (0.3), else "train". A group's split depends on
-its key only, so it never changes when other scenes or groups are added or removed, and about 30% of
-each configuration's groups are test (exactly so only in expectation: a configuration with few groups
-can deviate).
+`hash_u`); the group is "test" when u < 0.3, "val" when 0.3 <= u < 0.45, else "train". A group's split
+depends on its key only, so it never changes when other scenes or groups are added or removed, and about
+30% / 15% of each configuration's groups are test / validation (exactly so only in expectation: a
+configuration with few groups can deviate).
 """
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from lerobot_kepler.spec.split_hash import HELD_OUT_FRACTION as TEST_FRACTION
-from lerobot_kepler.spec.split_hash import unit_hash
+from lerobot_kepler.spec.split_hash import split_of_hash, unit_hash
 
 COLUMNS = ["cfg", "task", "user", "split", "group_key", "hash_u"]
 
@@ -30,7 +29,7 @@ def group_hash(cfg: int, task: int, user: int) -> float:
 
 
 def split_of(cfg: int, task: int, user: int) -> str:
-    return "test" if group_hash(cfg, task, user) < TEST_FRACTION else "train"
+    return split_of_hash(group_hash(cfg, task, user))
 
 
 def splits_table(groups) -> pd.DataFrame:

@@ -4,15 +4,16 @@ Split rules (paper, "Splits and filtering"):
 - Converted RH20T datasets carry meta/rh20t_episodes.parquet (episode_index -> cfg, task, user,
   scene). A row is held out when its (cfg, task, user) group is marked held out in `splits.csv`
   (columns cfg, task, user, split; default: the splits.csv in the dataset folder's parent).
-  `split` values "train" train; "test", "val", "heldout", "held_out", "eval" hold out.
+  `split` values "train" train; "val", "validation" validate; "test", "heldout", "held_out", "eval" test.
+  Validation and test rows are both held out (no training stage sees them, `held_out`); `validation`
+  marks the validation ones, on which every choice is made (the probe's `score_on="val"`).
 - Any LeRobot dataset may instead have an episode split: a `splits.csv` with columns dataset,
   episode_index, split (and optionally group_key, the cluster of the bootstrap; default the episode),
   as converters.metaworld writes. Its rows for the dataset (by folder name) must cover every episode.
 - Any other LeRobot dataset (or one without a splits file): rows are grouped by `group_key`
-  (default `episode_index`, any per-row column works, e.g. `task_index`) and a group is held out
-  when the split hash of "<dataset>/<key>=<value>" falls in the lowest `HELD_OUT_FRACTION` of its range
-  (lerobot_kepler.spec.split_hash, the converter's rule): deterministic, and stable when groups are added.
-  At least one group lands on each side.
+  (default `episode_index`, any per-row column works, e.g. `task_index`) and a group is test / validation
+  / train by the split hash of "<dataset>/<key>=<value>" (lerobot_kepler.spec.split_hash, the converter's
+  rule): deterministic, and stable when groups are added. At least one group is train and one held out.
   A converted dataset whose splits.csv is missing is grouped by its sidecar's (cfg, task, user)
   instead, so near-duplicate episodes of one group never straddle the split.
 - Falling back to a hash split, and a split that leaves no held-out rows, are logged as warnings.
@@ -34,14 +35,16 @@ import pandas as pd
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_kepler.spec.robots import RobotSchema, get_robot, known_robots
-from lerobot_kepler.spec.split_hash import HELD_OUT_FRACTION, unit_hash
+from lerobot_kepler.spec.split_hash import split_of_hash, unit_hash
 
 logger = logging.getLogger(__name__)
 
 EPISODES_META = "meta/rh20t_episodes.parquet"
 SPLITS_FILE = "splits.csv"
 TRAIN_LABELS = {"train"}
-HELD_OUT_LABELS = {"test", "val", "heldout", "held_out", "eval"}
+VAL_LABELS = {"val", "validation"}
+TEST_LABELS = {"test", "heldout", "held_out", "eval"}
+HELD_OUT_LABELS = VAL_LABELS | TEST_LABELS
 GROUP_COLUMNS = ("cfg", "task", "user")
 EPISODE_SPLIT_COLUMNS = ("dataset", "episode_index", "split")
 FPS_TOLERANCE = 0.02  # relative: 29.97 vs 30 passes, 10 vs 15 does not
@@ -49,7 +52,8 @@ FPS_TOLERANCE = 0.02  # relative: 29.97 vs 30 passes, 10 vs 15 does not
 
 @dataclass
 class ProbeDataset:
-    """One dataset's rows: numeric columns [N, ...], group labels, held-out mask, robot schema."""
+    """One dataset's rows: numeric columns [N, ...], group labels, held-out mask (validation or test:
+    never trained on), validation mask (the held-out rows choices are made on), robot schema."""
 
     root: Path
     robot_type: str
@@ -60,6 +64,18 @@ class ProbeDataset:
     held_out: np.ndarray  # [N] bool
     split_source: str
     video_keys: list[str] = field(default_factory=list)
+    validation: np.ndarray | None = None  # [N] bool, a subset of held_out; None = no validation rows
+
+    def __post_init__(self):
+        if self.validation is None:
+            self.validation = np.zeros(len(self.held_out), dtype=bool)
+        if (self.validation & ~self.held_out).any():
+            raise ValueError(f"{self.root}: a validation row must be held out")
+
+    @property
+    def test(self) -> np.ndarray:
+        """[N] bool: the held-out rows that are not validation, read once per reported table."""
+        return self.held_out & ~self.validation
 
     @property
     def name(self) -> str:
@@ -103,8 +119,8 @@ def _id(value) -> int | str:
     return int(digits[-1]) if digits else str(value).strip()
 
 
-def read_splits(path: Path) -> dict[tuple, bool]:
-    """splits.csv -> {(cfg, task, user): held_out}."""
+def read_splits(path: Path) -> dict[tuple, str]:
+    """splits.csv -> {(cfg, task, user): "train" | "val" | "test"}."""
     try:
         table = pd.read_csv(path)
     except (OSError, pd.errors.ParserError) as err:
@@ -116,12 +132,18 @@ def read_splits(path: Path) -> dict[tuple, bool]:
             for row in table.itertuples(index=False)}
 
 
-def _split_label(path: Path, value) -> bool:
-    """A split label -> held out; a label outside TRAIN_LABELS | HELD_OUT_LABELS is named."""
+def _split_label(path: Path, value) -> str:
+    """A split label -> "train", "val" or "test"; a label outside the known ones is named."""
     label = str(value).strip().lower()
     if label not in TRAIN_LABELS | HELD_OUT_LABELS:
         raise ValueError(f"{path}: unknown split {value!r}; use one of {sorted(TRAIN_LABELS | HELD_OUT_LABELS)}")
-    return label in HELD_OUT_LABELS
+    return "train" if label in TRAIN_LABELS else "val" if label in VAL_LABELS else "test"
+
+
+def _roles(labels) -> tuple[np.ndarray, np.ndarray]:
+    """Per-row "train" / "val" / "test" -> (held_out [N] bool, validation [N] bool)."""
+    labels = np.asarray(labels, dtype=str)
+    return labels != "train", labels == "val"
 
 
 def is_episode_split(path: Path) -> bool:
@@ -134,7 +156,7 @@ def is_episode_split(path: Path) -> bool:
 
 
 def _episode_split(root: Path, episode_index: np.ndarray, split_file: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(group labels [N], held_out [N]) from an episode split file's rows for dataset `root.name`."""
+    """(group labels [N], split labels [N]) from an episode split file's rows for dataset `root.name`."""
     table = pd.read_csv(split_file)
     table = table[table["dataset"].astype(str) == root.name]
     if table.empty:
@@ -145,20 +167,20 @@ def _episode_split(root: Path, episode_index: np.ndarray, split_file: Path) -> t
     if missing := sorted(set(episodes.tolist()) - set(held)):
         raise ValueError(f"{split_file}: no split for episode_index {missing[:5]} of {root}")
     group = np.array([groups.get(e, f"episode_index={e}") for e in episodes])
-    return group, np.array([held[e] for e in episodes], dtype=bool)
+    return group, np.array([held[e] for e in episodes])
 
 
 def hash_split(dataset_name: str, group_key: str, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Deterministic group split of rows by `values` -> (group labels [N] str, held_out [N] bool)."""
+    """Deterministic group split of rows by `values` -> (group labels [N] str, split labels [N] str)."""
     groups = np.array([f"{group_key}={v}" for v in values])
     unique = np.unique(groups)
     score = {g: unit_hash(f"{dataset_name}/{g}") for g in unique}
-    held = {g: score[g] < HELD_OUT_FRACTION for g in unique}
-    if len(unique) >= 2 and not any(held.values()):
-        held[min(unique, key=score.get)] = True
-    if len(unique) >= 2 and all(held.values()):
-        held[max(unique, key=score.get)] = False
-    return groups, np.array([held[g] for g in groups], dtype=bool)
+    role = {g: split_of_hash(score[g]) for g in unique}
+    if len(unique) >= 2 and all(r == "train" for r in role.values()):
+        role[min(unique, key=score.get)] = "test"
+    if len(unique) >= 2 and all(r != "train" for r in role.values()):
+        role[max(unique, key=score.get)] = "train"
+    return groups, np.array([role[g] for g in groups])
 
 
 def _sidecar_keys(root: Path, episode_index: np.ndarray) -> dict[int, tuple]:
@@ -186,7 +208,7 @@ def _rh20t_split(root: Path, episode_index: np.ndarray, split_file: Path):
         raise ValueError(f"{split_file}: no split for (cfg, task, user) groups {absent[:5]} of {root}")
     keys = [key_of[int(e)] for e in episode_index]
     groups = np.array([f"cfg{c}/task{t}/user{u}" for c, t, u in keys])
-    return groups, np.array([splits[k] for k in keys], dtype=bool)
+    return groups, np.array([splits[k] for k in keys])
 
 
 def _damaged_file(root: Path) -> Path | None:
@@ -257,10 +279,10 @@ def load_dataset(root, split: str | Path | None = None, group_key: str = "episod
     if split and not split_file.is_file():
         raise FileNotFoundError(f"{split_file}: split file not found")
     if split_file.is_file() and is_episode_split(split_file):
-        group, held_out = _episode_split(root, columns["episode_index"], split_file)
+        group, labels = _episode_split(root, columns["episode_index"], split_file)
         source = str(split_file)
     elif (root / EPISODES_META).is_file() and split_file.is_file():
-        group, held_out = _rh20t_split(root, columns["episode_index"], split_file)
+        group, labels = _rh20t_split(root, columns["episode_index"], split_file)
         source = str(split_file)
     else:
         if split:
@@ -271,13 +293,14 @@ def load_dataset(root, split: str | Path | None = None, group_key: str = "episod
         if (root / EPISODES_META).is_file():  # a converted dataset: its (cfg, task, user) groups, not episodes
             key_of = _sidecar_keys(root, columns["episode_index"])
             values = np.array(["cfg{}/task{}/user{}".format(*key_of[int(e)]) for e in columns["episode_index"]])
-            group, held_out = hash_split(root.name, "group", values)
+            group, labels = hash_split(root.name, "group", values)
             source = "hash(cfg, task, user)"
         else:
-            group, held_out = hash_split(root.name, group_key, columns[group_key].reshape(len(columns[group_key]), -1)[:, 0])
+            group, labels = hash_split(root.name, group_key, columns[group_key].reshape(len(columns[group_key]), -1)[:, 0])
             source = f"hash({group_key})"
         logger.warning("WARNING: %s: no split file (%s not found); held-out rows come from a %s split instead "
                        "(pass --split to use a splits.csv)", root, split_file, source)
+    held_out, validation = _roles(labels)
     if not held_out.any():
         logger.warning("WARNING: %s: the split (%s) leaves no held-out rows; held-out metrics will be empty", root, source)
-    return ProbeDataset(root, robot_type, robot, int(ds.fps), columns, group, held_out, source, list(ds.meta.video_keys))
+    return ProbeDataset(root, robot_type, robot, int(ds.fps), columns, group, held_out, source, list(ds.meta.video_keys), validation)

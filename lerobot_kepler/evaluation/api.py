@@ -4,7 +4,7 @@
     records = probe(["converted/"], "kepler:runs/kev01,ptvit,pca256", "probe_out/")
 
 Loads every dataset (a converted folder or a folder of them), assigns the group-held-out split,
-extracts each feature once per dataset (cached under <out>/cache), derives PCA-256, runs the
+extracts each feature once per dataset (cached under <out>/cache), derives PCA-d, runs the
 experiments the given features allow, and writes <out>/results.json, <out>/report.md and figures.
 """
 
@@ -12,31 +12,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import torch
-from sklearn.decomposition import PCA
 
 from . import report
 from lerobot_kepler.data.datasets import find_datasets, load_dataset
 from .experiments import Runner
 from .extractors import Extractor, by_seed, extract, feature_labels, parse_features
-from .scoring import RobotRows, assemble
+from .extractors.pca import pca_feature, pca_width
+from .scoring import SCORE_ON, RobotRows, assemble
 from .targets import TargetSpec
-
-PCA_DIM = 256
-
-
-def pca_feature(arrays: list[np.ndarray], train_masks: list[np.ndarray], dim: int = PCA_DIM) -> tuple[list[np.ndarray], str | None]:
-    """Project each dataset's [N_i, D] features onto the top `dim` principal directions of the
-    pooled train rows. The width clamps to min(dim, n_train - 1, D), the rank of the centred train
-    rows (a direction without train variance would blow up under the probe's standardisation);
-    the returned note says so."""
-    train = np.concatenate([a[m] for a, m in zip(arrays, train_masks)]).astype(np.float64)
-    k = min(dim, len(train) - 1, train.shape[1])
-    note = None if k == dim else f"PCA width clamped from {dim} to {k} (n_train={len(train)}, dim={train.shape[1]})"
-    pca = PCA(k, svd_solver="full").fit(train)
-    return [pca.transform(np.asarray(a, dtype=np.float64)).astype(np.float32) for a in arrays], note
-
 
 def _train_head(loaded, backbone, path: Path, name: str):
     """The "ViT + finetuned linear head" baseline, trained on the train rows of every dataset."""
@@ -67,7 +51,8 @@ def _possible_experiments(names: set[str]) -> list[str]:
 
 def probe(datasets, features, out, split=None, backbone=None, experiments=None, cache_dir=None,
           n_boot: int = 2000, targets: list[str] | None = None, group_key: str = "episode_index",
-          mlp_epochs: int | None = None, batch_size: int = 32, figures: bool = True, labels: dict | None = None) -> list[dict]:
+          mlp_epochs: int | None = None, batch_size: int = 32, figures: bool = True, labels: dict | None = None,
+          score_on: str = "test") -> list[dict]:
     """Run the probe report; returns the records also written to <out>/results.json.
 
     datasets: paths (dataset folders or folders of them). features: the CLI string
@@ -75,7 +60,10 @@ def probe(datasets, features, out, split=None, backbone=None, experiments=None, 
     splits.csv (default: the one beside each dataset). backbone: timm name or weights for PT-ViT
     when no Kepler encoder is given. experiments: names from `experiments.EXPERIMENTS` (default:
     every one the features allow). targets: "name=feature[:i,j]" overrides of the probe targets.
-    labels: {feature: report label} over the extractors' own labels."""
+    labels: {feature: report label} over the extractors' own labels. score_on: "test" (a reported table)
+    or "val" (choosing a knob: the test groups are not read)."""
+    if score_on not in SCORE_ON:
+        raise ValueError(f"score_on {score_on!r}: use one of {SCORE_ON}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = find_datasets([datasets] if isinstance(datasets, (str, Path)) else datasets)
@@ -88,18 +76,19 @@ def probe(datasets, features, out, split=None, backbone=None, experiments=None, 
             ex, der = parse_features(item, backbone)
             extractors += ex
             derived += der
-    for item in [d for d in derived if isinstance(d, tuple)]:  # linear heads to train first
+    for item in [d for d in derived if d[0] == "linhead-train"]:  # linear heads to train first
         extractors.append(_train_head(loaded, item[2], out / f"{item[1]}.safetensors", item[1]))
-    derived = [d for d in derived if not isinstance(d, tuple)]
+    derived = [d for d in derived if d[0] != "linhead-train"]
     if not extractors:
         raise ValueError("no features to probe (pass e.g. 'kepler:DIR,ptvit,pca256')")
     cache = Path(cache_dir) if cache_dir else out / "cache"
     per_dataset = [by_seed(extract(d, extractors, cache, batch_size)) for d in loaded]
-    notes = [f"{d.name}: split from {d.split_source}; {int(d.held_out.sum())}/{len(d)} rows held out" for d in loaded]
+    notes = [f"{d.name}: split from {d.split_source}; {int(d.test.sum())} test and {int(d.validation.sum())} validation "
+             f"rows of {len(d)}; scored on the {'validation' if score_on == 'val' else 'test'} rows" for d in loaded]
     notes.append(f"cluster bootstrap: {n_boot} replicates over held-out (cfg, task, user) groups "
                  f"(episodes when a robot has fewer than 5 held-out groups; see each record's 'cluster')")
-    for name in derived:
-        projected, note = pca_feature([f["ptvit"][0] for f in per_dataset], [~d.held_out for d in loaded])
+    for name, kind in derived:  # pca<d> features of PT-ViT, fit on the train rows
+        projected, note = pca_feature([f["ptvit"][0] for f in per_dataset], [~d.held_out for d in loaded], pca_width(kind))
         for f, p in zip(per_dataset, projected):
             f[name] = [p]
         if note:
@@ -107,7 +96,7 @@ def probe(datasets, features, out, split=None, backbone=None, experiments=None, 
     specs = [TargetSpec.parse(t) for t in targets] if targets else None
     robots: dict[str, RobotRows] = {}
     for robot in sorted({d.robot_type for d in loaded}):
-        rows = assemble(robot, [(d, f) for d, f in zip(loaded, per_dataset) if d.robot_type == robot], specs)
+        rows = assemble(robot, [(d, f) for d, f in zip(loaded, per_dataset) if d.robot_type == robot], specs, score_on)
         if rows.held_out.all() or not rows.held_out.any():  # a split side is empty: nothing to fit or score
             notes.append(f"{robot}: skipped, the split leaves {'no train' if rows.held_out.all() else 'no held-out'} rows")
             continue

@@ -30,9 +30,11 @@ def experiment_names(text: str) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", nargs="+", required=True, help="converted dataset folder(s) or folder(s) of them")
-    p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, shuffled:DIR, pixels, ptvit, pca256, linhead:FILE, NAME=...")
+    p.add_argument("--features", required=True, help="comma-separated: kepler:DIR, vo:DIR, shuffled:DIR, pixels, ptvit, pca<d> (d below the backbone width: pca256 on ViT-B), linhead:FILE, NAME=...")
     p.add_argument("--out", required=True, help="output folder (results.json, report.md, figures, cache/)")
     p.add_argument("--split", default=None, help="splits.csv (default: the one in each dataset folder's parent)")
+    p.add_argument("--score-on", choices=["test", "val"], default="test",
+                   help="held-out side to score: test (a reported table, default) or val (choosing a knob; the test groups are not read)")
     add_backbone_args(p, ("--backbone",), backbone_help="timm name or ViT-B/16 weights for PT-ViT when no Kepler encoder is given")
     p.add_argument("--experiments", type=experiment_names, default=None, help="comma-separated subset of experiments.EXPERIMENTS (default: all the features allow)")
     p.add_argument("--target", action="append", default=None, help="custom target NAME=FEATURE[:i,j,...] (repeatable)")
@@ -81,7 +83,8 @@ def main(argv=None) -> int:
         records = probe(args.dataset, args.features, args.out, split=args.split, backbone=args.backbone,
                         experiments=args.experiments,
                         cache_dir=args.cache_dir, n_boot=args.n_boot, targets=args.target, group_key=args.group_key,
-                        mlp_epochs=args.mlp_epochs, batch_size=args.batch_size, figures=not args.no_figures)
+                        mlp_epochs=args.mlp_epochs, batch_size=args.batch_size, figures=not args.no_figures,
+                        score_on=args.score_on)
         print(f"{PROG}: {len(records)} records -> {args.out}/results.json, {args.out}/report.md")
 
     return run_cli(PROG, work)

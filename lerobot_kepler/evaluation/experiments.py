@@ -6,7 +6,7 @@ Feature naming convention (the `NAME=` prefix of `--features`):
 |------|------|---------|
 | `kepler` | the Kepler encoder under test (z_v, z, z_state) | main, geometry, storage, probe_transfer, force |
 | `vo` | the vision-only control encoder (z_v^vo) | main, geometry, force |
-| `ptvit`, `pca256`, `linhead`, callables | frozen baselines | main, geometry, force (ptvit) |
+| `ptvit`, `pca<d>`, `linhead`, callables | frozen baselines | main, geometry, force (ptvit) |
 | `spec_<robot>` | per-robot specialist encoders | matrix (specialist transfer matrix) |
 | `loro_<robot>` | encoder trained without `<robot>` | loro (probed on `<robot>` only) |
 | `matched` | data-budget-matched encoder | matched |
@@ -38,6 +38,8 @@ import numpy as np
 from scipy import stats
 
 from lerobot_kepler import bootstrap
+from .extractors.pca import ROLE as PCA_ROLE
+from .extractors.pca import role as pca_role
 from .triplets import retrieval_recall, triplet_accuracy
 from .scoring import (DCORR_BOOT, RobotRows, geometry_records, gripper_records, make_record, mean_over_robots, paired_mean_over_robots,
                       paired_r2_records, r2_records, rankme_record)
@@ -51,7 +53,7 @@ ENCODER_ROLES = ("spec_", "loro_", "matched")
 MAIN_ENCODER, CONTROL = "kepler.z_v", "vo.z_v"
 # Features that are a deterministic function of the split (no training seed): a one-sample test
 # against them is exact; against a trained encoder with one seed no seed test is possible.
-DETERMINISTIC = ("ptvit", "pca256", "pixels")
+DETERMINISTIC = ("ptvit", PCA_ROLE, "pixels")  # roles (extractors.pca.role): every pca<d> is "pca"
 # `objective`: encoders trained with different objectives, compared on z_v (kepler-probe --experiments
 # objective --features kepler:A,export:B,vo:C,vov:D); each role's z_v is scored like the main feature.
 OBJECTIVE_ROLES = ("kepler", "export", "subsets", "vo", "vo_export", "vov")
@@ -68,7 +70,7 @@ MAIN_PAIR_FACTORS = {
     "vo": "state in training (the vision-only control; same recipe only if trained so: evaluation.matching)",
     "kepler" + SHUFFLED: SHUFFLED_FACTOR,
     "ptvit": "the trained fuser over the same frozen backbone (mean-pooled tokens)",
-    "pca256": "the trained fuser vs a PCA of the same backbone's pooled tokens",
+    PCA_ROLE: "the trained fuser vs a PCA of the same backbone's pooled tokens",
     "linhead": "the trained fuser vs a linear head on the same backbone",
     "pixels": "floor: raw pixels, no backbone",
 }
@@ -83,8 +85,8 @@ def main_features(names) -> list[str]:
             continue
         if "." not in name or name.endswith(".z_v"):
             out.append(name)
-    order = {MAIN_ENCODER: 0, CONTROL: 1, "linhead": 2, "pca256": 3, "ptvit": 4}
-    return sorted(out, key=lambda n: (order.get(n, 5), n))
+    order = {MAIN_ENCODER: 0, CONTROL: 1, "linhead": 2, PCA_ROLE: 3, "ptvit": 4}
+    return sorted(out, key=lambda n: (order.get(n, order.get(pca_role(n), 5)), n))
 
 
 def main_targets(rows: RobotRows) -> list[str]:
@@ -135,7 +137,7 @@ class Runner:
     def _paired(self, rows, feature_a, feature_b, target, experiment, factor: str | None = None) -> dict:
         rec, reps = paired_r2_records(rows, feature_a, feature_b, target, self.n_boot)
         self.diff_replicates[(rec["feature"], target, rows.robot)] = reps
-        factor = factor or MAIN_PAIR_FACTORS.get(feature_b.split(".")[0])
+        factor = factor or MAIN_PAIR_FACTORS.get(pca_role(feature_b))
         return {**rec, "experiment": experiment, **({"factor": factor} if factor else {})}
 
     def _paired_mean(self, records, experiment) -> list[dict]:
@@ -196,7 +198,7 @@ class Runner:
         a = np.array(pick[feature_a].get("seed_values", [pick[feature_a]["value"]]))
         b = np.array(pick[feature_b].get("seed_values", [pick[feature_b]["value"]]))
         paired = len(b) == len(a)
-        if len(a) < 2 or not (paired or (len(b) == 1 and feature_b.split(".")[0] in DETERMINISTIC)):
+        if len(a) < 2 or not (paired or (len(b) == 1 and pca_role(feature_b) in DETERMINISTIC)):
             return None
         test = stats.ttest_rel(a, b) if paired else stats.ttest_1samp(a, float(b[0]))
         return {"experiment": "force", "feature": f"{feature_a} - {feature_b}", "target": "force", "robot": robot,

@@ -12,13 +12,14 @@ import json
 import math
 from pathlib import Path
 
+from .extractors.pca import pca_width
 from .experiments import CONTROL, MAIN_ENCODER, OBJECTIVE_ROLES, SHUFFLED, main_features
 
 # Default labels. A backbone's provenance is not known from a feature name, so the frozen-backbone
 # defaults never say "pretrained"; `probe` passes each extractor's own label (extractors.backbone_label:
 # "PT-ViT (random-init ViT)", "PT-ViT (self-pretrained LeJEPA ViT (...))") to `write`.
 LABELS = {MAIN_ENCODER: "Kepler z_v", CONTROL: "vision-only control (z_v^vo)", "linhead": "ViT + finetuned linear head",
-          "pca256": "PCA-256 of PT-ViT", "ptvit": "PT-ViT (frozen backbone)", "pixels": "raw pixels (24x24)",
+          "ptvit": "PT-ViT (frozen backbone)", "pixels": "raw pixels (24x24)",
           "kepler.z": "full-context z", "kepler.z_state": "state-only latent"}
 ONE_DECIMAL = {"rankme", "r_lda"}
 # Main-table rows: the floor (pixels) first, then frozen backbones, then the encoders they feed.
@@ -32,7 +33,10 @@ def label(feature: str, labels: dict | None = None) -> str:
     role, dot, rest = feature.partition(".")
     if role.endswith(SHUFFLED):  # a role's weight-shuffled control is labelled after the role
         return f"{label(role.removesuffix(SHUFFLED) + dot + rest, labels)} (weight-shuffled)"
-    return {**LABELS, **(labels or {})}.get(feature, feature)
+    known = {**LABELS, **(labels or {})}
+    if feature not in known and pca_width(feature):
+        return f"PCA-{pca_width(feature)} of PT-ViT"
+    return known.get(feature, feature)
 
 
 def _row_rank(feature: str) -> tuple:

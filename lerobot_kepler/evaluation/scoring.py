@@ -22,6 +22,7 @@ from .targets import add_force_perp_pose, gripper_labels, is_converted, regressi
 
 PROBES = ("ridge", "mlp", "mlp_es")  # linear; MLP to convergence; early-stopped MLP (probes.py)
 
+SCORE_ON = ("test", "val")  # the held-out side probes are scored on: test for a reported table, val to choose
 MIN_CLUSTERS = 5  # fewer held-out groups than this: bootstrap over episodes instead (noted in the record)
 
 
@@ -64,16 +65,27 @@ def _r2_reps(y_held, pred, clusters, kind, n_boot, robot: str) -> np.ndarray:
     return bootstrap.r2_replicates(y_held, pred, clusters, n_boot, stream=robot)
 
 
-def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarray]]]], target_specs=None) -> RobotRows:
-    """Concatenate datasets of one robot type with their extracted features (name -> seed arrays)."""
+def assemble(robot: str, parts: list[tuple[ProbeDataset, dict[str, list[np.ndarray]]]], target_specs=None,
+             score_on: str = "test") -> RobotRows:
+    """Concatenate datasets of one robot type with their extracted features (name -> seed arrays).
+
+    Probes fit on the train rows and are scored on the `score_on` side of the three-way split ("test", or
+    "val" while choosing); the other held-out side is dropped here, so a choice never reads the test rows
+    and a reported table never mixes validation rows into its test ones."""
+    if score_on not in SCORE_ON:
+        raise ValueError(f"score_on {score_on!r}: use one of {SCORE_ON}")
+    keeps = [~d.held_out | (d.validation if score_on == "val" else d.test) for d, _ in parts]
     names = sorted(set.intersection(*(set(f) for _, f in parts)))
-    target_sets = [regression_targets(d, target_specs) for d, _ in parts]
+    target_sets = [{t: v[k] for t, v in regression_targets(d, target_specs).items()} for (d, _), k in zip(parts, keeps)]
     target_names = sorted(set.intersection(*(set(t) for t in target_sets)))
     data0 = parts[0][0]
     converted = all(is_converted(d) for d, _ in parts)
-    cat = np.concatenate
+
+    def cat(arrays):
+        return np.concatenate([a[k] for a, k in zip(arrays, keeps)])
+
     held_out = cat([d.held_out for d, _ in parts])
-    targets = add_force_perp_pose({t: cat([ts[t] for ts in target_sets]) for t in target_names}, ~held_out)
+    targets = add_force_perp_pose({t: np.concatenate([ts[t] for ts in target_sets]) for t in target_names}, ~held_out)
     return RobotRows(
         robot=robot,
         dof=data0.robot.dof if data0.robot is not None else None,

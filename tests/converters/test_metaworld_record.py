@@ -92,11 +92,12 @@ def test_split_is_the_one_the_kepler_tools_use(recorded):
     probe = load_dataset(recorded / TASK)  # the split kepler-train / kepler-pretrain-backbone apply
     assert probe.split_source == str(recorded / "splits.csv")  # read from the file, not recomputed
     held = {int(e): bool(h) for e, h in zip(probe.columns["episode_index"].ravel(), probe.held_out, strict=True)}
-    assert {int(r.episode_index): r.split == "test" for r in table.itertuples()} == held
+    assert {int(r.episode_index): r.split != "train" for r in table.itertuples()} == held
     # The file's seed groups are the bootstrap's clusters; and it is the hash split the tools apply without it.
     assert set(probe.group) == set(table["group_key"])
     _, hashed = hash_split(TASK, "episode_index", probe.columns["episode_index"].ravel())
-    np.testing.assert_array_equal(hashed, probe.held_out)
+    np.testing.assert_array_equal(hashed != "train", probe.held_out)
+    np.testing.assert_array_equal(hashed == "val", probe.validation)
 
 
 def test_lerobot_doctor_finds_no_fail(recorded):

@@ -1,11 +1,12 @@
-"""Group-held-out splits: deterministic, stable when groups come and go, ~30% test per configuration."""
+"""Group-held-out splits: deterministic, stable when groups come and go, ~30% test and ~15% validation per configuration."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from converters.rh20t.splits import COLUMNS, TEST_FRACTION, group_hash, splits_table
+from converters.rh20t.splits import COLUMNS, group_hash, splits_table
+from lerobot_kepler.spec.split_hash import TEST_FRACTION, VAL_FRACTION
 
 
 def _groups(n_per_cfg: int, seed: int = 0) -> list[tuple[int, int, int]]:
@@ -25,11 +26,14 @@ def test_split_depends_on_the_group_key_only():
     pd.testing.assert_frame_equal(splits_table(groups), splits_table(list(reversed(groups))))
 
 
-def test_about_thirty_percent_test_per_configuration():
-    table = splits_table(_groups(400))
-    fractions = table.groupby("cfg")["split"].apply(lambda s: (s == "test").mean())
-    assert ((fractions - TEST_FRACTION).abs() < 0.08).all(), fractions
-    assert set(table["split"]) == {"train", "test"}
+def test_about_thirty_percent_test_and_fifteen_validation_per_configuration():
+    n = 400
+    table = splits_table(_groups(n))
+    for side, p in [("test", TEST_FRACTION), ("val", VAL_FRACTION)]:
+        fractions = (table["split"] == side).groupby(table["cfg"]).mean()
+        # 7 configurations, each share within 4 binomial standard deviations (odds ~1e-4 each)
+        assert ((fractions - p).abs() < 4 * np.sqrt(p * (1 - p) / n)).all(), (side, fractions)
+    assert set(table["split"]) == {"train", "val", "test"}
 
 
 def test_hash_is_pinned():

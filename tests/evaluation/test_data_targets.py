@@ -26,13 +26,19 @@ def test_splits_csv_holds_out_whole_groups(tiny_converted_root):
     assert ds.split_source.endswith("splits.csv")
 
 
-def test_hash_split_is_deterministic_and_two_sided():
+def test_hash_split_is_deterministic_and_keeps_groups_whole():
     values = np.repeat(np.arange(6), 3)
-    groups, held = D.hash_split("ds", "episode_index", values)
+    groups, labels = D.hash_split("ds", "episode_index", values)
     again = D.hash_split("ds", "episode_index", values)[1]
-    assert (held == again).all() and held.any() and not held.all()
+    assert (labels == again).all() and (labels == "train").any() and (labels != "train").any()
     for g in np.unique(groups):
-        assert len(set(held[groups == g])) == 1
+        assert len(set(labels[groups == g])) == 1
+
+
+def test_a_dataset_with_few_groups_keeps_one_train_and_one_held_out_group():
+    for n in range(2, 12):
+        _, labels = D.hash_split(f"few{n}", "episode_index", np.arange(n))
+        assert (labels == "train").any() and (labels != "train").any(), n
 
 
 def test_unknown_split_label_is_named(tmp_path):

@@ -23,12 +23,12 @@ def seed_dirs(tmp_path_factory):
 
 
 def test_parse_features_names_roles_seeds_and_shares_the_backbone(seed_dirs):
-    extractors, derived = parse_features(f"spec_ur5=kepler:{seed_dirs},ptvit,pca256")
+    extractors, derived = parse_features(f"spec_ur5=kepler:{seed_dirs},ptvit,pca64")
     kepler = [e for e in extractors if isinstance(e, KeplerLatents)]
     assert [e.outputs[0] for e in kepler] == ["spec_ur5.z_v#0", "spec_ur5.z_v#1"]
     ptvit = [e for e in extractors if isinstance(e, PTViT)]
     assert len(ptvit) == 1 and ptvit[0].backbone is kepler[0].backbone  # the encoder's own frozen backbone
-    assert derived == ["pca256"]
+    assert derived == [("pca64", "pca64")]
     with pytest.raises(ValueError, match="unknown kind 'clip'"):
         parse_features("clip")
 
@@ -74,7 +74,7 @@ def test_a_kepler_feature_brings_its_shuffled_copy_and_the_pixel_floor():
 
     assert with_controls("kepler:runs/a,ptvit") == "kepler:runs/a,ptvit,shuffled:runs/a,pixels"
     assert with_controls("kepler:runs/a,shuffled:runs/b,pixels") == "kepler:runs/a,shuffled:runs/b,pixels"  # given: kept
-    assert with_controls("ptvit,pca256") == "ptvit,pca256"  # no encoder, no control
+    assert with_controls("ptvit,pca64") == "ptvit,pca64"  # no encoder, no control
     assert with_controls("spec=kepler:runs/a") == "spec=kepler:runs/a"  # a named role is some experiment's arm
     assert with_controls("kepler:runs/a,pixels=ptvit") == "kepler:runs/a,pixels=ptvit,shuffled:runs/a"  # name taken
 
@@ -90,3 +90,15 @@ def test_the_same_weights_at_another_backbone_precision_never_share_a_cache_file
     auto = KeplerLatents(seed_dirs / "seed0")  # "auto": bf16 or fp32, as this CPU allows
     assert auto.cache_key != KeplerLatents(int8).cache_key  # same model.safetensors, other tokens
     assert auto.cache_key == KeplerLatents(seed_dirs / "seed0").cache_key  # and stable otherwise
+
+
+def test_a_pca_as_wide_as_the_backbone_is_refused_before_anything_is_extracted():
+    from lerobot_kepler.evaluation.extractors.pca import pca_feature
+
+    with pytest.raises(ValueError, match=r"feature 'pca192'.*rotation, not a compression.*pca64"):
+        parse_features("ptvit,pca192", backbone="vit_tiny_patch16_224")  # ViT-Tiny tokens are 192-d
+    _, derived = parse_features("ptvit,pca64,small=pca8", backbone="vit_tiny_patch16_224")
+    assert derived == [("pca64", "pca64"), ("small", "pca8")]
+    data = np.random.default_rng(0).normal(size=(20, 6))
+    with pytest.raises(ValueError, match="6-d PT-ViT"):
+        pca_feature([data], [np.ones(20, bool)], 6)

@@ -59,3 +59,28 @@ def test_an_episode_split_file_is_applied_and_must_cover_every_episode(tmp_path)
     table.assign(dataset="other").to_csv(tmp_path / "splits.csv", index=False)
     with pytest.raises(ValueError, match="no rows for dataset 'generic'"):
         load_dataset(root)
+
+
+def test_a_three_way_split_keeps_groups_disjoint_and_a_choice_never_reads_the_test_rows(tmp_path):
+    import pandas as pd
+
+    from lerobot_kepler.evaluation.scoring import assemble
+
+    root = _generic_dataset(tmp_path / "generic")
+    side = {0: "train", 1: "val", 2: "test", 3: "train"}  # group g = episode // 2
+    pd.DataFrame({"dataset": "generic", "episode_index": range(8), "group_key": [f"g{e // 2}" for e in range(8)],
+                  "split": [side[e // 2] for e in range(8)]}).to_csv(tmp_path / "splits.csv", index=False)
+    data = load_dataset(root)
+    episode = data.episode_index.ravel()
+    assert sorted(set(episode[data.validation])) == [2, 3] and sorted(set(episode[data.test])) == [4, 5]
+    assert not (data.validation & data.test).any() and (data.held_out == (data.validation | data.test)).all()
+    for a, b in [(~data.held_out, data.validation), (~data.held_out, data.test), (data.validation, data.test)]:
+        assert not set(data.group[a]) & set(data.group[b])  # no group straddles two sides
+    features = {"x": [np.arange(len(data), dtype=np.float32)[:, None]]}
+    for score_on, scored in [("val", {2, 3}), ("test", {4, 5})]:
+        rows = assemble("koch", [(data, features)], score_on=score_on)
+        read = {int(s.split("/")[1]) for s in rows.scene}
+        assert read == {0, 1, 6, 7} | scored  # the other held-out side is not in the rows at all
+        assert {int(s.split("/")[1]) for s in rows.scene[rows.held_out]} == scored
+    records = probe(root, "pixels:8", tmp_path / "out", experiments=["main"], n_boot=20, figures=False, score_on="val")
+    assert records and "scored on the validation rows" in (tmp_path / "out" / "report.md").read_text()

@@ -8,7 +8,7 @@ import pytest
 from scipy.stats import rankdata
 
 from lerobot_kepler import metrics
-from lerobot_kepler.evaluation.api import pca_feature
+from lerobot_kepler.evaluation.extractors.pca import pca_feature
 from lerobot_kepler.evaluation.probes import logistic_probe
 from lerobot_kepler.metrics import ridge_probe
 

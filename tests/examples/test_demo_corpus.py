@@ -1,5 +1,5 @@
 """The demo's synthetic corpus can be read on held-out groups: enough (cfg, task, user) groups per
-configuration, held-out groups in every configuration, and a raw-pixel ridge read-out that scores
+configuration, test and validation groups in every configuration, and a raw-pixel ridge read-out that scores
 positive held-out motor R^2 (the floor of the demo's report)."""
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ def test_demo_corpus_has_held_out_groups_in_every_config():
     per_config = table.groupby("cfg")["split"].value_counts().unstack(fill_value=0)
     assert sorted(per_config.index) == sorted(CONFIGS)
     assert (per_config.sum(1) >= 14).all()  # every robot scene is its own group
-    assert (per_config["test"] >= 2).all() and (per_config["train"] >= 6).all(), per_config
+    assert (per_config["test"] >= 2).all() and (per_config["train"] >= 5).all(), per_config
+    assert (per_config["val"] >= 1).all(), per_config  # every configuration has a group to choose knobs on
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ UR5_DOF7 = {"ur5": {"robot_id": 1, "dof": 7, "joint_velocity": False, "force_sen
 
 
 @pytest.mark.parametrize("features, name", [("pixels,pixels", "'pixels'"), ("a=ptvit,a=pixels", "'a'"),
-                                            ("pixels:24,pixels:32", "'pixels'"), ("ptvit,pca256,ptvit", "'ptvit'")])
+                                            ("pixels:24,pixels:32", "'pixels'"), ("ptvit,pca64,ptvit", "'ptvit'")])
 def test_duplicate_feature_names_are_refused_before_loading(main_of, converted_copy, tmp_path, refused, tree, features, name):
     data = converted_copy(tmp_path) / "rh20t_cfg3"
     before = tree(data)

@@ -9,7 +9,7 @@ Named options (`parse_features` reads the CLI form, comma-separated):
 | `shuffled:DIR` | `shuffled.z_v`, ... | the weight-shuffled control: the encoder in DIR with the entries of every fuser tensor permuted (seeded), so each tensor keeps its trained scale and distribution but none of its structure; name it after its encoder (`kepler_shuffled=shuffled:DIR`) to pair the two in `objective` |
 | `pixels` / `pixels:S` | `pixels` | raw pixels: the frame area-averaged to S x S (default 24), RGB in [0, 1], flattened channel-major to [3*S*S]; the floor every report shows (can any read-out at all reach the targets under this split?) |
 | `ptvit` | `ptvit` | PT-ViT: mean-pooled frozen patch tokens of the backbone |
-| `pca256` | `pca256` | PCA-256 of PT-ViT, fit on train rows only (derived in `experiments`, not extracted) |
+| `pca<d>` | `pca<d>` | PCA-d of PT-ViT, fit on train rows only (derived in `api.probe`, not extracted; d must be below the backbone width: `pca.py`) |
 | `linhead:FILE` | `linhead` | "ViT + finetuned linear head": PT-ViT through a trained 768->256 projection (`extractors/linear_head.py`) |
 | `linhead` | `linhead` | the same, trained first on the train rows of the probed datasets (saved to OUT/linhead.safetensors) |
 | `NAME=...` | `NAME.*` | any of the above under another name (e.g. `spec_ur5=kepler:DIR`) |
@@ -31,9 +31,10 @@ from .extract import dataset_fingerprint, extract
 from .kepler import KeplerLatents, encoder_dirs, shuffle_weights
 from .linear_head import LinearHeadFeature
 from .parse import feature_entries, parse_features, with_controls
+from .pca import pca_feature, pca_width
 from .pixels import PIXELS_SIZE, RawPixels
 from .ptvit import PTViT, backbone_config, backbone_label
 
 __all__ = ["SEED_SEP", "PIXELS_SIZE", "Extractor", "CallableFeature", "RawPixels", "PTViT", "KeplerLatents", "LinearHeadFeature",
            "backbone_key", "backbone_config", "backbone_label", "by_seed", "dataset_fingerprint", "encoder_dirs", "extract",
-           "feature_entries", "feature_labels", "parse_features", "shuffle_weights", "with_controls"]
+           "feature_entries", "feature_labels", "parse_features", "pca_feature", "pca_width", "shuffle_weights", "with_controls"]

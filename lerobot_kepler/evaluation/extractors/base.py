@@ -47,11 +47,13 @@ def by_seed(features: dict[str, np.ndarray]) -> dict[str, list[np.ndarray]]:
 
 def feature_labels(extractors: list[Extractor], derived=()) -> dict[str, str]:
     """{feature name: report label} for extractors that carry one; derived PCA features of "ptvit"
-    are named after it ("PCA-256 of PT-ViT (random-init ViT)")."""
+    ((name, "pca<d>") entries of `parse_features`) are named after it ("PCA-64 of PT-ViT (random-init ViT)")."""
+    from .pca import pca_width
+
     labels = {ex.outputs[0].split(SEED_SEP)[0]: ex.label for ex in extractors if ex.label}
-    for name in derived:
-        if isinstance(name, str) and "ptvit" in labels:
-            labels[name] = f"PCA-256 of {labels['ptvit']}"
+    for entry in derived:
+        if len(entry) == 2 and pca_width(entry[1]) and "ptvit" in labels:
+            labels[entry[0]] = f"PCA-{pca_width(entry[1])} of {labels['ptvit']}"
     return labels
 
 

@@ -12,6 +12,7 @@ from lerobot_kepler.model.backbone import FrozenViTBackbone
 from .base import Extractor
 from .kepler import KeplerLatents, encoder_dirs
 from .linear_head import LinearHeadFeature
+from .pca import check_width, pca_width
 from .pixels import PIXELS_SIZE, RawPixels
 from .ptvit import PTViT, backbone_config
 
@@ -48,12 +49,12 @@ def with_controls(text: str) -> str:
     return ",".join([text, *extra]) if extra else text
 
 
-def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extractor], list[str]]:
-    """CLI --features -> (extractors, derived names: "pca256", or ("linhead-train", name, backbone)
-    for a head still to train); see the package docstring.
+def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extractor], list[tuple]]:
+    """CLI --features -> (extractors, derived: (name, "pca<d>") for a PCA of PT-ViT, or
+    ("linhead-train", name, backbone) for a head still to train); see the package docstring.
 
-    PT-ViT (and so PCA-256) uses the first Kepler encoder's frozen backbone when one is given,
-    else `backbone` (a timm name or weights)."""
+    PT-ViT (and so PCA-d) uses the first Kepler encoder's frozen backbone when one is given, else
+    `backbone` (a timm name or weights). A PCA at least as wide as that backbone is refused here."""
     kepler, pixels, others, derived = [], [], [], []
     for raw, name, kind, arg in feature_entries(text):
         if kind in ("kepler", "vo", "shuffled"):
@@ -65,19 +66,20 @@ def parse_features(text: str, backbone: str | None = None) -> tuple[list[Extract
             if arg and not arg.isdigit():
                 raise ValueError(f"feature {raw!r}: pixels takes a size, e.g. pixels:24")
             pixels.append(RawPixels(name or kind, int(arg) if arg else PIXELS_SIZE))
-        elif kind in ("ptvit", "pca256", "linhead"):
-            others.append((name or kind, kind, arg))
+        elif kind in ("ptvit", "linhead") or pca_width(kind):
+            others.append((name or kind, kind, arg, raw))
         else:
-            raise ValueError(f"feature {raw!r}: unknown kind {kind!r} (kepler, vo, shuffled, pixels, ptvit, pca256, linhead)")
+            raise ValueError(f"feature {raw!r}: unknown kind {kind!r} (kepler, vo, shuffled, pixels, ptvit, pca<d> e.g. pca64, linhead)")
     extractors = list(kepler) + pixels
     if others:
         config = kepler[0].encoder.config if kepler else backbone_config(backbone)
         shared = kepler[0].backbone if kepler else FrozenViTBackbone(config)
-        if any(kind in ("ptvit", "pca256") for _, kind, _ in others):
-            extractors.append(PTViT(shared, config=config))  # PCA-256 is derived from the PT-ViT features
-        for name, kind, arg in others:
-            if kind == "pca256":
-                derived.append(name)
+        if any(kind == "ptvit" or pca_width(kind) for _, kind, _, _ in others):
+            extractors.append(PTViT(shared, config=config))  # PCA-d is derived from the PT-ViT features
+        for name, kind, arg, raw in others:
+            if pca_width(kind):
+                check_width(raw, pca_width(kind), shared.vision_dim)
+                derived.append((name, kind))
             elif kind == "linhead" and arg:
                 extractors.append(LinearHeadFeature(shared, arg, name))
             elif kind == "linhead":
