@@ -166,6 +166,9 @@ def _episode_split(root: Path, episode_index: np.ndarray, split_file: Path) -> t
     episodes = episode_index.reshape(len(episode_index), -1)[:, 0].astype(int)
     if missing := sorted(set(episodes.tolist()) - set(held)):
         raise ValueError(f"{split_file}: no split for episode_index {missing[:5]} of {root}")
+    if extra := sorted(set(held) - set(episodes.tolist())):  # a split of another recording of this name?
+        logger.warning("WARNING: %s: names episode_index %s of dataset %r, which %s does not have (%d such rows)",
+                       split_file, extra[:5], root.name, root, len(extra))
     group = np.array([groups.get(e, f"episode_index={e}") for e in episodes])
     return group, np.array([held[e] for e in episodes])
 
@@ -252,6 +255,22 @@ def check_fps(root: Path, fps: float, columns: dict, video_keys: list[str]) -> N
             raise ValueError(f"{info}: fps {fps:g} disagrees with {videos[0]}, which runs at {float(rate):.4g} fps")
 
 
+def check_finite(ds: LeRobotDataset, columns: dict[str, np.ndarray]) -> None:
+    """ValueError naming the data file, column and first row (episode, frame) of a NaN or inf, so a probe
+    or a training run stops at load instead of after extracting every feature."""
+    for key, values in columns.items():
+        if not np.issubdtype(values.dtype, np.floating):
+            continue
+        bad = ~np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            episode = int(columns["episode_index"].reshape(-1)[row]) if "episode_index" in columns else None
+            frame = int(columns["frame_index"].reshape(-1)[row]) if "frame_index" in columns else None
+            where = ds.root / ds.meta.get_data_file_path(episode) if episode is not None else ds.root / "data"
+            raise ValueError(f"{where}: column {key!r} holds {int(bad.sum())} rows with NaN or inf; the first is row {row} "
+                             f"(episode_index {episode}, frame_index {frame})")
+
+
 def split_fingerprint(root: str | Path) -> str:
     """sha256 of what decides the default split of `root` (its parent's splits.csv, if any, and whether it
     has the RH20T sidecar): a cache whose rows were split under another fingerprint re-reads the split."""
@@ -275,6 +294,7 @@ def load_dataset(root, split: str | Path | None = None, group_key: str = "episod
     table = ds.hf_dataset.with_format("numpy").select_columns(numeric)[:]
     columns = {k: np.asarray(table[k]) for k in numeric}
     check_fps(root, float(ds.fps), columns, list(ds.meta.video_keys))
+    check_finite(ds, columns)
     split_file = Path(split) if split else root.parent / SPLITS_FILE
     if split and not split_file.is_file():
         raise FileNotFoundError(f"{split_file}: split file not found")

@@ -9,7 +9,7 @@ from lerobot_kepler.evaluation import probe
 from lerobot_kepler.data.datasets import load_dataset
 
 
-def _generic_dataset(root):
+def _generic_dataset(root, nan_at: tuple[int, int] | None = None):
     features = {
         "observation.images.cam": {"dtype": "video", "shape": (64, 64, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (3,), "names": ["a", "b", "c"]},
@@ -21,8 +21,9 @@ def _generic_dataset(root):
         for t in range(6):
             level = rng.uniform(0, 1)
             image = np.full((64, 64, 3), int(40 + 200 * level), np.uint8)
+            wrench = np.full(6, np.nan if (ds.num_episodes, t) == nan_at else level, np.float32)
             ds.add_frame({"observation.images.cam": image, "observation.state": np.array([level, t, 0], np.float32),
-                          "observation.wrench": np.full(6, level, np.float32), "task": "t"})
+                          "observation.wrench": wrench, "task": "t"})
         ds.save_episode()
     ds.finalize()
     return root
@@ -40,7 +41,7 @@ def test_generic_dataset_gets_a_hash_split_and_state_force_targets(tmp_path):
     assert json.loads((tmp_path / "out" / "results.json").read_text()) == records
 
 
-def test_an_episode_split_file_is_applied_and_must_cover_every_episode(tmp_path):
+def test_an_episode_split_file_is_applied_and_must_cover_every_episode(tmp_path, caplog):
     import pandas as pd
     import pytest
 
@@ -53,6 +54,10 @@ def test_an_episode_split_file_is_applied_and_must_cover_every_episode(tmp_path)
     assert data.split_source == str(tmp_path / "splits.csv")
     assert sorted(set(data.episode_index.ravel()[data.held_out].tolist())) == held
     assert set(data.group) == {"g0", "g1", "g2", "g3"}  # the file's groups are the bootstrap's clusters
+    pd.concat([table, table.tail(1).assign(episode_index=9)]).to_csv(tmp_path / "splits.csv", index=False)
+    with caplog.at_level("WARNING"):
+        load_dataset(root)
+    assert "names episode_index [9] of dataset 'generic'" in caplog.text  # rows for episodes that do not exist
     table[table.episode_index != 5].to_csv(tmp_path / "splits.csv", index=False)
     with pytest.raises(ValueError, match=r"splits.csv: no split for episode_index \[5\]"):
         load_dataset(root)
@@ -84,3 +89,12 @@ def test_a_three_way_split_keeps_groups_disjoint_and_a_choice_never_reads_the_te
         assert {int(s.split("/")[1]) for s in rows.scene[rows.held_out]} == scored
     records = probe(root, "pixels:8", tmp_path / "out", experiments=["main"], n_boot=20, figures=False, score_on="val")
     assert records and "scored on the validation rows" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_nan_is_named_by_file_column_and_row_when_the_dataset_loads(tmp_path):
+    import pytest
+
+    root = _generic_dataset(tmp_path / "generic", nan_at=(5, 3))
+    with pytest.raises(ValueError, match=r"data/chunk-000/file-000.parquet: column 'observation.wrench' holds 1 rows "
+                                         r"with NaN or inf; the first is row 33 \(episode_index 5, frame_index 3\)"):
+        load_dataset(root)
