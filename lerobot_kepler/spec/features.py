@@ -49,3 +49,21 @@ def converted_features(height: int, width: int) -> dict[str, dict]:
         SOURCE_TIMESTAMP_MS: {"dtype": "int64", "shape": (1,), "names": None},
         ACTION: {"dtype": "float32", "shape": (STATE_DIM,), "names": JOINT_NAMES + ["gripper_command_m"]},
     }
+
+
+# The token export (`KeplerEncoder.encode_tokens`), written by `kepler-encode-dataset --tokens / --patch-grid K`
+# and given live by the `kepler_latent` step: z_v is the mean of the tokens over their M rows.
+KEPLER_TOKENS = "observation.kepler_tokens"  # float32 [M, d]: the vision-only pass's M query outputs
+KEPLER_PATCH_GRID = "observation.kepler_patch_grid"  # float32 [k*k, D_v]: backbone patch tokens pooled to k x k
+
+
+def token_features(tokens: tuple[int, int] | None = None, patch_grid: tuple[int, int] | None = None) -> dict[str, dict]:
+    """LeRobotDataset feature spec of the token columns: tokens=(M, d) declares KEPLER_TOKENS [M, d],
+    patch_grid=(k, D_v) declares KEPLER_PATCH_GRID [k*k, D_v] (row-major cells); a None leaves its column out."""
+    spec = {}
+    if tokens is not None:
+        spec[KEPLER_TOKENS] = {"dtype": "float32", "shape": tuple(tokens), "names": ["query", "channel"]}
+    if patch_grid is not None:
+        k, vision_dim = patch_grid
+        spec[KEPLER_PATCH_GRID] = {"dtype": "float32", "shape": (k * k, vision_dim), "names": ["cell", "channel"]}
+    return spec
