@@ -6,8 +6,9 @@ Put it in any policy's preprocessor, or run it over LeRobot dataset batches or r
     preprocessor.steps.insert(index_of("normalizer_processor"), step)
 
 With `output_key="observation.environment_state"` it feeds LeRobot's built-in ACT and Diffusion policies
-at run time the same vector `kepler-encode-dataset` stored in their training dataset (`latent_of` is the
-one computation both use).
+at run time the same vector `kepler-encode-dataset` stored in their training dataset; with
+`tokens_key="observation.kepler_tokens"` (and `patch_grid=k`) also the tokens `--tokens` (`--patch-grid k`)
+stored (`exports_of` is the one computation both use).
 
 It must run *before* the normalizer: the encoder normalises pixels itself (ImageNet mean/std) and
 expects raw frames (uint8 0..255 or float 0..1), and the state streams in their dataset units.
@@ -89,6 +90,30 @@ def latent_of(encoder, latent: str, images: torch.Tensor | None = None, observat
     return encoder.encode(packet, hide=EXPORTED[latent])
 
 
+def exports_of(encoder, latent: str, images: torch.Tensor | None = None, observation: dict | None = None,
+               robot: RobotSchema | None = None, tokens: bool = False, patch_grid: int | None = None
+               ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """`latent_of`'s latent [B, d] and the token export of the same frames, keyed by their data contract names:
+    with `tokens`, KEPLER_TOKENS [B, M, d] (`KeplerEncoder.encode_tokens`); with `patch_grid=k`,
+    KEPLER_PATCH_GRID [B, k*k, D_v]. For z_v one vision pass serves both: z_v is the tokens' mean over M
+    (eq. (7)), the same bits as `encode_images` (z and z_state take their own pass).
+    `kepler-encode-dataset` and the `kepler_latent` step both call this."""
+    if not tokens and not patch_grid:
+        return latent_of(encoder, latent, images, observation, robot), {}
+    out = encoder.encode_tokens(images, patch_grid=patch_grid)
+    queries, grid = out if patch_grid else (out, None)
+    z = queries.mean(1) if latent == "z_v" else latent_of(encoder, latent, images, observation, robot)
+    exported = {kf.KEPLER_TOKENS: queries} if tokens else {}
+    return z, exported | ({kf.KEPLER_PATCH_GRID: grid} if patch_grid else {})
+
+
+def export_features(config, tokens: bool = False, patch_grid: int | None = None) -> dict[str, dict]:
+    """The feature spec (`token_features`) of what `exports_of` returns besides the latent, for an encoder of
+    `config`: tokens [M, d], patch grid [k*k, D_v]."""
+    return kf.token_features(tokens=(config.num_queries, config.dim) if tokens else None,
+                             patch_grid=(patch_grid, config.vision_dim) if patch_grid else None)
+
+
 @ProcessorStepRegistry.register(name=REGISTRY_NAME)
 @dataclass
 class KeplerLatentProcessorStep(ObservationProcessorStep):
@@ -105,6 +130,10 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
         latent: "z_v" (vision only), "z" (all modalities) or "z_state" (vision hidden), see `EXPORTED`.
         robot_type: the robot schema z and z_state read the state streams with (`lerobot_kepler.spec.robots`).
         device: where the encoder runs ("cpu", "cuda", ...).
+        tokens_key: also write the frame's Kepler tokens ([B, M, d] or [M, d], the M query outputs that z_v
+            pools) under this key, e.g. `observation.kepler_tokens` (`KEPLER_TOKENS`, the dataset column's name).
+        patch_grid: also write the backbone's patch grid pooled to k x k ([B, k*k, D_v]) under `patch_grid_key`.
+    Tokens and patch grid are of the vision-only pass whatever `latent` is, so they need the camera.
     """
 
     encoder_path: str = ""
@@ -114,6 +143,9 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
     latent: str = "z_v"
     robot_type: str | None = None
     device: str = "cpu"
+    tokens_key: str | None = None
+    patch_grid: int | None = None
+    patch_grid_key: str = kf.KEPLER_PATCH_GRID
     _encoder: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -125,6 +157,13 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
             raise ValueError(f"kepler_latent: latent={self.latent!r} reads the state streams and needs `robot_type`")
         if self.latent != "z_v":
             get_robot(self.robot_type)  # an unknown robot_type fails here, naming the known ones
+        if self.patch_grid is not None and (isinstance(self.patch_grid, bool) or not isinstance(self.patch_grid, int)
+                                            or self.patch_grid < 1):
+            raise ValueError(f"kepler_latent: patch_grid={self.patch_grid!r}; must be an integer >= 1 (or None)")
+        written = [self.output_key, self.tokens_key, self.patch_grid_key if self.patch_grid else None]
+        written = [key for key in written if key is not None]
+        if len(set(written)) < len(written):
+            raise ValueError(f"kepler_latent: output_key, tokens_key and patch_grid_key must differ, got {written}")
 
     @property
     def robot(self) -> RobotSchema | None:
@@ -144,9 +183,14 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
     def latent_dim(self) -> int:
         return self.encoder.config.dim
 
+    @property
+    def _export_keys(self) -> dict[str, str | None]:
+        """Where each column of the token export goes: data contract name -> this step's key."""
+        return {kf.KEPLER_TOKENS: self.tokens_key, kf.KEPLER_PATCH_GRID: self.patch_grid_key}
+
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         images, streams = None, None
-        if needs_camera(self.latent):
+        if needs_camera(self.latent) or self.tokens_key or self.patch_grid:
             if self.camera_key not in observation:
                 raise KeyError(
                     f"kepler_latent: camera key {self.camera_key!r} not in the observation (keys: {sorted(observation)})"
@@ -157,9 +201,11 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
             streams, unbatched = _batched_streams(observation)
             like = streams[kf.STATE]
         with torch.no_grad():
-            z = latent_of(self.encoder, self.latent, images, streams, self.robot).float()
-        z = z.to(like.device)
-        observation[self.output_key] = z[0] if unbatched else z
+            z, exported = exports_of(self.encoder, self.latent, images, streams, self.robot,
+                                     tokens=self.tokens_key is not None, patch_grid=self.patch_grid)
+        for key, value in [(self.output_key, z), *((self._export_keys[name], v) for name, v in exported.items())]:
+            value = value.float().to(like.device)
+            observation[key] = value[0] if unbatched else value
         return observation
 
     def get_config(self) -> dict[str, Any]:
@@ -171,14 +217,20 @@ class KeplerLatentProcessorStep(ObservationProcessorStep):
             "latent": self.latent,
             "robot_type": self.robot_type,
             "device": self.device,
+            "tokens_key": self.tokens_key,
+            "patch_grid": self.patch_grid,
+            "patch_grid_key": self.patch_grid_key,
         }
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        """Adds `output_key` as a STATE feature of shape (d,); the camera feature stays."""
+        """Adds `output_key` as a STATE feature of shape (d,), and `tokens_key` (M, d) and `patch_grid_key`
+        (k*k, D_v) where asked for, with the dataset columns' shapes (`export_features`); the camera feature stays."""
         observation = dict(features.get(PipelineFeatureType.OBSERVATION, {}))
         observation[self.output_key] = PolicyFeature(type=FeatureType.STATE, shape=(self.latent_dim,))
+        for name, spec in export_features(self.encoder.config, self.tokens_key is not None, self.patch_grid).items():
+            observation[self._export_keys[name]] = PolicyFeature(type=FeatureType.STATE, shape=tuple(spec["shape"]))
         return {**features, PipelineFeatureType.OBSERVATION: observation}
 
 

@@ -69,6 +69,61 @@ def test_transform_features_declares_the_latent(encoder_dir, tiny_encoder):
     assert obs[KEPLER_LATENT] == PolicyFeature(type=FeatureType.STATE, shape=(tiny_encoder.config.dim,))
 
 
+def _token_step(encoder_dir, **kwargs) -> KeplerLatentProcessorStep:
+    return KeplerLatentProcessorStep(encoder_path=str(encoder_dir), tokens_key=kf.KEPLER_TOKENS, patch_grid=3, **kwargs)
+
+
+def test_tokens_key_and_patch_grid_add_the_token_export(encoder_dir, tiny_encoder):
+    """The same call, batch and kernels as `encode_tokens`: the same bits; z_v is still written beside them."""
+    images = _images()
+    out = PolicyProcessorPipeline(steps=[_token_step(encoder_dir)], name="pre")({kf.IMAGE: images})
+    with torch.no_grad():
+        tokens, grid = tiny_encoder.encode_tokens(images, patch_grid=3)
+    cfg = tiny_encoder.config
+    assert out[kf.KEPLER_TOKENS].shape == (2, cfg.num_queries, cfg.dim) and out[kf.KEPLER_TOKENS].dtype == torch.float32
+    assert torch.equal(out[kf.KEPLER_TOKENS], tokens) and torch.equal(out[kf.KEPLER_PATCH_GRID], grid)
+    assert out[kf.KEPLER_PATCH_GRID].shape == (2, 9, cfg.vision_dim)
+    assert torch.equal(out[KEPLER_LATENT], _z_v(tiny_encoder, images))  # eq. (7): their mean, the same bits
+    single = _token_step(encoder_dir).observation({kf.IMAGE: images[0]})  # unbatched in, unbatched out
+    assert single[kf.KEPLER_TOKENS].shape == (cfg.num_queries, cfg.dim) and single[kf.KEPLER_PATCH_GRID].shape == (9, cfg.vision_dim)
+
+
+def test_transform_features_declares_the_token_export(encoder_dir, tiny_encoder):
+    step = _token_step(encoder_dir, patch_grid_key="observation.grid")
+    out = step.transform_features({PipelineFeatureType.OBSERVATION: {}})[PipelineFeatureType.OBSERVATION]
+    cfg = tiny_encoder.config
+    assert out[kf.KEPLER_TOKENS] == PolicyFeature(type=FeatureType.STATE, shape=(cfg.num_queries, cfg.dim))
+    assert out["observation.grid"] == PolicyFeature(type=FeatureType.STATE, shape=(9, cfg.vision_dim))
+    # the dataset columns' shapes: a policy trained on an encoded dataset sees the same features live
+    assert out[kf.KEPLER_TOKENS].shape == kf.token_features(tokens=(cfg.num_queries, cfg.dim))[kf.KEPLER_TOKENS]["shape"]
+    plain = KeplerLatentProcessorStep(encoder_path=str(encoder_dir)).transform_features({PipelineFeatureType.OBSERVATION: {}})
+    assert set(plain[PipelineFeatureType.OBSERVATION]) == {KEPLER_LATENT}  # nothing unasked for
+
+
+def test_token_options_survive_a_pipeline_round_trip(encoder_dir, tmp_path):
+    PolicyProcessorPipeline(steps=[_token_step(encoder_dir, patch_grid_key="observation.grid")], name="pre").save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "pre.json").read_text())["steps"][0]["config"]
+    assert (config["tokens_key"], config["patch_grid"], config["patch_grid_key"]) == (kf.KEPLER_TOKENS, 3, "observation.grid")
+    reloaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="pre.json").steps[0]
+    assert (reloaded.tokens_key, reloaded.patch_grid, reloaded.patch_grid_key) == (kf.KEPLER_TOKENS, 3, "observation.grid")
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"patch_grid": 0}, "patch_grid=0"),
+    ({"patch_grid": 2.0}, "patch_grid=2.0"),
+    ({"tokens_key": KEPLER_LATENT}, "must differ"),
+])
+def test_bad_token_options_are_reported(encoder_dir, options, message):
+    with pytest.raises(ValueError, match=message):
+        KeplerLatentProcessorStep(encoder_path=str(encoder_dir), **options)
+
+
+def test_a_patch_grid_finer_than_the_patches_is_reported_on_use(encoder_dir, tiny_encoder):
+    rows, cols = tiny_encoder.backbone.vit.patch_embed.grid_size
+    with pytest.raises(ValueError, match=f"patch_grid={rows + 1}"):
+        KeplerLatentProcessorStep(encoder_path=str(encoder_dir), patch_grid=rows + 1).observation({kf.IMAGE: _images()})
+
+
 def test_pipeline_saves_and_reloads_by_registry_name(encoder_dir, tmp_path):
     pipeline = PolicyProcessorPipeline(steps=[KeplerLatentProcessorStep(encoder_path=str(encoder_dir))], name="pre")
     images = _images(seed=1)
