@@ -8,6 +8,7 @@ import logging
 from lerobot_kepler.cli_args import check_device, run_cli
 from lerobot_kepler.data.shards import launch_rank
 from lerobot_kepler.encode_dataset.plan import DEFAULT_FEATURE, DEFAULT_SHARD_ROWS, PROG, make_plan
+from lerobot_kepler.spec.features import KEPLER_PATCH_GRID, KEPLER_TOKENS
 from lerobot_kepler.spec.latents import EXPORTED
 
 
@@ -20,6 +21,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None, help="video feature to encode (default: the only one)")
     p.add_argument("--as", dest="feature", default=DEFAULT_FEATURE, help=f"name of the new feature (default {DEFAULT_FEATURE})")
     p.add_argument("--latent", default="z_v", choices=sorted(EXPORTED), help="z_v: vision only (default); z: all modalities; z_state: vision hidden")
+    p.add_argument("--tokens", action="store_true",
+                   help=f"also write {KEPLER_TOKENS} [M, d]: the M query outputs that z_v is the mean of")
+    p.add_argument("--patch-grid", metavar="K", default=None,
+                   help=f"also write {KEPLER_PATCH_GRID} [K*K, D_v]: the backbone's patch tokens pooled to K x K (make_plan checks it)")
     p.add_argument("--drop-cameras", action="store_true", help="leave the video features out, so training reads no video")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out, or an existing feature named by --as")
     p.add_argument("--batch-size", type=int, default=32, help="frames per encoder call (default 32; make_plan checks it)")
@@ -37,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     def work() -> None:
         plan = make_plan(args.dataset, args.encoder, args.out, camera=args.camera, feature=args.feature,
                          latent=args.latent, drop_cameras=args.drop_cameras, overwrite=args.overwrite,
-                         revision=args.revision, batch_size=args.batch_size, device=args.device, shard_rows=args.shard_rows)
+                         revision=args.revision, batch_size=args.batch_size, device=args.device, shard_rows=args.shard_rows,
+                         tokens=args.tokens, patch_grid=args.patch_grid)
         check_device("--device", args.device)
         plans.append(plan)
         from lerobot_kepler.encode_dataset.run import run  # heavy imports only once the arguments are good

@@ -1,4 +1,5 @@
-"""Compute one latent per dataset row, resumably: frames decoded once, front to back, per video file.
+"""Compute one latent per dataset row (and its token export, where asked), resumably: frames decoded once,
+front to back, per video file.
 
 Row order is the order of the rows in `data/*/*.parquet` (sorted file names), the order LeRobot's
 `dataset_tools.modify_features` writes new per-frame values in.
@@ -21,7 +22,7 @@ from lerobot_kepler.data.frames import iter_frames
 from lerobot_kepler.data.shards import owned_shards, row_ranges
 from lerobot_kepler.encode_dataset.plan import EncodePlan
 from lerobot_kepler.encode_dataset.store import LatentStore
-from lerobot_kepler.latent_step import latent_of, needs_camera, required_streams
+from lerobot_kepler.latent_step import exports_of, required_streams
 from lerobot_kepler.spec.robots import get_robot
 
 ROW_COLUMNS = ("index", "episode_index", "timestamp")
@@ -90,13 +91,13 @@ def compute_latents(plan: EncodePlan, encoder, store: LatentStore, features: dic
             images = None if frames is None else torch.from_numpy(frames).permute(0, 3, 1, 2).to(plan.device)
             state = {k: torch.from_numpy(columns[k][rows]) for k in streams}
             with torch.no_grad():
-                store.write(rows, latent_of(encoder, plan.latent, images, state, robot))
+                store.write(rows, *exports_of(encoder, plan.latent, images, state, robot, plan.tokens, plan.patch_grid))
             bar.update(len(rows))
 
 
 def _batches(plan: EncodePlan, columns: dict, todo: np.ndarray):
     """(rows [B] into row order, frames [B, H, W, 3] uint8 or None) over the rows in `todo`."""
-    if not needs_camera(plan.latent):
+    if plan.camera is None:  # make_plan picks a camera exactly when the outputs read frames
         for start in range(0, len(todo), plan.batch_size):
             yield todo[start : start + plan.batch_size], None
         return
@@ -114,6 +115,8 @@ def encoding_record(plan: EncodePlan, provenance: dict, dim: int) -> dict:
         "feature": plan.feature,
         "latent": plan.latent,
         "dim": dim,
+        "tokens": plan.tokens,
+        "patch_grid": plan.patch_grid,
         "camera": plan.camera,
         "robot_type": plan.robot_type,
         "source_dataset": str(plan.dataset),

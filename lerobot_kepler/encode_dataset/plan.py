@@ -11,6 +11,7 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from lerobot_kepler.spec.features import KEPLER_PATCH_GRID, KEPLER_TOKENS
 from lerobot_kepler.spec.latents import EXPORTED
 from lerobot_kepler.spec.robots import get_robot, known_robots
 
@@ -39,10 +40,17 @@ class EncodePlan:
     overwrite: bool
     robot_type: str
     fps: int
-    replaces_feature: bool  # the source already has `feature` (allowed with overwrite only)
+    replaces: tuple[str, ...]  # the `columns` the source already has (allowed with overwrite only)
     batch_size: int = 32
     device: str = "cpu"
     shard_rows: int = DEFAULT_SHARD_ROWS
+    tokens: bool = False  # also write KEPLER_TOKENS [M, d]
+    patch_grid: int | None = None  # also write KEPLER_PATCH_GRID [k*k, D_v] for this k
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The features this run writes: the latent's, then the token export's."""
+        return (self.feature, *[KEPLER_TOKENS] * self.tokens, *[KEPLER_PATCH_GRID] * bool(self.patch_grid))
 
     @property
     def workdir(self) -> Path:
@@ -53,6 +61,8 @@ class EncodePlan:
         """What must match for a killed run to be resumed: the inputs that decide the latent values."""
         fields = asdict(self)
         keep = ("dataset", "encoder", "revision", "camera", "latent")
+        # the token options only where given, so a run without them resumes as before they existed
+        keep += tuple(k for k in ("tokens", "patch_grid") if fields[k])
         return {**{k: str(fields[k]) for k in keep}, "source_info_sha256": _sha256(self.dataset / "meta" / "info.json")}
 
 
@@ -86,16 +96,38 @@ def _pick_camera(dataset: Path, features: dict, camera: str | None) -> str:
     return camera
 
 
-def _check_feature(dataset: Path, features: dict, feature: str, overwrite: bool) -> bool:
+def _check_feature(dataset: Path, features: dict, feature: str, overwrite: bool, flag: str | None = None) -> bool:
+    flag = flag or f"--as {feature}"
     if not feature.startswith("observation.") or "/" in feature or feature in RESERVED:
-        raise UsageError(f"--as {feature}: must be an `observation.*` name without '/' (LeRobot reads it as a state input)")
+        raise UsageError(f"{flag}: must be an `observation.*` name without '/' (LeRobot reads it as a state input)")
     if feature not in features:
         return False
     if features[feature]["dtype"] in ("video", "image", "string"):
-        raise UsageError(f"--as {feature}: {dataset} has it as a {features[feature]['dtype']} feature; pick another name")
+        raise UsageError(f"{flag}: {dataset} has {feature} as a {features[feature]['dtype']} feature; pick another name")
     if not overwrite:
-        raise UsageError(f"--as {feature}: {dataset} already has this feature; pass --overwrite to replace it")
+        raise UsageError(f"{flag}: {dataset} already has {feature}; pass --overwrite to replace it")
     return True
+
+
+def _patch_grid(value) -> int | None:
+    """--patch-grid as given (an int, or the command line's text) -> k >= 1, or None when not given."""
+    if value is None:
+        return None
+    text = str(value).strip()
+    if isinstance(value, bool) or not text.lstrip("-").isdigit() or int(text) < 1:
+        raise UsageError(f"--patch-grid {value}: must be an integer >= 1, the side k of the k x k grid "
+                         "the backbone's patch tokens are pooled to")
+    return int(text)
+
+
+def check_encoder(plan: EncodePlan, encoder) -> None:
+    """What only the loaded encoder can tell, checked before any frame is encoded: a --patch-grid k no finer
+    than its backbone's patch grid (every frame is resized to the backbone's input, so the grid is fixed)."""
+    if plan.patch_grid:
+        rows, cols = encoder.backbone.vit.patch_embed.grid_size
+        if plan.patch_grid > min(rows, cols):
+            raise UsageError(f"--patch-grid {plan.patch_grid}: must be at most the patch grid {rows}x{cols} "
+                             f"of the backbone of --encoder {plan.encoder}")
 
 
 def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
@@ -112,7 +144,8 @@ def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
 
 def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: str = DEFAULT_FEATURE,
               latent: str = "z_v", drop_cameras: bool = False, overwrite: bool = False, revision: str | None = None,
-              batch_size: int = 32, device: str = "cpu", shard_rows: int = DEFAULT_SHARD_ROWS) -> EncodePlan:
+              batch_size: int = 32, device: str = "cpu", shard_rows: int = DEFAULT_SHARD_ROWS,
+              tokens: bool = False, patch_grid: int | str | None = None) -> EncodePlan:
     # Imported here, not at the top: they load torch, and the CLI parses its arguments before that.
     from lerobot_kepler.model import hub
     from lerobot_kepler.latent_step import needs_camera
@@ -124,10 +157,17 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
         raise UsageError(f"--batch-size {batch_size}: must be >= 1")
     if shard_rows < 1:
         raise UsageError(f"--shard-rows {shard_rows}: must be >= 1")
+    patch_grid = _patch_grid(patch_grid)
+    exported = {KEPLER_TOKENS: "--tokens"} if tokens else {}
+    exported |= {KEPLER_PATCH_GRID: f"--patch-grid {patch_grid}"} if patch_grid else {}
+    if feature in exported:
+        raise UsageError(f"--as {feature}: {exported[feature]} writes that column; name the latent otherwise")
     info = _read_info(dataset)
     features = info["features"]
-    camera = _pick_camera(dataset, features, camera) if needs_camera(latent) else None
-    replaces = _check_feature(dataset, features, feature, overwrite)
+    # the token export is of the vision-only pass, so it decodes frames whatever the latent
+    camera = _pick_camera(dataset, features, camera) if needs_camera(latent) or exported else None
+    written = {feature: None, **exported}
+    replaces = tuple(name for name, flag in written.items() if _check_feature(dataset, features, name, overwrite, flag))
     if latent != "z_v":
         _check_state_streams(dataset, info, latent)
     if out == dataset or dataset in out.parents or out in dataset.parents:
@@ -139,4 +179,5 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
     except FileNotFoundError as err:
         raise UsageError(f"--encoder {err}") from err
     return EncodePlan(dataset, out, str(encoder), revision, camera, feature, latent, drop_cameras, overwrite,
-                      str(info.get("robot_type")), int(info["fps"]), replaces, batch_size, device, shard_rows)
+                      str(info.get("robot_type")), int(info["fps"]), replaces, batch_size, device, shard_rows,
+                      bool(tokens), patch_grid)

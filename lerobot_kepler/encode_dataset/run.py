@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 from datetime import timedelta
 from pathlib import Path
@@ -20,9 +21,9 @@ from pathlib import Path
 from lerobot_kepler.data.outputs import check_space, naming, writer_lock
 from lerobot_kepler.data.shards import launch_rank, on_all_ranks, process_group
 from lerobot_kepler.encode_dataset.encode import compute_latents, encoding_record, load_encoder, read_columns
-from lerobot_kepler.encode_dataset.plan import PROG, EncodePlan, make_plan
+from lerobot_kepler.encode_dataset.plan import PROG, EncodePlan, check_encoder, make_plan
 from lerobot_kepler.encode_dataset.store import LatentStore
-from lerobot_kepler.encode_dataset.write import assemble
+from lerobot_kepler.encode_dataset.write import assemble, column_specs
 
 # The ranks wait for the slowest one's shards and for rank 0's writing of the dataset: hours on a large one.
 COLLECTIVE_TIMEOUT = timedelta(hours=12)
@@ -35,11 +36,13 @@ def encode_dataset(dataset, encoder: str, out, **options) -> Path:
     return run(make_plan(dataset, encoder, out, **options))
 
 
-def needed_bytes(plan: EncodePlan, rows: int, dim: int) -> int:
-    """The copy LeRobot writes (data, and the videos unless dropped) + the latents twice (parts and parquet)."""
+def needed_bytes(plan: EncodePlan, rows: int, specs: dict[str, dict]) -> int:
+    """The copy LeRobot writes (data, and the videos unless dropped) + the new float32 columns of `specs`
+    (`column_specs`) twice (parts and parquet)."""
     copied = sum(p.stat().st_size for p in plan.dataset.rglob("*")
                  if p.is_file() and not (plan.drop_cameras and "videos" in p.relative_to(plan.dataset).parts))
-    return copied + 2 * rows * dim * 4
+    floats = sum(math.prod(spec["shape"]) for spec in specs.values())
+    return copied + 2 * rows * floats * 4
 
 
 def run(plan: EncodePlan) -> Path:
@@ -51,10 +54,11 @@ def run(plan: EncodePlan) -> Path:
             if rank == 0:
                 lock.enter_context(writer_lock(plan.workdir, PROG))
             model, provenance = load_encoder(plan)
+            check_encoder(plan, model)
             features = json.loads((plan.dataset / "meta" / "info.json").read_text())["features"]
             episode_index = read_columns(plan.dataset, ["episode_index"], features)["episode_index"]
             if rank == 0:  # one process checks the room and starts (or discards) the store
-                check_space(plan.workdir, needed_bytes(plan, len(episode_index), int(model.config.dim)),
+                check_space(plan.workdir, needed_bytes(plan, len(episode_index), column_specs(plan, model.config)),
                             f"the encoded copy of {plan.dataset}")
                 LatentStore(plan.workdir / "latents", len(episode_index)).open(
                     {**plan.fingerprint(), "weights_sha256": provenance["weights_sha256"]}, discard=plan.overwrite)
@@ -66,9 +70,11 @@ def run(plan: EncodePlan) -> Path:
 
         def finish() -> None:
             if rank == 0:
-                latents = store.latents()
+                stored, specs = store.columns(), column_specs(plan, model.config)
+                stored[plan.feature] = stored.pop("latent")
+                columns = {feature: (stored[feature], spec) for feature, spec in specs.items()}
                 with naming(plan.workdir / "dataset"):  # LeRobot's writer fills the staging copy
-                    assemble(plan, latents, episode_index, encoding_record(plan, provenance, latents.shape[1]))
+                    assemble(plan, columns, episode_index, encoding_record(plan, provenance, int(model.config.dim)))
 
         on_all_ranks(world, finish)
     return plan.out

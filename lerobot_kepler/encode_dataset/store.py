@@ -1,7 +1,8 @@
 """Latents of an unfinished run, kept on disk so that a killed `kepler-encode-dataset` resumes.
 
 The work folder holds `run.json` (what the latents were computed from) and one safetensors part per
-encoded batch, `rows` [K] int64 + `latent` [K, d] float32, named by its first row: the batches of all
+encoded batch, `rows` [K] int64 + `latent` [K, d] float32 (+ the token export's columns [K, ...] float32,
+under their feature names, where the run writes them), named by its first row: the batches of all
 ranks of a launch are disjoint, so their parts never share a name. A part is written to a temporary name
 and renamed, so a kill leaves whole parts only, and a resumed run encodes just the rows no part holds.
 """
@@ -49,13 +50,14 @@ class LatentStore:
         self._parts = 0
         return False
 
-    def write(self, rows: np.ndarray, latent: torch.Tensor) -> None:
-        """Persist one batch: rows [K] into the dataset's row order, latent [K, d]."""
+    def write(self, rows: np.ndarray, latent: torch.Tensor, columns: dict[str, torch.Tensor] | None = None) -> None:
+        """Persist one batch: rows [K] into the dataset's row order, latent [K, d], other columns [K, ...]."""
         path = self.folder / f"part-{int(rows[0]):012d}.safetensors"
         tmp = path.with_suffix(".tmp")
+        values = {"latent": latent, **(columns or {})}
         with naming(tmp):  # a full disk names the part, and the parts before it stay whole
-            save_file({"rows": torch.as_tensor(rows, dtype=torch.int64), "latent": latent.detach().float().cpu().contiguous()},
-                      str(tmp))
+            save_file({"rows": torch.as_tensor(rows, dtype=torch.int64),
+                       **{k: v.detach().float().cpu().contiguous() for k, v in values.items()}}, str(tmp))
         os.replace(tmp, path)
         self._parts += 1
 
@@ -68,11 +70,18 @@ class LatentStore:
 
     def latents(self) -> np.ndarray:
         """All rows' latents [N, d] float32 in row order; raises if a row is missing."""
+        return self.columns()["latent"]
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every stored column over all rows, [N, ...] float32 in row order ("latent" and any others written
+        beside it); raises if a row is missing."""
         parts = [load_file(str(p)) for p in sorted(self.folder.glob(PART_GLOB))]
         rows = np.concatenate([p["rows"].numpy() for p in parts])
-        values = np.concatenate([p["latent"].numpy() for p in parts])
-        out = np.full((self.num_rows, values.shape[1]), np.nan, dtype=np.float32)
-        out[rows] = values
         if len(np.unique(rows)) != self.num_rows:
             raise ValueError(f"{self.folder}: latents cover {len(np.unique(rows))} of {self.num_rows} rows")
+        out = {}
+        for name in (k for k in parts[0] if k != "rows"):
+            values = np.concatenate([p[name].numpy() for p in parts])
+            out[name] = np.empty((self.num_rows, *values.shape[1:]), dtype=np.float32)
+            out[name][rows] = values
         return out

@@ -24,6 +24,7 @@ from lerobot.datasets.dataset_tools import modify_features
 from lerobot.datasets.io_utils import load_stats, write_stats
 
 from lerobot_kepler.encode_dataset.plan import EncodePlan
+from lerobot_kepler.latent_step import export_features
 
 ENCODING_FILE = "meta/kepler_encoding.json"
 _LEROBOT_OWNED = ("data", "videos", "meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/episodes")
@@ -46,35 +47,43 @@ def latent_spec(dim: int) -> dict:
     return {"dtype": "float32", "shape": (dim,), "names": None}
 
 
+def column_specs(plan: EncodePlan, config) -> dict[str, dict]:
+    """The feature spec of every column of `plan.columns`, from the encoder's `config`: the latent [d], then
+    the token export's (`export_features`: tokens [M, d], patch grid [k*k, D_v])."""
+    return {plan.feature: latent_spec(config.dim), **export_features(config, plan.tokens, plan.patch_grid)}
+
+
 def _open(root: Path) -> LeRobotDataset:
     return LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
 
 
-def assemble(plan: EncodePlan, latents: np.ndarray, episode_index: np.ndarray, record: dict) -> Path:
-    """Write the finished dataset to plan.out (replacing it only when plan.overwrite); returns plan.out."""
+def assemble(plan: EncodePlan, columns: dict[str, tuple[np.ndarray, dict]], episode_index: np.ndarray, record: dict) -> Path:
+    """Write the finished dataset to plan.out (replacing it only when plan.overwrite); returns plan.out.
+    `columns`: feature name -> (values [N, *shape] in row order, feature spec), as modify_features takes them."""
     staging = plan.workdir / "dataset"
     for stale in (staging, plan.workdir / "without"):
         if stale.exists():  # a run killed while writing: the latents are kept, the copy is redone
             shutil.rmtree(stale)
     source = _open(plan.dataset)
     cameras = list(source.meta.video_keys) if plan.drop_cameras else []
-    spec = latent_spec(latents.shape[1])
     with _quiet_codec_probe():
-        if plan.replaces_feature:  # modify_features refuses to add a name that exists: drop it first
-            source = modify_features(source, remove_features=[plan.feature], output_dir=plan.workdir / "without",
+        if plan.replaces:  # modify_features refuses to add a name that exists: drop it first
+            source = modify_features(source, remove_features=list(plan.replaces), output_dir=plan.workdir / "without",
                                      repo_id=f"local/{plan.out.name}")
-        modify_features(source, add_features={plan.feature: (latents, spec)}, remove_features=cameras or None,
+        modify_features(source, add_features=columns, remove_features=cameras or None,
                         output_dir=staging, repo_id=f"local/{plan.out.name}")
-    _add_stats(staging, plan.feature, spec, latents, episode_index)
+    _add_stats(staging, columns, episode_index)
     _copy_foreign_files(plan.dataset, staging)
     (staging / ENCODING_FILE).write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     _publish(staging, plan.out, plan.workdir)
     return plan.out
 
 
-def _add_stats(root: Path, feature: str, spec: dict, latents: np.ndarray, episode_index: np.ndarray) -> None:
-    """Stats of the new feature, per episode then aggregated as LeRobot's writer does; others unchanged."""
-    per_episode = [compute_episode_stats({feature: latents[episode_index == ep]}, {feature: spec})
+def _add_stats(root: Path, columns: dict[str, tuple[np.ndarray, dict]], episode_index: np.ndarray) -> None:
+    """Stats of the new features, per episode then aggregated as LeRobot's writer does (a [M, d] column's
+    are per channel, [d], as LeRobot gives every 2-D feature); others unchanged."""
+    specs = {feature: spec for feature, (_, spec) in columns.items()}
+    per_episode = [compute_episode_stats({feature: values[episode_index == ep] for feature, (values, _) in columns.items()}, specs)
                    for ep in np.unique(episode_index)]
     stats = load_stats(root) or {}
     stats.update(aggregate_stats(per_episode))

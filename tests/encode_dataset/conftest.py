@@ -6,6 +6,7 @@
   `observation.state` [8], `observation.joint_velocity` [7], `action` [8]; none of the converter's streams.
 - `cfg1_encoded` / `cfg1_latent_only`: `rh20t_cfg1` of the session's converted corpus (tests/conftest.py)
   encoded with the defaults (z_v as observation.environment_state), with and without its video.
+- `cfg1_tokens`: the same with `--tokens --patch-grid PATCH_GRID --drop-cameras`, in the same batches.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from lerobot_kepler.encode_dataset.cli import main
 FRANKA_CAMERA = "observation.images.wrist"
 FPS = 10
 SHARD = "rh20t_cfg1"
+PATCH_GRID = 2  # of the tiny encoder's 4 x 4 patches at 64 px
 
 
 @pytest.fixture(scope="session")
@@ -83,6 +85,14 @@ def cfg1_encoded(converted_root, encoder_dir, tmp_path_factory) -> Path:
 def cfg1_latent_only(converted_root, encoder_dir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("encoded") / "cfg1_zv_nocam"
     _encode("--dataset", converted_root / SHARD, "--encoder", encoder_dir, "--out", out, "--drop-cameras")
+    return out
+
+
+@pytest.fixture(scope="session")
+def cfg1_tokens(converted_root, encoder_dir, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("encoded") / "cfg1_tokens"
+    _encode("--dataset", converted_root / SHARD, "--encoder", encoder_dir, "--out", out, "--tokens",
+            "--patch-grid", PATCH_GRID, "--drop-cameras")
     return out
 
 

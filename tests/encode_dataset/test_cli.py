@@ -56,6 +56,11 @@ def schemaless_root(franka_root, tmp_path_factory) -> Path:
     ("out exists", ["--out", "{tmp}"], ["--out", "already exists", "--overwrite"]),
     ("batch size", ["--batch-size", "0"], ["--batch-size 0"]),
     ("shard rows", ["--shard-rows", "0"], ["--shard-rows 0"]),
+    ("patch grid zero", ["--patch-grid", "0"], ["--patch-grid 0", "integer >= 1"]),
+    ("patch grid negative", ["--patch-grid", "-2"], ["--patch-grid -2", "integer >= 1"]),
+    ("patch grid not an integer", ["--patch-grid", "2.5"], ["--patch-grid 2.5", "integer >= 1"]),
+    # the tiny encoder's backbone sees 64 px frames as 4 x 4 patches: checked once it is loaded, before any frame
+    ("patch grid finer than the patches", ["--patch-grid", "5"], ["--patch-grid 5", "4x4", "--encoder"]),
 ])
 def test_bad_arguments_are_one_line_errors_before_work(case, argv, names, franka_root, schemaless_root, encoder_dir, tmp_path, capsys):
     two_cams = tmp_path / "two_cams"
@@ -90,8 +95,8 @@ import os, signal, sys
 from lerobot_kepler.encode_dataset import store
 from lerobot_kepler.encode_dataset.cli import main
 write = store.LatentStore.write
-def write_then_die(self, rows, latent):
-    write(self, rows, latent)
+def write_then_die(self, *args, **kwargs):
+    write(self, *args, **kwargs)
     if self._parts == {parts}:
         os.kill(os.getpid(), signal.SIGKILL)
 store.LatentStore.write = write_then_die
