@@ -1,8 +1,12 @@
-"""`KeplerPolicy`: a small MLP action head on the frozen Kepler vision latent z_v.
+"""`KeplerPolicy`: a small action head on the frozen Kepler encoder, trained with L1 on the non-padded steps.
 
+head="mlp":
     z_v = KeplerEncoder.encode_images(frame)                 # [B, d], frozen (eq. (1): motor and ee hidden)
     x   = [LayerNorm(z_v), observation.state]                # state optional, normalised by the preprocessor
-    a   = MLP(x).view(B, chunk_size, action_dim)             # trained with L1 on the non-padded steps
+    a   = MLP(x).view(B, chunk_size, action_dim)
+head="tokens" (token_head.py):
+    T   = batch[tokens_key] or KeplerEncoder.encode_tokens(frame)   # [B, M, d], frozen; z_v = T.mean(1)
+    a   = TokenHead(T, observation.state)                    # [B, chunk_size, action_dim]
 
 Checkpoints are self-contained: `model.safetensors` holds the head *and* the frozen encoder, and
 `config.json` records the encoder's config. A policy built from scratch loads the encoder once from
@@ -27,7 +31,7 @@ from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 
 from .configuration_kepler import KeplerConfig
-
+from .token_head import TokenHead
 
 
 class KeplerPolicy(PreTrainedPolicy):
@@ -44,7 +48,14 @@ class KeplerPolicy(PreTrainedPolicy):
 
         state_dim = config.input_features[OBS_STATE].shape[0] if config.use_state else 0
         self.action_dim = config.output_features[ACTION].shape[0]
-        latent_dim = self.encoder.config.dim
+        if config.head == "tokens":
+            self.head = self._token_head(state_dim)
+        else:
+            self.head = self._mlp_head(state_dim)
+        self.reset()
+
+    def _mlp_head(self, state_dim: int) -> nn.Sequential:
+        config, latent_dim = self.config, self.encoder.config.dim
         self.latent_norm = nn.LayerNorm(latent_dim)
         layers: list[nn.Module] = []
         width = latent_dim + state_dim
@@ -52,8 +63,18 @@ class KeplerPolicy(PreTrainedPolicy):
             layers += [nn.Linear(width, config.hidden_dim), nn.GELU(), nn.Dropout(config.dropout)]
             width = config.hidden_dim
         layers.append(nn.Linear(width, config.chunk_size * self.action_dim))
-        self.head = nn.Sequential(*layers)
-        self.reset()
+        return nn.Sequential(*layers)
+
+    def _token_head(self, state_dim: int) -> TokenHead:
+        config, shape = self.config, (self.encoder.config.num_queries, self.encoder.config.dim)
+        column = config.input_features.get(config.tokens_key)
+        if column is not None and tuple(column.shape) != shape:
+            raise ValueError(f"kepler policy: {config.tokens_key!r} has shape {tuple(column.shape)} but the encoder "
+                             f"gives [M, d] = {list(shape)}; encode the dataset with --policy.encoder_path's encoder")
+        return TokenHead(num_tokens=shape[0], token_dim=shape[1], state_dim=state_dim, action_dim=self.action_dim,
+                         chunk_size=config.chunk_size, dim_model=config.dim_model, n_heads=config.n_heads,
+                         n_decoder_layers=config.n_decoder_layers, dim_feedforward=config.dim_feedforward,
+                         dropout=config.dropout)
 
     # ---- LeRobot policy API ---------------------------------------------------------------------
     def get_optim_params(self) -> list[nn.Parameter]:
@@ -96,6 +117,8 @@ class KeplerPolicy(PreTrainedPolicy):
 
     # ---- model ----------------------------------------------------------------------------------
     def _predict(self, batch: dict[str, Tensor]) -> Tensor:
+        if self.config.head == "tokens":
+            return self.head(self._tokens(batch), batch[OBS_STATE] if self.config.use_state else None)
         with torch.no_grad():
             z_v = self.encoder.encode_images(batch[self.config.camera_key])
         features = [self.latent_norm(z_v)]
@@ -103,6 +126,17 @@ class KeplerPolicy(PreTrainedPolicy):
             features.append(batch[OBS_STATE].to(z_v.dtype))
         out = self.head(torch.cat(features, dim=-1))
         return out.view(out.shape[0], self.config.chunk_size, self.action_dim)
+
+    def _tokens(self, batch: dict[str, Tensor]) -> Tensor:
+        """[B, M, d]: the batch's precomputed tokens (a dataset column, or a processor step at evaluation)
+        where it carries them, else computed here from the camera. So a policy trained on the column also
+        runs on a camera-only env: both are the encoder's `encode_tokens` of the same frame."""
+        if self.config.tokens_key in batch:
+            return batch[self.config.tokens_key]
+        if self.config.camera_key not in batch:
+            raise KeyError(f"kepler policy: the batch has neither {self.config.tokens_key!r} nor {self.config.camera_key!r}")
+        with torch.no_grad():
+            return self.encoder.encode_tokens(batch[self.config.camera_key])
 
     # ---- checkpoints ----------------------------------------------------------------------------
     @classmethod

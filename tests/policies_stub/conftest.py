@@ -1,6 +1,7 @@
-"""Fixtures of the policy-plugin tests: a saved tiny Kepler encoder and a small converted-layout dataset.
+"""Fixtures of the policy-plugin tests: a saved tiny Kepler encoder, a small converted-layout dataset, and
+a small dataset of precomputed Kepler tokens without a camera.
 
-The dataset is written with the real LeRobotDataset writer (mp4 frames, parquet, stats) using the data
+The converted-layout dataset is written with the real LeRobotDataset writer (mp4 frames, parquet, stats) using the data
 contract's `converted_features`, so the plugin sees exactly the feature set a converted RH20T shard has.
 """
 
@@ -13,8 +14,10 @@ from lerobot.datasets import LeRobotDataset
 
 from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 from lerobot_kepler.spec import features as kf
+from lerobot_policy_kepler.configuration_kepler import TOKENS_KEY
 
 DATASET_REPO_ID = "local/kepler_policy_tiny"
+TOKENS_REPO_ID = "local/kepler_tokens_tiny"
 FPS = 10
 
 
@@ -55,3 +58,25 @@ def open_dataset(dataset_root):
         return LeRobotDataset(DATASET_REPO_ID, root=dataset_root, video_backend="pyav", delta_timestamps=deltas)
 
     return open_
+
+
+@pytest.fixture(scope="session")
+def tokens_dataset_root(encoder_dir, tmp_path_factory):
+    """The layout `kepler-encode-dataset --tokens --drop-cameras` gives: observation.kepler_tokens [M, d]
+    (the tiny encoder's tokens of random frames), observation.state and action; no camera. 2 x 10 frames."""
+    encoder = KeplerEncoder.from_pretrained(encoder_dir)
+    shape = (encoder.config.num_queries, encoder.config.dim)
+    root = tmp_path_factory.mktemp("datasets") / "kepler_tokens_tiny"
+    vector = {"dtype": "float32", "shape": (kf.STATE_DIM,), "names": None}
+    features = {kf.STATE: vector, kf.ACTION: vector, TOKENS_KEY: {"dtype": "float32", "shape": shape, "names": None}}
+    dataset = LeRobotDataset.create(TOKENS_REPO_ID, fps=FPS, features=features, root=root, robot_type="flexiv", use_videos=False)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        with torch.no_grad():
+            tokens = encoder.encode_tokens(torch.rand(10, 3, 48, 64, generator=gen))
+        for t in range(10):
+            state = torch.randn(kf.STATE_DIM, generator=gen)
+            dataset.add_frame({kf.STATE: state.numpy(), kf.ACTION: (state + 0.1).numpy(), TOKENS_KEY: tokens[t].numpy(), "task": "reach"})
+        dataset.save_episode()
+    dataset.finalize()
+    return root

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import pytest
@@ -124,3 +125,19 @@ def test_missing_inputs_are_reported(encoder_dir, open_dataset):
         _make("", open_dataset)
     with pytest.raises(ValueError, match="observation.images.wrist"):
         _make(encoder_dir, open_dataset, camera_key="observation.images.wrist")
+
+
+def test_a_checkpoint_saved_before_the_head_option_loads_as_the_mlp(policy_and_meta, open_dataset, tmp_path):
+    """config.json of a policy saved before `head` and the token head's options existed: the MLP, unchanged."""
+    policy, meta = policy_and_meta
+    policy.save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    for added in ("head", "tokens_key", "dim_model", "n_heads", "n_decoder_layers", "dim_feedforward"):
+        del config[added]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    reloaded = KeplerPolicy.from_pretrained(tmp_path)
+    assert reloaded.config.head == "mlp" and isinstance(reloaded.head, torch.nn.Sequential)
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    batch = pre(_batch(open_dataset, policy.config))
+    policy.eval()
+    torch.testing.assert_close(reloaded.predict_action_chunk(batch), policy.predict_action_chunk(batch), rtol=0, atol=0)
