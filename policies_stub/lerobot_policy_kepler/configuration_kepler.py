@@ -15,11 +15,10 @@ from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTr
 from lerobot.optim import AdamWConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_kepler.spec.features import IMAGE
+from lerobot_kepler.spec.features import IMAGE, KEPLER_TOKENS
 from lerobot_kepler.model.hub import local_or_hub
 
 HEADS = ("mlp", "tokens")
-TOKENS_KEY = "observation.kepler_tokens"  # the column `kepler-encode-dataset --tokens` writes, [M, d] float32
 
 
 @PreTrainedConfig.register_subclass("kepler")
@@ -37,8 +36,9 @@ class KeplerConfig(PreTrainedConfig):
         encoder_config: the encoder's `KeplerConfig.to_dict()`, recorded on creation so a checkpoint
             rebuilds the encoder skeleton without touching `encoder_path`. Leave it unset.
         camera_key: the camera whose frames give z_v (or the tokens, computed live).
-        tokens_key: the dataset column of precomputed Kepler tokens [M, d]. With head="tokens" and this
-            column in the dataset the policy reads it instead of the camera (no encoder pass in training).
+        tokens_key: the column of precomputed Kepler tokens [M, d] (`kepler-encode-dataset --tokens`). With
+            head="tokens" and this column in the dataset the policy reads it instead of the camera (no encoder
+            pass in training).
         use_state: also feed the (normalised) `observation.state` to the head.
         chunk_size: actions predicted per call; n_action_steps of them are executed.
         head: "mlp" (on z_v) or "tokens" (a transformer decoder on the Kepler tokens).
@@ -51,7 +51,7 @@ class KeplerConfig(PreTrainedConfig):
     encoder_revision: str | None = None
     encoder_config: dict[str, Any] | None = None
     camera_key: str = IMAGE
-    tokens_key: str = TOKENS_KEY
+    tokens_key: str = KEPLER_TOKENS
     use_state: bool = True
 
     n_obs_steps: int = 1

@@ -14,7 +14,6 @@ from lerobot.datasets import LeRobotDataset
 
 from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
 from lerobot_kepler.spec import features as kf
-from lerobot_policy_kepler.configuration_kepler import TOKENS_KEY
 
 DATASET_REPO_ID = "local/kepler_policy_tiny"
 TOKENS_REPO_ID = "local/kepler_tokens_tiny"
@@ -68,7 +67,7 @@ def tokens_dataset_root(encoder_dir, tmp_path_factory):
     shape = (encoder.config.num_queries, encoder.config.dim)
     root = tmp_path_factory.mktemp("datasets") / "kepler_tokens_tiny"
     vector = {"dtype": "float32", "shape": (kf.STATE_DIM,), "names": None}
-    features = {kf.STATE: vector, kf.ACTION: vector, TOKENS_KEY: {"dtype": "float32", "shape": shape, "names": None}}
+    features = {kf.STATE: vector, kf.ACTION: vector, **kf.token_features(tokens=shape)}
     dataset = LeRobotDataset.create(TOKENS_REPO_ID, fps=FPS, features=features, root=root, robot_type="flexiv", use_videos=False)
     gen = torch.Generator().manual_seed(0)
     for _ in range(2):
@@ -76,7 +75,7 @@ def tokens_dataset_root(encoder_dir, tmp_path_factory):
             tokens = encoder.encode_tokens(torch.rand(10, 3, 48, 64, generator=gen))
         for t in range(10):
             state = torch.randn(kf.STATE_DIM, generator=gen)
-            dataset.add_frame({kf.STATE: state.numpy(), kf.ACTION: (state + 0.1).numpy(), TOKENS_KEY: tokens[t].numpy(), "task": "reach"})
+            dataset.add_frame({kf.STATE: state.numpy(), kf.ACTION: (state + 0.1).numpy(), kf.KEPLER_TOKENS: tokens[t].numpy(), "task": "reach"})
         dataset.save_episode()
     dataset.finalize()
     return root

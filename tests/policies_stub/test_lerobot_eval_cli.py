@@ -1,6 +1,8 @@
-"""End to end in closed loop: the token head (vision only) trains in the real `lerobot-train` on 2 MetaWorld demos
-recorded by `python -m converters.metaworld`, its checkpoint reloads, and the real `lerobot-eval` runs it on the
-`kepler_metaworld` env (which renders the camera; the policy computes the Kepler tokens itself)."""
+"""End to end in closed loop: the token head trains in the real `lerobot-train` on 2 MetaWorld demos recorded by
+`python -m converters.metaworld`, its checkpoint reloads, and the real `lerobot-eval` runs it on the
+`kepler_metaworld` env. Two ways in: the camera (tokens computed live, with the state), and the column
+`kepler-encode-dataset --tokens --drop-cameras` writes (no video, no encoder pass in training; vision only),
+where the env still gives only the camera and the policy computes the same tokens itself."""
 
 from __future__ import annotations
 
@@ -29,8 +31,8 @@ EPISODES = 2
 STEPS = 30
 LOG_FREQ = 10
 TIMEOUT_S = 300
-# What a study passes for the "Kepler tokens, vision only" row, at test size.
-POLICY_ARGS = ["--policy.type=kepler", "--policy.head=tokens", "--policy.use_state=false", "--policy.chunk_size=4",
+# What a study passes for a token-head row, at test size (plus --policy.use_state).
+POLICY_ARGS = ["--policy.type=kepler", "--policy.head=tokens", "--policy.chunk_size=4",
                "--policy.n_action_steps=4", "--policy.dim_model=32", "--policy.n_heads=2", "--policy.n_decoder_layers=1",
                "--policy.dim_feedforward=64"]
 _LOSS = re.compile(r"\bloss:(\S+)")
@@ -49,24 +51,34 @@ def _bin(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-@pytest.mark.slow
-def test_token_head_trains_on_two_demos_and_runs_in_lerobot_eval(encoder_dir, tmp_path):
-    demos = tmp_path / "demos"
+@pytest.fixture(scope="module")
+def datasets(encoder_dir, tmp_path_factory) -> dict[str, Path]:
+    """{"camera": the recorded demos, "column": the same with the encoder's tokens as a column, cameras dropped}."""
+    out = tmp_path_factory.mktemp("metaworld")
     _run([sys.executable, "-m", "converters.metaworld", "--task", TASK, "--episodes", "2", "--seed", str(DEMO_SEED),
-          "--size", str(SIZE), "--max-steps", "100", "--out", str(demos), "--no-progress"], tmp_path / "record.log")
+          "--size", str(SIZE), "--max-steps", "100", "--out", str(out / "demos"), "--no-progress"], out / "record.log")
+    _run([_bin("kepler-encode-dataset"), "--dataset", str(out / "demos" / TASK), "--encoder", str(encoder_dir),
+          "--out", str(out / "column" / TASK), "--tokens", "--drop-cameras"], out / "encode.log")
+    return {"camera": out / "demos" / TASK, "column": out / "column" / TASK}
 
-    train_log = _run([_bin("lerobot-train"), *POLICY_ARGS, f"--policy.encoder_path={encoder_dir}",
-                      f"--dataset.repo_id=local/{TASK}", f"--dataset.root={demos / TASK}", "--dataset.video_backend=pyav",
-                      f"--steps={STEPS}", "--batch_size=8", "--num_workers=0", f"--save_freq={STEPS}", f"--log_freq={LOG_FREQ}",
-                      "--env_eval_freq=0", f"--output_dir={tmp_path / 'run'}", "--policy.push_to_hub=false",
-                      "--policy.device=cpu", "--wandb.enable=false"], tmp_path / "train.log")
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("source", "use_state", "inputs"), [("camera", True, {kf.IMAGE, kf.STATE}),
+                                                              ("column", False, {kf.KEPLER_TOKENS})])
+def test_token_head_trains_on_two_demos_and_runs_in_lerobot_eval(encoder_dir, datasets, tmp_path, source, use_state, inputs):
+    dataset = datasets[source]
+    train_log = _run([_bin("lerobot-train"), *POLICY_ARGS, f"--policy.use_state={str(use_state).lower()}",
+                      f"--policy.encoder_path={encoder_dir}", f"--dataset.repo_id=local/{TASK}", f"--dataset.root={dataset}",
+                      "--dataset.video_backend=pyav", f"--steps={STEPS}", "--batch_size=8", "--num_workers=0",
+                      f"--save_freq={STEPS}", f"--log_freq={LOG_FREQ}", "--env_eval_freq=0", f"--output_dir={tmp_path / 'run'}",
+                      "--policy.push_to_hub=false", "--policy.device=cpu", "--wandb.enable=false"], tmp_path / "train.log")
     losses = [float(v) for v in _LOSS.findall(train_log)]
     assert len(losses) == STEPS // LOG_FREQ and all(math.isfinite(v) for v in losses), losses
     assert losses[-1] < losses[0], losses  # L1 of normalised actions: the head fits the demos' actions
 
     checkpoint = tmp_path / "run" / "checkpoints" / "last" / "pretrained_model"
     policy = KeplerPolicy.from_pretrained(checkpoint)
-    assert isinstance(policy.head, TokenHead) and set(policy.config.input_features) == {kf.IMAGE}
+    assert isinstance(policy.head, TokenHead) and set(policy.config.input_features) == inputs
     saved, original = load_file(str(checkpoint / "model.safetensors")), load_file(str(encoder_dir / "model.safetensors"))
     assert all(torch.equal(saved[f"encoder.{k}"], v) for k, v in original.items())  # frozen, and carried
 

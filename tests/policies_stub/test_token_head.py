@@ -16,9 +16,9 @@ from lerobot.datasets import LeRobotDataset
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.feature_utils import dataset_to_policy_features
 
+from lerobot_kepler.latent_step import KeplerLatentProcessorStep
 from lerobot_kepler.spec import features as kf
 from lerobot_policy_kepler import KeplerConfig, KeplerPolicy
-from lerobot_policy_kepler.configuration_kepler import TOKENS_KEY
 from lerobot_policy_kepler.token_head import TokenHead
 
 CHUNK = 4
@@ -97,17 +97,17 @@ def test_lerobot_train_prints_the_bad_head_line_before_reading_data():
 def test_a_token_column_replaces_the_camera_and_is_not_normalised(encoder_dir, tokens_meta, tokens_dataset_root, tmp_path):
     # LeRobot types the column STATE (every non-camera observation.*), which this config normalises mean/std,
     # and its stats have one mean and std per channel, over frames and tokens.
-    assert dataset_to_policy_features(tokens_meta.features)[TOKENS_KEY].type is FeatureType.STATE
-    assert tokens_meta.stats[TOKENS_KEY]["std"].shape == (64,)
+    assert dataset_to_policy_features(tokens_meta.features)[kf.KEPLER_TOKENS].type is FeatureType.STATE
+    assert tokens_meta.stats[kf.KEPLER_TOKENS]["std"].shape == (64,)
     policy = _tokens_policy(encoder_dir, tokens_meta)
-    assert set(policy.config.input_features) == {TOKENS_KEY, kf.STATE}
-    assert policy.config.input_features[TOKENS_KEY].type is FeatureType.ENV
+    assert set(policy.config.input_features) == {kf.KEPLER_TOKENS, kf.STATE}
+    assert policy.config.input_features[kf.KEPLER_TOKENS].type is FeatureType.ENV
     dataset = LeRobotDataset("local/kepler_tokens_tiny", root=tokens_dataset_root,
                              delta_timestamps={kf.ACTION: [i / tokens_meta.fps for i in policy.config.action_delta_indices]})
     raw = torch.utils.data.default_collate([dataset[i] for i in (0, 5, 12)])
     pre, post = make_pre_post_processors(policy.config, dataset_stats=tokens_meta.stats)
     batch = pre(raw)
-    assert torch.equal(batch[TOKENS_KEY], raw[TOKENS_KEY])
+    assert torch.equal(batch[kf.KEPLER_TOKENS], raw[kf.KEPLER_TOKENS])
     assert not torch.equal(batch[kf.STATE], raw[kf.STATE])  # the state is normalised, as before
     chunk = policy.predict_action_chunk(batch)
     assert chunk.shape == (3, CHUNK, kf.STATE_DIM)
@@ -118,25 +118,33 @@ def test_a_token_column_replaces_the_camera_and_is_not_normalised(encoder_dir, t
     post.save_pretrained(tmp_path)
     reloaded = KeplerPolicy.from_pretrained(tmp_path)
     reloaded_pre, _ = make_pre_post_processors(reloaded.config, pretrained_path=str(tmp_path))
-    assert reloaded.config.input_features[TOKENS_KEY].type is FeatureType.ENV
-    assert torch.equal(reloaded_pre(raw)[TOKENS_KEY], raw[TOKENS_KEY])
+    assert reloaded.config.input_features[kf.KEPLER_TOKENS].type is FeatureType.ENV
+    assert torch.equal(reloaded_pre(raw)[kf.KEPLER_TOKENS], raw[kf.KEPLER_TOKENS])
     torch.testing.assert_close(reloaded.predict_action_chunk(reloaded_pre(raw)), chunk, rtol=0, atol=0)
 
 
-def test_column_and_live_tokens_give_the_same_actions(encoder_dir, open_dataset):
-    """At evaluation a column-trained policy gets the camera: it computes the same tokens itself."""
-    policy = _tokens_policy(encoder_dir, open_dataset().meta).eval()
-    live = _camera_batch(open_dataset, policy)
+def test_a_column_trained_policy_acts_on_the_camera_with_the_same_tokens(encoder_dir, open_dataset, tokens_meta):
+    """At evaluation the env gives the camera, not the column: the policy computes the tokens itself, and the
+    `kepler_latent` step (tokens_key) in its preprocessor gives the same tokens, so the same actions."""
+    policy = _tokens_policy(encoder_dir, tokens_meta).eval()
+    assert kf.IMAGE not in policy.config.input_features
+    camera = _camera_batch(open_dataset, policy)
+    assert kf.KEPLER_TOKENS not in camera
+    step = KeplerLatentProcessorStep(encoder_path=str(encoder_dir), camera_key=kf.IMAGE, tokens_key=kf.KEPLER_TOKENS)
+    with_step = step.observation(dict(camera))
     with torch.no_grad():
-        column = {**{k: v for k, v in live.items() if k != kf.IMAGE}, TOKENS_KEY: policy.encoder.encode_tokens(live[kf.IMAGE])}
-    torch.testing.assert_close(policy.predict_action_chunk(column), policy.predict_action_chunk(live), rtol=0, atol=0)
-    with pytest.raises(KeyError, match=TOKENS_KEY):
-        policy.predict_action_chunk({kf.STATE: live[kf.STATE]})
+        column = {kf.STATE: camera[kf.STATE], kf.KEPLER_TOKENS: policy.encoder.encode_tokens(camera[kf.IMAGE])}
+    torch.testing.assert_close(with_step[kf.KEPLER_TOKENS], column[kf.KEPLER_TOKENS], rtol=0, atol=0)
+    actions = policy.predict_action_chunk(column)
+    torch.testing.assert_close(policy.predict_action_chunk(camera), actions, rtol=0, atol=0)
+    torch.testing.assert_close(policy.predict_action_chunk(with_step), actions, rtol=0, atol=0)
+    with pytest.raises(KeyError, match=kf.KEPLER_TOKENS):
+        policy.predict_action_chunk({kf.STATE: camera[kf.STATE]})
 
 
 def test_a_column_from_another_encoder_is_refused(encoder_dir):
     config = KeplerConfig(encoder_path=str(encoder_dir), device="cpu", head="tokens", use_state=False, **TINY,
-                          input_features={TOKENS_KEY: PolicyFeature(type=FeatureType.STATE, shape=(16, 64))},
+                          input_features={kf.KEPLER_TOKENS: PolicyFeature(type=FeatureType.STATE, shape=(16, 64))},
                           output_features={kf.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(kf.STATE_DIM,))})
     with pytest.raises(ValueError, match=r"\(16, 64\) but the encoder gives \[M, d\] = \[8, 64\]"):
         KeplerPolicy(config)
@@ -161,7 +169,7 @@ def test_the_head_learns_from_the_tokens_against_a_zero_tokens_control(encoder_d
         policy = make_policy(config, ds_meta=meta)
         with torch.no_grad():
             tokens = policy.encoder.encode_tokens(frames)
-        batch = {TOKENS_KEY: torch.zeros_like(tokens) if zero_tokens else tokens, kf.ACTION: targets,
+        batch = {kf.KEPLER_TOKENS: torch.zeros_like(tokens) if zero_tokens else tokens, kf.ACTION: targets,
                  "action_is_pad": torch.zeros(4, CHUNK, dtype=torch.bool)}
         optimizer = torch.optim.Adam(policy.get_optim_params(), lr=config.optimizer_lr)
         policy.train()
