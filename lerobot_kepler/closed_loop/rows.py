@@ -24,8 +24,7 @@ from dataclasses import dataclass
 
 from lerobot_kepler.spec import features as kf
 
-ENV_STATE = "observation.environment_state"
-KEPLER_TOKENS = "observation.kepler_tokens"  # kepler-encode-dataset --tokens: float32 [M, d]
+ENV_STATE = "observation.environment_state"  # LeRobot's OBS_ENV_STATE, spelled out: --help imports no torch
 SCENE_STATE = "observation.scene_state"  # object and goal positions; never a baseline's input
 
 
@@ -39,7 +38,6 @@ class Row:
     args: tuple[str, ...] = ()  # row-specific lerobot-train options
     augment: bool = False  # random shift of the camera frames (pad 4, random crop; Hansen et al. 2023)
     needs_encoder: bool = False
-    needs: str | None = None  # the interface the row needs, checked before any work (see `missing`)
 
 
 ROWS = {r.name: r for r in (
@@ -48,28 +46,11 @@ ROWS = {r.name: r for r in (
     Row("act_images_only", "act", "act", "demos", inputs=(kf.IMAGE,), augment=True),
     Row("act_z_v", "act", "act", "z_v", inputs=(ENV_STATE, kf.STATE), needs_encoder=True),
     Row("kepler_plugin", "kepler", "kepler_mlp", "demos", needs_encoder=True),
-    Row("kepler_tokens", "kepler", "kepler_tokens", "tokens", args=("--policy.head=tokens",), needs_encoder=True,
-        needs="tokens"),
+    Row("kepler_tokens", "kepler", "kepler_tokens", "tokens", args=("--policy.head=tokens",), needs_encoder=True),
     Row("kepler_tokens_only", "kepler", "kepler_tokens", "tokens", args=("--policy.head=tokens", "--policy.use_state=false"),
-        needs_encoder=True, needs="tokens"),
+        needs_encoder=True),
 )}
 POLICIES = tuple(ROWS)  # trained by lerobot-train
 BASELINES = ("expert", "random")  # run on the same env and seeds, no training
 RECIPE_KEYS = tuple(dict.fromkeys(r.recipe for r in ROWS.values()))
 
-
-def missing(rows: list[str]) -> list[str]:
-    """The rows among `rows` whose interface is not installed, each with what it lacks: the token rows need
-    `kepler-encode-dataset --tokens` and the kepler policy's `head` option."""
-    out = []
-    if any(ROWS[r].needs == "tokens" for r in rows):
-        from lerobot_kepler.encode_dataset.cli import parser
-        from lerobot_policy_kepler.configuration_kepler import KeplerConfig
-
-        has_option = any("--tokens" in a.option_strings for a in parser()._actions)
-        has_head = "head" in KeplerConfig.__dataclass_fields__
-        lacks = [what for what, ok in (("kepler-encode-dataset --tokens", has_option), ("--policy.head of the kepler policy", has_head))
-                 if not ok]
-        if lacks:
-            out += [f"{r} (needs {' and '.join(lacks)})" for r in rows if ROWS[r].needs == "tokens"]
-    return out

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from lerobot_kepler.closed_loop import evaluate, policies, recipes, study
 from lerobot_kepler.closed_loop.config import TRAIN_SEED, StudyConfig
-from lerobot_kepler.closed_loop.rows import ROWS, missing
+from lerobot_kepler.closed_loop.rows import ROWS
 
 SEARCH_FILE = "search.json"
 RECIPES_FILE = "recipes.json"
@@ -69,9 +69,6 @@ def task_cells(cfg: StudyConfig, task: str, lrs: list[float], grid: list[int], s
 
 
 def run(cfg: StudyConfig, lrs: list[float], grid: list[int]) -> dict:
-    lacking = missing(cfg.policies)
-    if lacking:
-        raise study.StageError(f"--policies: not installed here: {'; '.join(lacking)}")
     grid = sorted(set(grid))
     seeds = evaluate.validation_seeds(cfg)
     cells = []

@@ -26,7 +26,7 @@ from lerobot.utils.constants import DEFAULT_FEATURES
 from converters.metaworld.record import RecordConfig, record
 from lerobot_kepler.closed_loop.config import DEMO_SEED, StudyConfig
 from lerobot_kepler.closed_loop.recipes import train_run
-from lerobot_kepler.closed_loop.rows import BASELINES, ENV_STATE, KEPLER_TOKENS, ROWS
+from lerobot_kepler.closed_loop.rows import BASELINES, ENV_STATE, ROWS
 from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
 from lerobot_kepler.spec import features as kf
 
@@ -217,7 +217,7 @@ def encoded_dataset(cfg: StudyConfig, task: str, demos_root: Path, encoder_dir: 
         seconds = run_cli([bin_path("kepler-encode-dataset"), "--dataset", str(demos_root), "--encoder", str(encoder_dir),
                            "--out", str(encoded), "--drop-cameras", "--device", cfg.device, *(["--tokens"] if tokens else [])],
                           cfg.task_dir(task) / "logs" / f"encode_{name}.log")
-        columns = {kf.STATE: kf.STATE, **({KEPLER_TOKENS: KEPLER_TOKENS} if tokens else {ENV_STATE: ENV_STATE})}
+        columns = {kf.STATE: kf.STATE, **({kf.KEPLER_TOKENS: kf.KEPLER_TOKENS} if tokens else {ENV_STATE: ENV_STATE})}
         rows = policy_dataset(encoded, folder / task, columns)
         shutil.rmtree(encoded.parent)
         mark_done(folder, {"seconds": seconds, "rows": rows}, made_with)

@@ -15,7 +15,7 @@ from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
 from lerobot_kepler.closed_loop import evaluate, policies, readme, recipes, report, stages
 from lerobot_kepler.closed_loop.budget import wall_clock_steps
 from lerobot_kepler.closed_loop.config import StudyConfig
-from lerobot_kepler.closed_loop.rows import BASELINES, ROWS, missing
+from lerobot_kepler.closed_loop.rows import BASELINES, ROWS
 
 README_FILE = "readme_section.md"  # the README's tables (closed_loop.readme), rewritten with results.json
 
@@ -107,9 +107,6 @@ def run(cfg: StudyConfig) -> dict:
     """Every task of `cfg` under cfg.out, at each demonstration count (the largest on every task, the others
     on the sweep's tasks, equal steps only); returns the results (also cfg.out/results.json). StageError
     stops the study at the first failed stage; finished stages stay for the rerun."""
-    lacking = missing(cfg.policies)
-    if lacking:
-        raise StageError(f"--policies: not installed here: {'; '.join(lacking)}")
     cfg.out.mkdir(parents=True, exist_ok=True)
     records, evaluations, per_task = [], {}, {}
     results: dict = {}

@@ -13,7 +13,7 @@ import pytest
 from lerobot_kepler.closed_loop import policies, recipes
 from lerobot_kepler.closed_loop.config import TRAIN_SEED, StudyConfig
 from lerobot_kepler.closed_loop.evaluate import eval_command
-from lerobot_kepler.closed_loop.rows import ENV_STATE, KEPLER_TOKENS, POLICIES, ROWS, SCENE_STATE, missing
+from lerobot_kepler.closed_loop.rows import ENV_STATE, POLICIES, ROWS, SCENE_STATE
 from lerobot_kepler.spec import features as kf
 
 SIZE = 32
@@ -24,7 +24,7 @@ def dataset(tmp_path) -> Path:
     """A dataset's meta/info.json with a camera, the robot state, z_v, the tokens and a scene state."""
     features = {kf.IMAGE: {"dtype": "video", "shape": [SIZE, SIZE, 3], "names": ["height", "width", "channels"]},
                 kf.STATE: {"dtype": "float32", "shape": [8]}, ENV_STATE: {"dtype": "float32", "shape": [64]},
-                KEPLER_TOKENS: {"dtype": "float32", "shape": [8, 64]}, SCENE_STATE: {"dtype": "float32", "shape": [6]},
+                kf.KEPLER_TOKENS: {"dtype": "float32", "shape": [8, 64]}, SCENE_STATE: {"dtype": "float32", "shape": [6]},
                 "action": {"dtype": "float32", "shape": [4]}}
     root = tmp_path / "demo"
     (root / "meta").mkdir(parents=True)
@@ -111,8 +111,3 @@ def test_the_evaluation_runs_on_the_seeds_it_is_given(tmp_path):
     validation = _options(eval_command(cfg, "reach-v3", "act_images_only", "ckpt", tmp_path, list(range(50_000, 50_020))))
     assert validation["seed"] == "50000" and validation["eval.n_episodes"] == "20" and "rename_map" not in validation
 
-
-def test_rows_without_their_interface_are_named_before_any_work():
-    assert missing(["act_state", "act_images", "act_images_only", "act_z_v", "kepler_plugin"]) == []
-    lacking = missing(["kepler_tokens", "act_state"])
-    assert lacking == [] or (len(lacking) == 1 and lacking[0].startswith("kepler_tokens (needs"))
