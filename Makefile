@@ -12,7 +12,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-fast test-isa bench clean
+.PHONY: install demo test test-fast test-isa bench docs clean
 
 $(STAMP): pyproject.toml policies_stub/pyproject.toml env_plugin/pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null || \
@@ -54,5 +54,9 @@ test-isa: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m bench.run
 
+# The documentation site (mkdocs.yml, pages in docs/) into site/; --strict fails on a broken link or anchor.
+docs: $(STAMP)
+	$(PY) -m mkdocs build --strict
+
 clean:
-	rm -rf demo_out .pytest_cache
+	rm -rf demo_out .pytest_cache site

@@ -66,12 +66,12 @@ def test_the_readme_table_shows_each_paths_caps_kernels_and_result():
 
 
 def test_the_readme_kernel_path_tables_are_the_committed_records_rendered():
-    """README holds one block per committed bench/results/test_isa/<kind>.json, between
+    """docs/benchmarks.md holds one block per committed bench/results/test_isa/<kind>.json, between
     `<!-- test-isa: PATH -->` and `<!-- /test-isa -->`, equal to readme_table of that file."""
     import re
 
-    readme = (ROOT / "README.md").read_text()
-    blocks = dict(re.findall(r"<!-- test-isa: (\S+) -->\n(.*?)\n<!-- /test-isa -->", readme, re.S))
+    page = (ROOT / "docs" / "benchmarks.md").read_text()
+    blocks = dict(re.findall(r"<!-- test-isa: (\S+) -->\n(.*?)\n<!-- /test-isa -->", page, re.S))
     records = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "bench/results/test_isa").glob("*.json"))
     assert sorted(blocks) == records, (sorted(blocks), records)  # one block per committed record, none without one
     for path, body in blocks.items():

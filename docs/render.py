@@ -1,0 +1,205 @@
+"""Every measured number in README.md and docs/*.md is rendered here from a committed results JSON.
+
+A page holds each rendered block between `<!-- NAME: PATH -->` and `<!-- /NAME -->`: NAME picks the
+renderer below, PATH (relative to the repository) the JSON it reads. `python docs/render.py` rewrites
+every block from its JSON; `python docs/render.py --check` lists the blocks that differ and exits 1
+(tests/docs/test_rendered_pages.py runs the check), so a number typed by hand, or left from an older
+run, cannot stay on a page. Text outside the blocks carries no measured numbers.
+
+Renderers the tools already have are reused (the demo report's tables, the kernel-path record, the
+probe report's objective tables, the example scripts' own tables); the rest are small tables of the
+JSON's own fields.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+BLOCK = re.compile(r"<!-- (?P<name>[a-z0-9-]+): (?P<path>\S+) -->\n(?P<body>.*?)\n?<!-- /(?P=name) -->", re.S)
+
+
+def _module(relpath: str):
+    """A repository module loaded by its file path: `import examples` could find draccus' own `examples`
+    package first, and this script runs from docs/, outside the repository's import root."""
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    name = "docs_render_" + relpath.removesuffix(".py").replace("/", "_")
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / relpath)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f}%"
+
+
+def demo_results(data: list[dict]) -> str:
+    """The demo's main table and its paired differences (`make demo` writes the same block to
+    demo_out/report/readme_section.md)."""
+    return _module("examples/demo_report.py").readme_section(data)
+
+
+def test_isa(data: dict) -> str:
+    """`make test-isa`'s record: the suite's result and time under each CPU kernel path."""
+    return _module("bench/kernel_paths.py").readme_table(data)
+
+
+def test_isa_time(data: dict) -> str:
+    """One line: how long `make test`'s pytest took on the record's machine (its native path)."""
+    machine, native = data["machine"], data["paths"]["native"]
+    return (f"`make test` on a fresh clone, {machine['cpu_model']} ({machine['cpus']} cores): {native['summary']} "
+            f"in {native['pytest_s'] / 60:.1f} min of pytest (record: `bench/results/test_isa/`).")
+
+
+# The objective comparison's roles (examples/objective_comparison.py trains each), by what they are.
+OBJECTIVE_LABELS = {"kepler.z_v": "paper objective", "export.z_v": "export_terms (default)", "subsets.z_v": "subsets",
+                    "vo.z_v": "vision-only control (paper)", "vo_export.z_v": "vision-only control (export_terms)",
+                    "vov.z_v": "vision-only multi-view control", "nojsig.z_v": "paper objective without joint SIGReg"}
+
+
+def objective(data: list[dict]) -> str:
+    """The objective comparison of a `kepler-probe --experiments objective` run's records."""
+    from lerobot_kepler.evaluation import report
+
+    return report.objective_table_markdown(data, labels={**OBJECTIVE_LABELS, **report.labels_of(data)})
+
+
+def shuffled_gap(data: dict) -> str:
+    """One corpus and backbone of examples/shuffled_gap.py: each cell against its weight-shuffled copy and raw pixels."""
+    return _module("examples/shuffled_gap.py").table(data["rows"])
+
+
+def act_comparison(data: dict) -> str:
+    """ACT on images against ACT on z_v (examples/act_comparison.py)."""
+    return _module("examples/act_comparison.py").markdown(data)
+
+
+CLOSED_LOOP_SETTINGS = ("demos", "train_steps", "episode_length", "size", "batch_size", "backbone_epochs", "encoder_epochs")
+POLICY_ORDER = ("expert", "act_images", "act_z_v", "kepler_plugin", "act_state", "random")
+
+
+def closed_loop(data: dict) -> str:
+    """Success rate per task and policy (Wilson 95% interval), then the paired differences over shared seeds."""
+    records = data["records"]
+    tasks = list(dict.fromkeys(r["task"] for r in records))
+    policies = [p for p in POLICY_ORDER if any(r["policy"] == p for r in records)]
+    policies += sorted({r["policy"] for r in records} - set(policies))
+    by = {(r["task"], r["policy"]): r for r in records}
+
+    def cell(r):
+        return "-" if r is None else f"{_pct(r['value'])} [{100 * r['ci_low']:.0f}, {100 * r['ci_high']:.0f}]"
+
+    lines = ["| task | " + " | ".join(policies) + " |", "|---|" + "---|" * len(policies)]
+    lines += [f"| {t} | " + " | ".join(cell(by.get((t, p))) for p in policies) + " |" for t in tasks]
+    n = sorted({r["n_episodes"] for r in records})
+    cfg = data["config"]
+    settings = ", ".join(f"{key} {cfg[key]}" for key in CLOSED_LOOP_SETTINGS if key in cfg)
+    if cfg.get("kepler_train_args"):
+        settings += ", kepler-train args `" + " ".join(cfg["kepler_train_args"]) + "`"
+    expert = [d["expert_success_rate"] for d in data.get("demos", {}).values()]
+    lines += ["", f"{'/'.join(map(str, n))} episodes per cell, env seeds from {cfg['eval_seed']}; {settings}"
+              + (f"; the expert's demonstrations succeeded at {_pct(min(expert))} or more" if expert else "")
+              + f"; {data['machine']['cpu']}, {data['machine']['cpus']} cores, device {data['machine']['device']}.", "",
+              "Paired over shared seeds (a minus b, bootstrap 95% CI, McNemar exact p):", "",
+              "| task | a − b | difference | 95% CI | a only / b only | p |", "|---|---|---|---|---|---|"]
+    lines += [f"| {c['task']} | {c['a']} − {c['b']} | {c['difference']:+.2f} | [{c['ci_low']:+.2f}, {c['ci_high']:+.2f}] | "
+              f"{c['only_a']} / {c['only_b']} | {c['mcnemar_p']:.2g} |" for c in data["comparisons"]]
+    return "\n".join(lines) + "\n"
+
+
+def bench_figures(data: dict) -> str:
+    """A bench result's `figures` (each a figure beside its reference, measured side by side in one run)."""
+    lines = ["| what | figure | reference | ratio |", "|---|---|---|---|"]
+    lines += [f"| {f['what']} | {f['figure']} | {f['reference']} | {f['ratio']} |" for f in data["figures"]]
+    return "\n".join(lines) + "\n"
+
+
+def machine(data: dict) -> str:
+    """The machine a result records (bench/hardware.py): CPU, cores, kernels, torch and its measured GEMM peaks;
+    what an older record lacks is said to be missing, not filled in."""
+    m = data["machine"]
+    peak = m.get("peak", {})
+    peaks = [f"{label} {peak[key]} {unit}" for key, label, unit in (("cpu_fp32_gflops", "fp32", "GFLOP/s"),
+                                                                   ("cpu_bf16_gflops", "bf16", "GFLOP/s"),
+                                                                   ("cpu_int8_gops", "int8", "GOP/s")) if peak.get(key)]
+    threads = m.get("threads", m.get("cpu_threads"))
+    text = f"Machine: {m.get('cpu_model', 'CPU model not recorded')}, {m['cpus']} cores, {threads} threads, torch {m['torch']}"
+    if "torch_cpu_capability" in m:
+        text += f" (kernels {m['torch_cpu_capability']})"
+    text += f", GPU {m.get('gpu', m.get('cuda')) or 'none'}"
+    if caps := m.get("isa_caps"):
+        text += "; kernels held by " + " ".join(f"`{k}={v}`" for k, v in caps.items())
+    if peaks:
+        text += f"; GEMM peak ({peak['gemm_size']}², measured): " + ", ".join(peaks)
+    return text + "."
+
+
+def policy_training(data: dict) -> str:
+    """ACT training samples/s on z_v + state against images at three sizes (bench/policy_training.py)."""
+    sps = data["samples_per_s"]
+    z_v = sum(sps["act_z_v"]) / len(sps["act_z_v"])
+    lines = [f"{data['task']}, {data['episodes']} demonstrations, {data['steps']} steps x batch {data['batch_size']} per run; "
+             f"z_v's runs were first and last ({' and '.join(f'{v:.1f}' for v in sps['act_z_v'])} samples/s).", "",
+             "| ACT on | samples/s | z_v's ratio |", "|---|---|---|", f"| z_v + state | {z_v:.1f} | - |"]
+    for key, value in sps.items():
+        if key.startswith("act_images_"):
+            lines.append(f"| images {key.removeprefix('act_images_')} + state | {value:.1f} | {z_v / value:.1f}x |")
+    lines += ["", f"`kepler-encode-dataset` took {data['encode_wall_s']} s for {data['encoded_frames']} frames, process start included."]
+    return "\n".join(lines) + "\n"
+
+
+RENDERERS: dict[str, Callable] = {
+    "demo-results": demo_results, "test-isa": test_isa, "test-isa-time": test_isa_time, "objective": objective,
+    "shuffled-gap": shuffled_gap, "act-comparison": act_comparison, "closed-loop": closed_loop,
+    "bench-figures": bench_figures, "machine": machine, "policy-training": policy_training,
+}
+
+
+def render(name: str, path: str) -> str:
+    """The block NAME renders from the JSON at PATH (relative to the repository)."""
+    if name not in RENDERERS:
+        raise KeyError(f"unknown render block {name!r}; known: {sorted(RENDERERS)}")
+    return RENDERERS[name](json.loads((ROOT / path).read_text())).strip()
+
+
+def blocks(text: str) -> list[tuple[str, str, str]]:
+    """(name, path, body) of every render block of a page, in order."""
+    return [(m["name"], m["path"], m["body"].strip()) for m in BLOCK.finditer(text)]
+
+
+def rendered(text: str) -> str:
+    """The page with every block replaced by its render."""
+    return BLOCK.sub(lambda m: f"<!-- {m['name']}: {m['path']} -->\n{render(m['name'], m['path'])}\n<!-- /{m['name']} -->", text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="docs/render.py", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--check", action="store_true", help="list the pages whose blocks differ from their render and exit 1 (default: rewrite them)")
+    args = parser.parse_args(argv)
+    stale = []
+    for page in PAGES:
+        text = page.read_text()
+        new = rendered(text)
+        if new != text:
+            stale.append(page.relative_to(ROOT))
+            if not args.check:
+                page.write_text(new)
+    for page in stale:
+        print(f"{'differs' if args.check else 'rewrote'}: {page}")
+    return 1 if (stale and args.check) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""Every measured number on README.md and the docs pages is a render of a committed results JSON.
+
+A page holds each table between `<!-- NAME: PATH -->` and `<!-- /NAME -->`; `docs/render.py` renders block NAME
+from the JSON at PATH (the demo's tables with `examples/demo_report.readme_section`, the kernel-path record with
+`bench.kernel_paths.readme_table`, ...). A table typed by hand, or left from an older run, fails here; rerun
+`python docs/render.py` to rewrite the pages from their JSONs.
+"""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _render_module():
+    spec = importlib.util.spec_from_file_location("docs_render", ROOT / "docs" / "render.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["docs_render"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+render = _render_module()
+BLOCKS = [(page.relative_to(ROOT), name, path, body) for page in render.PAGES for name, path, body in render.blocks(page.read_text())]
+
+
+def test_the_block_parser_reads_each_blocks_name_path_and_body():
+    text = "intro\n<!-- demo-results: examples/results/x.json -->\n| a |\n|---|\n| 1 |\n<!-- /demo-results -->\nmid\n<!-- machine: b.json -->\n<!-- /machine -->\n"
+    assert render.blocks(text) == [("demo-results", "examples/results/x.json", "| a |\n|---|\n| 1 |"), ("machine", "b.json", "")]
+    assert render.blocks("no block here") == []
+
+
+def test_rendering_a_page_replaces_a_stale_block_and_keeps_the_rest(tmp_path):
+    record = {"machine": {"cpu_model": "AMD EPYC", "cpus": 2, "threads": 2, "torch": "2.11", "gpu": None}}
+    (tmp_path / "r.json").write_text(json.dumps(record))
+    path = str(tmp_path / "r.json")  # an absolute path joins onto ROOT as itself
+    page = f"before\n<!-- machine: {path} -->\nMachine: typed by hand, 4 cores.\n<!-- /machine -->\nafter\n"
+    new = render.rendered(page)
+    assert new.startswith("before\n") and new.endswith("after\n")
+    assert render.blocks(new) == [("machine", path, "Machine: AMD EPYC, 2 cores, 2 threads, torch 2.11, GPU none.")]
+
+
+def test_an_unknown_block_name_is_an_error_naming_the_known_ones():
+    with pytest.raises(KeyError, match="demo-results"):
+        render.render("no-such-table", "bench/results/encoder.json")
+
+
+def test_the_demo_tables_and_the_kernel_path_record_are_on_the_pages():
+    named = {(name, path) for _, name, path, _ in BLOCKS}
+    assert ("demo-results", "examples/results/demo_results.json") in named
+    records = {str(p.relative_to(ROOT)) for p in (ROOT / "bench/results/test_isa").glob("*.json")}
+    assert records <= {path for name, path in named if name == "test-isa"}  # one table per committed record
+
+
+@pytest.mark.parametrize(("page", "name", "path", "body"), BLOCKS, ids=[f"{p}:{n}:{j}" for p, n, j, _ in BLOCKS])
+def test_each_block_equals_the_render_of_the_json_it_names(page, name, path, body):
+    assert (ROOT / path).is_file(), f"{page}: block {name} names {path}, which is not committed"
+    assert body == render.render(name, path), f"{page}: block {name} differs from {path}: run `python docs/render.py`"
