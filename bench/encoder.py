@@ -8,7 +8,7 @@ ViT-B/16 (random init: speed does not depend on the weights) -> 196 x 768 tokens
    relative Frobenius token error of the default against fp32 (worst frame). Also pure bf16 (the whole ViT
    cast), the variant the default improves on in error; the opt-in `backbone_compile=True` (its first
    call's compile time recorded); the default against timm fp32 at kepler-cache / kepler-probe's batch
-   of 32; and the same pair on one thread in CPU seconds, a ratio that other agents' load on the shared
+   of 32; and the same pair on one thread in CPU seconds, a ratio that other processes' load on shared
    cores barely moves. A profile of one batch splits its time by operator kind (what limits it). The opt-in
    int8 backbone (dynamic int8 linears, for CPUs without native bf16) against timm fp32 in img/s, in 1-thread
    CPU seconds and in token error; the default and timm fp32 as fractions of the machine's measured GEMM peak.
@@ -113,7 +113,7 @@ def _interleaved(fns: dict, repeats: int, clock=time.perf_counter) -> dict:
 
 def _one_thread_cpu_s(fns: dict, repeats: int) -> dict:
     """Like `_interleaved` on one intra-op thread, timed in this thread's CPU seconds: the ratio other
-    agents' load on the shared cores barely moves (their time slices are not counted)."""
+    processes' load on shared cores barely moves (their time slices are not counted)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -252,7 +252,7 @@ def run(batch: int = BATCH, repeats: int = REPEATS) -> dict:
         "target_fuser_share": 0.03,
         "trainable_parameters": encoder.num_trainable_parameters(),
         "config": {k: getattr(encoder.config, k) for k in ("backbone", "backbone_precision", "dim", "num_queries", "depth", "heads")},
-        "note": "the machine is shared by several agents: absolute rates are noisy, ratios come from one run",
+        "note": "the machine may be shared with other jobs: absolute rates are noisy, ratios come from one run",
     }
 
 

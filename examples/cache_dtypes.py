@@ -1,4 +1,4 @@
-"""What the cache's token dtype costs a probe (issue 20): held-out ridge R² of joint sin/cos from mean-pooled
+"""What the cache's token dtype costs a probe: held-out ridge R² of joint sin/cos from mean-pooled
 cached tokens, and bytes per frame, for float16, bfloat16 and int8 caches of the demo corpus.
 
     python -m examples.cache_dtypes                  # after `make demo` (its corpus and backbone)

@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=FRAMES)
     parser.add_argument("--pretrain-epochs", type=int, default=4)
     parser.add_argument("--pretrain-frames", type=int, default=1024, help="train frames the backbone pretrains on")
-    # 20 epochs (540 steps): z_v's held-out RankMe passes 25% of d after about 13 (issue 13; README "Objective").
+    # 20 epochs (540 steps): z_v's held-out RankMe passes 25% of d after about 13 (docs/training.md, "Objectives").
     parser.add_argument("--epochs", type=int, default=20, help="Kepler encoder training epochs")
     args = parser.parse_args(argv)
     out = args.out
@@ -146,8 +146,8 @@ def main(argv: list[str] | None = None) -> None:
     # The control differs in one factor: state masked in every step (the paper's z_v^vo). The default
     # objective's state terms (h_m, h_e of eq. (2) and h_m(z_v), h_e(z_v)) then have no sample and add 0;
     # nothing replaces them. What applies to vision alone stays: h_v from the empty context, SIGReg on u_v,
-    # z and z_v, batch-standardised targets. (Before issue 19 the control ran the `paper` objective: the
-    # "z_v minus control" row then mixed the objective with the state.)
+    # z and z_v, batch-standardised targets. (A control trained under the `paper` objective would make the
+    # "z_v minus control" row mix the objective with the state.)
     control = train_demo_encoder(out / "lerobot", out / "train_vo", args.epochs, backbone, "vision_only")
     print(f"trained encoders: {encoder}, {control} ({time.time() - t:.0f} s)")
 

@@ -1,4 +1,4 @@
-"""What the int8 backbone costs a probe (issue 22): held-out R² of z_v with the same encoder at fp32 and int8.
+"""What the int8 backbone costs a probe: held-out R² of z_v with the same encoder at fp32 and int8.
 
 The encoder of `make demo` is copied twice with only `backbone_precision` changed in its config.json
 (fp32: timm's plain path; int8: dynamic int8 linears, `model/backbone.Int8Linear`), and both are probed

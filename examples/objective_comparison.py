@@ -1,4 +1,4 @@
-"""The objective comparison of the README (issue 13): which training objective gives the best z_v.
+"""The objective comparison (docs/results.md): which training objective gives the best z_v.
 
 Trains one encoder per (role, seed) on the demo corpus with the demo's recipe, then scores them all
 with `kepler-probe --experiments objective`, each role beside its own weight-shuffled copy:

@@ -1,4 +1,4 @@
-"""Why training can leave z_v below its own weight-shuffled copy (issue 19, item 5): a measured sweep.
+"""Why training can leave z_v below its own weight-shuffled copy: a measured sweep.
 
 On rendered scenes (the closed-loop study's MetaWorld demonstrations) the default `kepler-train` run
 gives a z_v whose held-out motor R² is below that of the same fuser with its weights shuffled, and raw

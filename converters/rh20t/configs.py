@@ -1,7 +1,7 @@
 """The seven RH20T hardware configurations and the scene-folder naming scheme.
 
 RH20T-specific facts only (joint vector length, camera serials, sensor brand, gripper model), as
-listed in the official API's `configs/configs.json` (see /work/shared/rh20t-format.md). What the
+listed in the official API's `configs/configs.json`. What the
 robot itself is (DOF, joint velocities, whether a F/T sensor exists) comes from the robot schema
 `lerobot_kepler.spec.robots.get_robot(robot_type)`, so it is never stated twice.
 """

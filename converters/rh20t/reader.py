@@ -1,6 +1,6 @@
 """Read one RH20T scene folder: metadata, the chosen external camera, and its state streams.
 
-Layout and field meanings: /work/shared/rh20t-format.md. RH20T ships its `.npy` files as pickled
+Layout and field meanings: RH20T's official data format and API. RH20T ships its `.npy` files as pickled
 Python dicts, so this module is the ONLY place in the project that calls
 `np.load(..., allow_pickle=True)`. Unpickling runs arbitrary code: never point the reader at
 files you do not trust.

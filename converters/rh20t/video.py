@@ -1,6 +1,6 @@
 """Video encoder settings handed to `LeRobotDataset.create`, and a PSNR helper.
 
-Encoding dominates conversion time (lerobot issue 1434). Three settings, all through the real
+Encoding dominates conversion time (huggingface/lerobot#1434). Three settings, all through the real
 LeRobotDataset writer:
 - "baseline": LeRobot 0.6.1 defaults: every frame is written as a PNG, and `save_episode`
   encodes the PNGs with libsvtav1 (crf 30, g=2, preset 12).

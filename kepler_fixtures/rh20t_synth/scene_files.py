@@ -1,6 +1,6 @@
 """Write a simulated scene in the official RH20T layout, switch its traps on, and describe the result.
 
-Layout and structures follow /work/shared/rh20t-format.md: every transformed/*.npy and cam_*/timestamps.npy
+Layout and structures follow RH20T's official data format: every transformed/*.npy and cam_*/timestamps.npy
 is a pickled dict (`np.save(path, dict)`), joint.npy and gripper.npy are keyed by int timestamp,
 TCP quaternions are (w, x, y, z), `tcp.npy` / `force_torque.npy` are in each camera's frame and the
 `*_base.npy` files in the robot base frame. calib/<ts>/tcp.npy is a plain array, as the official API

@@ -26,7 +26,7 @@ Feature naming convention (the `NAME=` prefix of `--features`):
 | `sigreg_ablation` | secondary ablations (joint SIGReg) | z_v and z of `kepler` and `nojsig`: ridge R^2, RankMe, paired robot-mean difference kepler - nojsig |
 | `triplet` | secondary ablations (triplet accuracy) | triplet accuracy per negative tier (triplets.TIERS) of the main features |
 | `retrieval` | secondary ablations (state retrieval) | R@1, R@10 of held-out frames ranked by the ridge-predicted ee state (motor where there is no ee), with the pool size |
-| `objective` | (issue 13) objective comparison | z_v of `kepler`, `export`, `subsets`, `vo`, `vo_export`, `vov` encoders and their `<role>_shuffled` copies: R^2 motor/ee/force, d_corr, RankMe, paired differences of the matched pairs of OBJECTIVE_PAIRS (arms differing in one named factor) and of each role against its shuffled copy |
+| `objective` | objective comparison | z_v of `kepler`, `export`, `subsets`, `vo`, `vo_export`, `vov` encoders and their `<role>_shuffled` copies: R^2 motor/ee/force, d_corr, RankMe, paired differences of the matched pairs of OBJECTIVE_PAIRS (arms differing in one named factor) and of each role against its shuffled copy |
 
 "all" averages the robots that carry every main target (the paper's flexiv/ur5/kuka mean: robots
 without a F/T sensor have no ee target and are reported per robot only).

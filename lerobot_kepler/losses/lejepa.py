@@ -6,7 +6,7 @@ For V views of each of B images, projections z [V, B, K] (the first `num_global`
     sigreg     = mean over views of SIGReg(z_v)              (losses/sigreg.py, per view's batch)
     loss       = (1 - lambda) * invariance + lambda * sigreg
 
-as in LeJEPA's minimal reference (rbalestr-lab/lejepa MINIMAL.md: `inv_loss = (proj.mean(0) -
+as in LeJEPA's minimal reference implementation (rbalestr-lab/lejepa: `inv_loss = (proj.mean(0) -
 proj).square().mean()`, `lejepa_loss = sigreg * lamb + inv * (1 - lamb)`), with the target restricted
 to the global views as in the paper's multi-crop setting. No stop-gradient and no EMA: the
 target is the live mean (LeJEPA removes those heuristics).
@@ -22,13 +22,13 @@ import torch
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley
 
 # lambda: LeJEPA's single trade-off hyper-parameter, 0.02-0.05 in the paper's sweeps and code
-# (MINIMAL.md recommends 0.02 for ViT-S on Imagenette; /work/shared/method-notes.md "SIGReg").
+# (LeJEPA's minimal reference recommends 0.02 for ViT-S on Imagenette).
 # 0.05, the top of that range, because our corpora are small and collapse is the risk there.
 LEJEPA_LAMBDA = 0.05
-# Views: the paper's multi-crop uses 2 global and several local views (method-notes.md); 2 global
-# as in the paper, 4 local to keep a CPU run cheap (MINIMAL.md trains with V=4 views in total).
+# Views: the paper's multi-crop uses 2 global and several local views; 2 global
+# as in the paper, 4 local to keep a CPU run cheap (LeJEPA's minimal reference trains with V=4 views in total).
 GLOBAL_VIEWS, LOCAL_VIEWS = 2, 4
-# Crop area fractions of RandomResizedCrop: MINIMAL.md draws every view from (0.08, 1.0); the
+# Crop area fractions of RandomResizedCrop: LeJEPA's minimal reference draws every view from (0.08, 1.0); the
 # multi-crop split of that range into global (large) and local (small) crops follows DINO/LeJEPA.
 GLOBAL_SCALE, LOCAL_SCALE = (0.3, 1.0), (0.05, 0.3)
 

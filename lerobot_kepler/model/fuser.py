@@ -4,7 +4,7 @@ M learned queries cross-attend, through L pre-norm blocks, to the context C = [T
 projected vision, motor and ee tokens, then are mean-pooled into z. One extra always-visible learned
 null key/value is appended to C: the paper leaves open what a query does when every key is blocked
 (z_v of a robot with no camera frame, or a fully hidden context); the null key makes that case finite
-by construction instead of relying on softmax/SDPA edge behaviour (method-notes).
+by construction instead of relying on softmax/SDPA edge behaviour.
 
 Mask convention: every mask in this module is True = valid / may attend (the chunk-packet convention).
 The block mask of eq. (6) is its negation, applied in one place (`CrossAttention`: SDPA's boolean

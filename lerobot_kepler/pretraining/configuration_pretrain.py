@@ -1,7 +1,7 @@
 """`PretrainConfig`: everything that determines a LeJEPA backbone pretraining run.
 
-Defaults are LeJEPA's (rbalestr-lab/lejepa MINIMAL.md and the paper, summarised in
-/work/shared/method-notes.md "SIGReg"): AdamW lr 2e-3 at batch 256 (scaled linearly with the
+Defaults are LeJEPA's (its paper and its minimal reference implementation, rbalestr-lab/lejepa;
+"the reference" below): AdamW lr 2e-3 at batch 256 (scaled linearly with the
 batch), weight decay 0.05, 1 epoch of linear warm-up then cosine decay, projector MLP
 D -> 2048 -> 2048 -> 16 with BatchNorm, bf16 autocast; view counts and lambda live with the loss
 (losses/lejepa.py). The backbone is the paper's ViT-B/16 at 224 px unless told otherwise.
@@ -32,9 +32,9 @@ class PretrainConfig:
     local_size: int | None = None  # local views; None = LOCAL_SIZE_RATIO of image_size, a multiple of the patch
     epochs: int = 100
     batch_size: int = 256  # global batch (all processes together)
-    lr: float | None = None  # None = 2e-3 * batch_size / 256 (MINIMAL.md: 2e-3 at batch 256)
-    weight_decay: float = 0.05  # MINIMAL.md
-    warmup_epochs: float = 1.0  # MINIMAL.md: one epoch of linear warm-up, then cosine
+    lr: float | None = None  # None = 2e-3 * batch_size / 256 (the reference: 2e-3 at batch 256)
+    weight_decay: float = 0.05  # the reference's
+    warmup_epochs: float = 1.0  # the reference: one epoch of linear warm-up, then cosine
     seed: int = 0
     num_global: int = GLOBAL_VIEWS
     num_local: int = LOCAL_VIEWS
@@ -44,9 +44,9 @@ class PretrainConfig:
     # configuration), so invariance to flips would erase what the downstream probes read. Off by default.
     hflip: float = 0.0
     lam: float = LEJEPA_LAMBDA
-    proj_hidden: int = 2048  # MINIMAL.md: MLP(512, [2048, 2048, proj_dim]) with BatchNorm
-    proj_dim: int = 16  # MINIMAL.md's recommended proj_dim
-    sigreg_slices: int = 256  # MINIMAL.md: 256 random directions per step
+    proj_hidden: int = 2048  # the reference: MLP(512, [2048, 2048, proj_dim]) with BatchNorm
+    proj_dim: int = 16  # the reference's recommended proj_dim
+    sigreg_slices: int = 256  # the reference: 256 random directions per step
     video_keys: list[str] | None = None  # cameras to read; None = all of each dataset's cameras
     max_frames: int | None = None  # evenly spaced subset of the train frames (short runs, the demo)
     rankme_frames: int = 1024  # held-out frames embedded for the per-epoch RankMe

@@ -1,9 +1,9 @@
 """LeJEPA's multi-crop views of uint8 frames, with torchvision.transforms.v2.
 
-Each view: RandomResizedCrop, then MINIMAL.md's photometric chain (colour jitter 0.8/0.8/0.8/0.2
+Each view: RandomResizedCrop, then the photometric chain of LeJEPA's minimal reference implementation (colour jitter 0.8/0.8/0.8/0.2
 with p 0.8, grayscale p 0.2, Gaussian blur (sigma 0.1-2) p 0.5, solarize p 0.2), optional flip,
-then the backbone's ImageNet normalisation. The blur kernel scales with the view (MINIMAL.md:
-7 px at 128 px).
+then the backbone's ImageNet normalisation. The blur kernel scales with the view (the
+reference: 7 px at 128 px).
 
 Randomness is a function of (seed, epoch, frame) only: every frame's views are drawn under its own
 seed, so a resumed run redraws the same views and a frame gets the same views whichever rank

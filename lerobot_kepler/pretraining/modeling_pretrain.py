@@ -4,7 +4,7 @@ The embedding is the mean of the patch tokens after the final norm (`forward_fea
 the prefix tokens): the PT-ViT feature probes read and the tokens the Kepler fuser attends to,
 so the objective shapes what downstream uses. (LeJEPA's minimal example embeds with a linear
 head on the class token; ours has no head, so the exported backbone is the plain timm model.)
-SIGReg and the invariance term act on the projector output (MINIMAL.md: MLP(D, [2048, 2048,
+SIGReg and the invariance term act on the projector output (LeJEPA's minimal reference: MLP(D, [2048, 2048,
 proj_dim]) with BatchNorm); the projector is dropped at export.
 """
 

@@ -42,7 +42,7 @@ LOG_FILE, CONFIG_FILE = "pretrain_log.jsonl", "pretrain_config.json"
 
 
 def learning_rate(step: int, total: int, warmup: int, peak: float) -> float:
-    """Linear warm-up from 0 over `warmup` steps, then cosine decay to 0 at `total` (MINIMAL.md's schedule)."""
+    """Linear warm-up from 0 over `warmup` steps, then cosine decay to 0 at `total` (the schedule of LeJEPA's minimal reference)."""
     if step < warmup:
         return peak * (step + 1) / warmup
     progress = (step - warmup) / max(1, total - warmup)

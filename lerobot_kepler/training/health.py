@@ -1,7 +1,7 @@
 """Per-epoch latent health on held-out rows, written into train_log.jsonl by the trainer.
 
-A loss curve says little about the exported latent (paper, "Training loss"), and the z_v collapse of
-issue 13 was invisible in it, so every epoch logs, on held-out rows:
+A loss curve says little about the exported latent (paper, "Training loss"), and a collapse of z_v
+is invisible in it, so every epoch logs, on held-out rows:
 
 - `rankme_backbone_heldout`: RankMe of the mean-pooled backbone tokens (the input's own rank: a
   random-init ViT gives about 3, so a low z_v rank can be the backbone's, not the objective's);

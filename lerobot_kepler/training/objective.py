@@ -53,8 +53,8 @@ SUBSETS = [s for n in (1, 2) for s in itertools.combinations(MODALITIES, n)]
 SUBSET_HIDES = torch.tensor([[k in s for k in MODALITIES] for s in SUBSETS])
 
 # Named objectives: ObjectiveConfig field overrides. Where the paper is silent the choice is ours,
-# each made by a measurement (see the README "Objective" section and ObjectiveConfig's docstring).
-# Measured (issue 13; 7-config synthetic corpus, 5 scenes x 50 frames, tiny random ViT, d=64, batch 32,
+# each made by a measurement (see docs/training.md "Objectives" and ObjectiveConfig's docstring).
+# Measured (7-config synthetic corpus, 5 scenes x 50 frames, tiny random ViT, d=64, batch 32,
 # held-out ridge R^2 of z_v on motor vs the same fuser with its weights shuffled, epoch 8):
 #   paper                                   0.005 vs -0.216, z_v RankMe 4.9 / 64
 #   export_terms alone (8 ep, batch 64)    -0.091 vs -0.136, RankMe 2.8 (its terms fall to 0.008: the

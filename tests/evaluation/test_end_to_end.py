@@ -93,7 +93,7 @@ def learning_corpus(tmp_path_factory):
     groups, 8 scenes each), a short fused training run on it, and that run's untrained starting point
     (same config and seed, zero epochs) as the control. The run uses `--objective export_terms`: on this
     corpus the paper's eq. (2) alone leaves kuka's trained z_v below its untrained start (held-out motor
-    R^2 -0.39 vs -0.23), the z_v collapse of issue 13, while export_terms beats it on every robot."""
+    R^2 -0.39 vs -0.23), a z_v collapse, while export_terms beats it on every robot."""
     from converters.rh20t.convert import convert
     from kepler_fixtures.rh20t_synth import generate_corpus
     from lerobot_kepler.training.trainer import TrainConfig, train

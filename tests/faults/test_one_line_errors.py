@@ -1,4 +1,4 @@
-"""The last tracebacks of issue 21, each now one `prog: error:` line naming the offender, checked before loading."""
+"""Tracebacks that are each one `prog: error:` line naming the offender, checked before loading."""
 
 from __future__ import annotations
 

@@ -80,7 +80,7 @@ def test_target_is_stop_gradient():
     assert objective.fuser.proj_v.weight.grad.abs().sum() > 0
 
 
-# ---- named objectives (issue 13) ---------------------------------------------------------------
+# ---- named objectives --------------------------------------------------------------------------
 
 
 def test_paper_objective_is_eq2_exactly_as_before():
