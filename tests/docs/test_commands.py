@@ -1,4 +1,4 @@
-"""Every shell command in README.md and the docs pages names a tool that runs, with options that tool has.
+"""Every shell command in the READMEs and the docs pages names a tool that runs, with options that tool has.
 
 The fenced `bash` blocks are read line by line (continuations joined, comments dropped). Each line's tool is a
 console script, a `python -m` module, a `python FILE.py` script (also behind `accelerate launch` and
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+from .pages import PAGES, ROOT
+
 FENCE = re.compile(r"^```(?:bash|sh|shell)\n(.*?)^```", re.M | re.S)
 OURS = ("lerobot_kepler", "converters", "kepler_fixtures", "examples", "bench")  # whose help lists every option
 SKIP = {"cd", "pip", "git", "ray", "export", "open"}  # not tools of this repository
@@ -41,9 +41,9 @@ def tool_of(line: str) -> tuple[str, str, list[str], list[str]] | None:
     tokens = [t.strip("[]") for t in shlex.split(line, comments=True)]
     while tokens and re.fullmatch(r"[A-Z_]+=\S*", tokens[0]):  # VAR=value prefixes
         tokens = tokens[1:]
-    if not tokens or tokens[0] in SKIP:
+    head = Path(tokens[0]).name if tokens else None  # `.venv/bin/kepler-train` is `kepler-train`
+    if head is None or head in SKIP:
         return None
-    head = Path(tokens[0]).name
     if head in ("accelerate", "torchrun"):  # the launcher runs `-m MODULE` or `$(which SCRIPT)`
         if "-m" in tokens:
             rest = tokens[tokens.index("-m"):]
@@ -57,7 +57,7 @@ def tool_of(line: str) -> tuple[str, str, list[str], list[str]] | None:
     if head in ("make", "bash"):
         return head, tokens[1], [], []
     sub = [tokens[1]] if len(tokens) > 1 and re.fullmatch(r"[a-z]+", tokens[1]) else []
-    return "script", tokens[0], sub, options(tokens[1 + len(sub):])
+    return "script", head, sub, options(tokens[1 + len(sub):])
 
 
 def options(tokens: list[str]) -> list[str]:
@@ -90,7 +90,8 @@ def test_each_kind_of_command_line_names_its_tool_and_options():
         "module", "lerobot_kepler.training.cli", [], ["--dataset"])
     assert tool_of("lerobot-train --policy.type=kepler --steps=200") == ("script", "lerobot-train", [], ["--policy.type", "--steps"])
     assert tool_of("make docs") == ("make", "docs", [], [])
-    assert tool_of("pip install -e .") is None
+    assert tool_of(".venv/bin/lerobot-eval --env.type=kepler_metaworld") == ("script", "lerobot-eval", [], ["--env.type"])
+    assert tool_of("pip install -e .") is None and tool_of(".venv/bin/pip install -e .") is None
 
 
 COMMANDS = documented()

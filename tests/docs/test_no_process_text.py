@@ -1,15 +1,15 @@
-"""README, the docs pages and the committed results speak of the product only: no issue numbers, no word about
+"""The READMEs, the docs pages and the committed results speak of the product only: no issue numbers, no word about
 who made or measured what, on which machine someone was lent, and no path outside the repository."""
 
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-FILES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")), ROOT / "mkdocs.yml",
+from .pages import PAGES, ROOT
+
+FILES = [*PAGES, ROOT / "mkdocs.yml",
          *sorted(p for d in ("examples/results", "bench/results") for p in (ROOT / d).rglob("*") if p.suffix in (".md", ".json"))]
 PROCESS = re.compile(r"\bissues? \d+|\(issue|\bthis session|\banother session|\bsessions\b|\bagents?\b|\bborrowed\b|\bwas lent\b"
                      r"|\blent to\b|\bmeasured by\b|\.\./shared|/work/shared|MINIMAL\.md|\bthe lead\b|\bpastes?\b", re.I)

@@ -1,6 +1,6 @@
 """The docs site builds with `mkdocs build --strict` (a broken link or anchor fails), and the pages' Python runs.
 
-`pycon` snippets (`>>>` lines) on README.md and the docs pages run as doctests on the tiny encoder, in a
+`pycon` snippets (`>>>` lines) of the READMEs and the docs pages run as doctests on the tiny encoder, in a
 temporary folder; every `python` block compiles, and each name it imports exists, so a renamed module or
 function cannot stay in the docs.
 """
@@ -14,12 +14,11 @@ import importlib.util
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+from .pages import PAGES, ROOT
+
 PYTHON = re.compile(r"^```python\n(.*?)^```", re.M | re.S)
 WITH_DOCTESTS = [p for p in PAGES if ">>> " in p.read_text()]
 WITH_PYTHON = [p for p in PAGES if PYTHON.search(p.read_text())]
