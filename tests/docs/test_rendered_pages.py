@@ -8,6 +8,7 @@ from the JSON at PATH (the demo's tables with `examples/demo_report.readme_secti
 
 import importlib.util
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -60,3 +61,27 @@ def test_the_demo_tables_and_the_kernel_path_record_are_on_the_pages():
 def test_each_block_equals_the_render_of_the_json_it_names(page, name, path, body):
     assert (ROOT / path).is_file(), f"{page}: block {name} names {path}, which is not committed"
     assert body == render.render(name, path), f"{page}: block {name} differs from {path}: run `python docs/render.py`"
+
+
+# Numbers the prose may state: versions and settings, not measurements (a measured figure goes in a block).
+SETTINGS = {"0.6.1", "3.12", "8.0", "0.25", "2%", "95%"}
+MEASURED_LOOKING = re.compile(r"(?<![\w.\-/])(?:\d+\.\d+(?:\.\d+)?|\d+(?:\.\d+)?\s?%|\d+(?:\.\d+)?x)(?![\w.]*\w)")
+
+
+def prose(text: str) -> str:
+    """A page without its render blocks, code blocks and inline code: the text typed by hand."""
+    text = render.BLOCK.sub("", text)
+    text = re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)
+    return re.sub(r"`[^`\n]*`", "", text)
+
+
+def test_prose_drops_blocks_and_code():
+    text = "a 0.5 b\n<!-- machine: x.json -->\n1.25\n<!-- /machine -->\n```bash\nkepler-train --lr 0.001\n```\n`--sigreg 0.3`\n"
+    assert MEASURED_LOOKING.findall(prose(text)) == ["0.5"]
+    assert MEASURED_LOOKING.findall("4.57x faster, 87% of peak, 25.0 min, LeRobot 0.6.1, ViT-B/16, rh20t_cfg1") == ["4.57x", "87%", "25.0", "0.6.1"]
+
+
+@pytest.mark.parametrize("page", render.PAGES, ids=[str(p.relative_to(ROOT)) for p in render.PAGES])
+def test_the_prose_states_no_measured_number(page):
+    found = sorted(set(MEASURED_LOOKING.findall(prose(page.read_text()))) - SETTINGS)
+    assert not found, f"{page.relative_to(ROOT)}: {found} outside a render block; render them from a results JSON"

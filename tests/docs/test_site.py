@@ -73,3 +73,23 @@ def test_the_pages_python_blocks_compile_and_import_what_exists(page):
         for module, name in imported_names(source):
             imported = importlib.import_module(module)
             assert name is None or hasattr(imported, name) or importlib.util.find_spec(f"{module}.{name}"), f"{page}: {module}.{name}"
+
+
+def slug(heading: str) -> str:
+    """The anchor GitHub and mkdocs' toc give a heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"\s+", "-", re.sub(r"[^\w\s-]", "", heading.strip().lower()))
+
+
+def test_slug_is_the_anchor_of_a_heading():
+    assert slug("Pretrain a backbone on your own frames (LeJEPA)") == "pretrain-a-backbone-on-your-own-frames-lejepa"
+    assert slug("The `kepler` plugin policy") == "the-kepler-plugin-policy"
+
+
+def test_the_readmes_links_into_the_docs_reach_a_page_and_heading():
+    """mkdocs checks the links between pages; README.md is not a page, so its links into docs/ are checked here."""
+    for target, anchor in re.findall(r"\]\((docs/[^)#\s]+)(?:#([^)\s]+))?\)", (ROOT / "README.md").read_text()):
+        page = ROOT / target
+        assert page.is_file(), target
+        if anchor:
+            headings = {slug(h) for h in re.findall(r"^#+ (.+)$", page.read_text(), re.M)}
+            assert anchor in headings, f"{target}#{anchor}"
