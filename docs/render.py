@@ -57,10 +57,10 @@ def test_isa(data: dict) -> str:
 
 
 def test_isa_time(data: dict) -> str:
-    """One line: how long `make test`'s pytest took on the record's machine (its native path)."""
+    """One line: the whole suite's result and pytest time on the record's machine (its native kernel path)."""
     machine, native = data["machine"], data["paths"]["native"]
-    return (f"`make test` on a fresh clone, {machine['cpu_model']} ({machine['cpus']} cores): {native['summary']} "
-            f"in {native['pytest_s'] / 60:.1f} min of pytest (record: `bench/results/test_isa/`).")
+    return (f"The whole suite under `{data['command']}`'s native path at {data['commit'][:7]}, {machine['cpu_model']} "
+            f"({machine['cpus']} cores): {native['summary']} in {native['pytest_s'] / 60:.1f} min of pytest.")
 
 
 # The objective comparison's roles (examples/objective_comparison.py trains each), by what they are.
