@@ -1,4 +1,4 @@
-"""`python -m converters.metaworld --task reach-v3 [--task ...] --episodes N --seed S --out DIR`.
+"""`kepler-record-metaworld --task reach-v3 [--task ...] --episodes N --seed S --out DIR`.
 
 Records scripted-expert demonstrations through the `kepler_metaworld` env and writes one LeRobotDataset
 v3 per task under DIR/<task>/, DIR/splits.csv and DIR/record_report.json (expert success rate per task).

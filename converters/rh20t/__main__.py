@@ -1,11 +1,11 @@
-"""CLI: python -m converters.rh20t --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1,3] [--fps 10] [--workers N] [--overwrite]
+"""CLI: kepler-convert-rh20t (or python -m converters.rh20t) --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1,3] [--fps 10] [--workers N] [--overwrite]
        [--executor local|slurm|ray [--tasks N] [--cluster JSON]]
 
 With --executor the shards run as datatrove tasks (converters/rh20t/pipeline.py: N shards per
 configuration, default --workers; --workers of them at once with the local executor, as many as the cluster
 schedules with Slurm and Ray; --cluster holds the executor's settings, lerobot_kepler.data.executors).
 
-Bad input stops before any work with one line `python -m converters.rh20t: error: ...` (exit 2):
+Bad input stops before any work with one line `kepler-convert-rh20t: error: ...` (exit 2):
 a missing --src, counts < 1, configurations the source lacks, a read-only --out, an --out inside --src,
 an --out another converter is writing, or an --out whose rh20t_cfgN was made from other inputs
 (replaced only with --overwrite). Ctrl-C exits 130 with one line; the rerun resumes. Each skipped scene is
@@ -19,14 +19,13 @@ import json
 import logging
 import sys
 
+from converters.rh20t import PROG
 from converters.rh20t.guards import parse_configs
 from converters.rh20t.video import ENCODERS, quiet_ffmpeg
 from lerobot_kepler.cli_args import fail, json_object, positive_int, run_cli
 from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
 
 # The conversion itself (pandas, LeRobot) is imported once the arguments parse: a typo costs no more than av.
-
-PROG = "python -m converters.rh20t"
 
 
 def print_skipped(report: dict, cfgs) -> int:

@@ -1,4 +1,4 @@
-"""RH20T -> one LeRobotDataset v3 per configuration: the Python API behind `python -m converters.rh20t`.
+"""RH20T -> one LeRobotDataset v3 per configuration: the Python API behind `kepler-convert-rh20t`.
 
     report = convert(src, out, configs=None, fps=10, workers=1)
     summary(report)  # {cfg: {scenes, converted, episodes, frames, skipped: {reason: n}}}
@@ -26,6 +26,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from converters.rh20t import PROG
 from converters.rh20t.configs import parse_scene_name
 from converters.rh20t.guards import CONVERSION_META, check_configs, check_options, recorded_configs, refuse_replacing
 from converters.rh20t.scenes import ScenePlan, dataset_size, find_scenes, plan_scene
@@ -180,7 +181,7 @@ def convert(src, out, configs=None, fps: int = 10, workers: int = 1, encoder: st
     `overwrite`; the report and splits.csv keep the configurations of earlier runs into the same `out`."""
     src, out = Path(src), Path(out)
     plans_by_cfg = checked_plans(src, out, configs, fps, workers, encoder, overwrite)
-    with writer_lock(out, "python -m converters.rh20t"):
+    with writer_lock(out, PROG):
         for cfg in plans_by_cfg:
             (out / f".rh20t_cfg{cfg}.empty.json").unlink(missing_ok=True)
         jobs = [job for cfg, plans in plans_by_cfg.items() if (job := prepare_config(plans, out, cfg, fps, workers, encoder))]

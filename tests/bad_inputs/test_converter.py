@@ -1,4 +1,4 @@
-"""`python -m converters.rh20t` with bad input: one-line refusals before any work, finished datasets kept."""
+"""`kepler-convert-rh20t` with bad input: one-line refusals before any work, finished datasets kept."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-PROG = "python -m converters.rh20t"
+PROG = "kepler-convert-rh20t"
 CONVERTER = "converters.rh20t"
 
 

@@ -21,8 +21,8 @@ CLIS = {
     "kepler-encode-dataset": "lerobot_kepler.encode_dataset.cli",
     "kepler-pretrain-backbone": "lerobot_kepler.pretraining.cli",
     "kepler-closed-loop": "lerobot_kepler.closed_loop.cli",
-    "python -m converters.rh20t": "converters.rh20t",
-    "python -m converters.metaworld": "converters.metaworld",
+    "kepler-convert-rh20t": "converters.rh20t",
+    "kepler-record-metaworld": "converters.metaworld",
 }
 @pytest.mark.parametrize("prog", list(CLIS))
 def test_a_mistyped_option_is_an_argparse_error_in_under_two_seconds(prog, refused):

@@ -146,7 +146,7 @@ def test_conversion_interrupted_then_rerun_equals_a_clean_conversion(rh20t_root,
     proc = _start("converters.rh20t", *args)
     assert wait_for(lambda: any((out / ".rh20t_cfg3.partial" / "shards").iterdir()), proc), proc.communicate()[1][-3000:]
     result = _interrupt(proc, signal.SIGINT)
-    _assert_interrupted(result, "python -m converters.rh20t", ".partial")
+    _assert_interrupted(result, "kepler-convert-rh20t", ".partial")
     assert not (out / "rh20t_cfg3").exists()  # a final name only ever holds a finished dataset
     _run("converters.rh20t", *args)
     same_dataset(out / "rh20t_cfg3", converted_root / "rh20t_cfg3")

@@ -76,7 +76,7 @@ TOOLS = [
     ("lerobot_kepler.training.cache.cli", "kepler-cache", "{tmp}/cache", ["--dataset", "{data}", "--cache", "{tmp}/cache", "--tiny"]),
     ("lerobot_kepler.pretraining.cli", "kepler-pretrain-backbone", "{tmp}/vit", ["--dataset", "{data}", "--out", "{tmp}/vit", "--tiny", "--epochs", "1", "--no-progress"]),
     ("lerobot_kepler.encode_dataset.cli", "kepler-encode-dataset", "{tmp}/.enc.kepler-encode", ["--dataset", "{data}", "--encoder", "{encoder}", "--out", "{tmp}/enc"]),
-    ("converters.rh20t.__main__", "python -m converters.rh20t", "{tmp}/conv", ["--src", "{src}", "--out", "{tmp}/conv", "--configs", "3"]),
+    ("converters.rh20t.__main__", "kepler-convert-rh20t", "{tmp}/conv", ["--src", "{src}", "--out", "{tmp}/conv", "--configs", "3"]),
 ]
 
 

@@ -1,4 +1,4 @@
-"""The MetaWorld recorder (`python -m converters.metaworld`) under hostile use: recordings into one folder
+"""The MetaWorld recorder (`kepler-record-metaworld`) under hostile use: recordings into one folder
 merge their splits and reports, another tool's split file is left alone, Ctrl-C is one line and the rerun
 finishes the recording, bad options and names are refused before any work, in one line."""
 
@@ -19,7 +19,7 @@ import pytest
 from converters.metaworld.__main__ import main
 from lerobot_kepler.cli_args import INTERRUPTED_EXIT
 
-PROG = "python -m converters.metaworld"
+PROG = "kepler-record-metaworld"
 SIZE = "32"
 ENV = dict(os.environ, OMP_NUM_THREADS="1", HF_HUB_OFFLINE="1", PYTHONWARNINGS="ignore", MUJOCO_GL="egl")
 REPO = Path(__file__).resolve().parents[2]
@@ -94,7 +94,7 @@ def test_the_rh20t_converter_leaves_a_recorders_split_file_alone(main_of, refuse
     splits_table("reach-v3", [0, 1]).to_csv(out / "splits.csv", index=False)
     before = (out / "splits.csv").read_bytes()
     proc = main_of("converters.rh20t.__main__")("--src", rh20t_root, "--out", out, "--configs", "3")
-    refused(proc, "python -m converters.rh20t", str(out / "splits.csv"), "another tool's split file")
+    refused(proc, "kepler-convert-rh20t", str(out / "splits.csv"), "another tool's split file")
     assert (out / "splits.csv").read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["splits.csv"]
 
 

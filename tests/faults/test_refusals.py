@@ -159,7 +159,7 @@ def test_the_converters_out_inside_its_src_is_refused(main_of, rh20t_root, tmp_p
     for scene in sorted((rh20t_root / "RH20T_cfg3").iterdir())[:1]:
         (src / "RH20T_cfg3" / scene.name).symlink_to(scene)
     proc = main_of("converters.rh20t.__main__")("--src", src, "--out", src / "converted")
-    refused(proc, "python -m converters.rh20t", "--out", "inside --src", str(src))
+    refused(proc, "kepler-convert-rh20t", "--out", "inside --src", str(src))
     assert not (src / "converted").exists()
 
 

@@ -131,7 +131,7 @@ def test_a_conversion_that_fills_the_disk_names_its_folder_then_resumes(main_of,
     folder = capped(300 * KIB)
     out = folder / "out"
     proc = main_of("converters.rh20t.__main__")("--src", rh20t_root, "--out", out, "--configs", 3)
-    refused(proc, "python -m converters.rh20t", out / ".rh20t_cfg3.partial", "no space left", "rerun the same command")
+    refused(proc, "kepler-convert-rh20t", out / ".rh20t_cfg3.partial", "no space left", "rerun the same command")
     assert not (out / "rh20t_cfg3").exists()
     regrow(folder, 64 * 1024 * KIB)
     proc = main_of("converters.rh20t.__main__")("--src", rh20t_root, "--out", out, "--configs", 3)
