@@ -1,18 +1,16 @@
-"""The README's closed-loop tables, rendered from a study's results.json (never typed by hand).
+"""The closed-loop tables, rendered from a study's results.json (never typed by hand).
 
-The README holds them between `<!-- closed-loop-results: PATH -->` and `<!-- /closed-loop-results -->`,
-PATH a committed results.json; tests/examples/test_closed_loop.py checks the block equals
-`readme_section` of that file. The study also writes the block to DIR/readme_section.md. Reads results of
-every version: records without demonstration counts, budgets or training seeds are one-seed,
-equal-steps rows.
+The docs hold them between `<!-- closed-loop: PATH -->` and `<!-- /closed-loop -->`, PATH a committed
+results.json; docs/render.py renders the block with `readme_section` and tests/docs/test_rendered_pages.py
+checks it. The study also writes the tables to DIR/readme_section.md. Reads results of every version:
+records without demonstration counts, budgets or training seeds are one-seed, equal-steps rows.
 """
 
 from __future__ import annotations
 
 from lerobot_kepler.closed_loop.report import BUDGETS, GROUPS, ORDER
 
-BLOCK_OPEN = "<!-- closed-loop-results: {path} -->"
-BLOCK_CLOSE = "<!-- /closed-loop-results -->"
+SETTINGS = ("demos", "train_steps", "episode_length", "size", "batch_size", "backbone_epochs", "encoder_epochs")
 
 
 def _pct(x) -> str:
@@ -89,9 +87,20 @@ def readme_section(results: dict) -> str:
                       and r.get("budget", "equal_steps") == budget}
                 if len(at) > 1:
                     lines.append(f"| {_short(task)} | {p} | " + " | ".join(_cell(at[n]) if n in at else "-" for n in counts) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + settings(results)) + "\n"
 
 
-def block(results: dict, path: str) -> str:
-    """The README block: the opening marker naming `path`, the tables, the closing marker."""
-    return f"{BLOCK_OPEN.format(path=path)}\n{readme_section(results).strip()}\n{BLOCK_CLOSE}"
+def settings(results: dict) -> list[str]:
+    """The study's settings and machine, one paragraph, where results.json records them."""
+    cfg, machine = results["config"], results.get("machine")
+    if machine is None or "eval_seed" not in cfg:
+        return []
+    text = ", ".join(f"{key.replace('_', ' ')} {cfg[key]}" for key in SETTINGS if key in cfg)
+    if cfg.get("kepler_train_args"):
+        text += ", kepler-train args `" + " ".join(cfg["kepler_train_args"]) + "`"
+    expert = [d["expert_success_rate"] for d in results.get("demos", {}).values()]
+    if expert:
+        text += f"; the expert's demonstrations succeeded at {_pct(min(expert))}% or more"
+    return ["", f"Evaluation env seeds from {cfg['eval_seed']}; {text}; {machine['cpu']}, {machine['cpus']} cores, "
+            f"device {machine['device']}."]
+

@@ -1,4 +1,4 @@
-"""The README's closed-loop tables (closed_loop.readme) are rendered from a results.json: every record's
+"""The closed-loop tables (closed_loop.readme) are rendered from a results.json: every record's
 rate and interval appears in its row, training seeds and the two-level interval are named, and the
 wall-clock and demonstration-sweep tables appear only where the study ran them. Results of the earlier
 format (no seeds, budgets or demonstration counts) still render."""
@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from lerobot_kepler.closed_loop.readme import block, readme_section
+from lerobot_kepler.closed_loop.readme import readme_section
 
 REPO = Path(__file__).resolve().parents[2]
 COMMITTED = REPO / "examples" / "results" / "closed_loop" / "results.json"
@@ -52,7 +52,7 @@ def test_tables_a_study_did_not_run_are_left_out():
 
 def test_results_of_the_earlier_format_render():
     results = json.loads(COMMITTED.read_text())
-    text = block(results, "examples/results/closed_loop/results.json")
-    assert text.startswith("<!-- closed-loop-results: examples/results/closed_loop/results.json -->")
+    text = readme_section(results)
+    assert f"Evaluation env seeds from {results['config']['eval_seed']}" in text and results["machine"]["cpu"] in text
     for r in results["records"]:
         assert f"{100 * r['value']:.0f}% [{100 * r['ci_low']:.0f}, {100 * r['ci_high']:.0f}]" in text
