@@ -26,7 +26,7 @@ from converters.rh20t.guards import parse_configs
 from converters.rh20t.convert import checked_plans, finish_config, load_job, prepare_config, run_shard, write_report
 from converters.rh20t.video import ENCODERS, quiet_ffmpeg
 from lerobot_kepler.cli_args import json_object, run_cli
-from lerobot_kepler.data.executors import check_cluster, make_executor
+from lerobot_kepler.data.executors import check_launch, make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.data.shards import owned_shards
 
@@ -71,7 +71,7 @@ def run_pipeline(src, out, tasks: int, configs=None, fps: int = 10, executor: st
     lock). A Slurm launch returns once its jobs are submitted, holding the lock only until then, and returns
     None: no report can be written before the jobs have run (rerun the command after them to write it)."""
     src, out = Path(src), Path(out)
-    check_cluster(executor, cluster)
+    check_launch(executor, cluster)  # before the plans and partial folders are written
     plans_by_cfg = checked_plans(src, out, configs, fps, tasks, encoder, overwrite)
     with writer_lock(out, "python -m converters.rh20t.pipeline"):
         _run_configs(plans_by_cfg, out, tasks, fps, executor, workers, encoder,
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         cluster["partition"] = args.partition
     cluster.update(args.cluster)
     try:
-        check_cluster(args.executor, cluster)
+        check_launch(args.executor, cluster)
     except ValueError as err:
         parser.error(str(err))
     quiet_ffmpeg()

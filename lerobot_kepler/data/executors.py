@@ -5,7 +5,9 @@ and the feature cache's both run through it).
 `--cluster` holds the executor's settings, CLUSTER_KEYS: Slurm's partition (required there), time,
 cpus_per_task, mem_per_cpu_gb, gpus_per_task, qos; Ray's cpus_per_task, mem_per_cpu_gb, gpus_per_task and
 address (a running cluster's, e.g. "auto" on one of its nodes; without it `ray.init()` starts a local one).
-Values are type-checked before anything starts (CLUSTER_TYPES).
+Values are type-checked before anything starts (CLUSTER_TYPES; Slurm's time also against the formats sbatch
+reads, SLURM_TIME), and a Slurm launch needs `sbatch` on PATH (`check_submitter`): both are refused in one line
+before a launcher writes anything (a manifest, a partial folder, datatrove's logs).
 
 Ray's per-task request defaults to what the cluster's largest node has (at most 4 CPUs, at most 4 GiB per CPU),
 so `--executor ray` with no `--cluster` runs on a laptop's local cluster; a request that no node can meet is
@@ -16,6 +18,8 @@ from __future__ import annotations
 
 import os
 import random
+import re
+import shutil
 import time
 from pathlib import Path
 
@@ -36,6 +40,8 @@ CLUSTER_TYPES = {"partition": (str, None), "time": (str, None), "qos": (str, Non
                  "cpus_per_task": (int, 1), "gpus_per_task": (int, 0), "mem_per_cpu_gb": (Real, 0.25)}
 TYPE_NAMES = {str: "a string", int: "an integer", Real: "a number"}
 DEFAULT_CPUS_PER_TASK, DEFAULT_MEM_PER_CPU_GB = 4, 4  # datatrove's Slurm defaults; Ray's are capped by the nodes
+# sbatch --time: minutes, minutes:seconds, hours:minutes:seconds, days-hours, days-hours:minutes, days-hours:minutes:seconds
+SLURM_TIME = re.compile(r"\d+(:\d{1,2}){0,2}|\d+-\d{1,2}(:\d{1,2}){0,2}|UNLIMITED|INFINITE")
 
 
 def _check_value(key: str, value) -> None:
@@ -56,19 +62,36 @@ def check_cluster(kind: str, cluster: dict) -> dict:
         raise ValueError(f"--cluster: {unknown} are no settings of the {kind} executor (it takes {sorted(CLUSTER_KEYS[kind])})")
     for key, value in cluster.items():
         _check_value(key, value)
+    if kind == "slurm" and "time" in cluster and not SLURM_TIME.fullmatch(cluster["time"]):
+        raise ValueError(f"--cluster: time must be a Slurm time limit such as \"08:00:00\", \"90\" (minutes) or \"1-12:00:00\", got {cluster['time']!r}")
     if kind == "slurm" and not cluster.get("partition"):
         raise ValueError('--cluster: the slurm executor needs a partition, e.g. --cluster \'{"partition": "gpu"}\'')
     return cluster
 
 
+def check_submitter(kind: str) -> None:
+    """ValueError, one line, when `kind` submits through a command this machine lacks: Slurm's `sbatch`
+    (datatrove would fail on it only after the launcher had written its plan and its logs)."""
+    if kind == "slurm" and shutil.which("sbatch") is None:
+        raise ValueError("--executor slurm: sbatch (Slurm's job submission command) is not on PATH here; "
+                         "launch from a Slurm login node, or use --executor local or ray")
+
+
+def check_launch(kind: str, cluster: dict) -> dict:
+    """`check_cluster` and `check_submitter`: what a launcher calls before it writes anything."""
+    check_cluster(kind, cluster)
+    check_submitter(kind)
+    return cluster
+
+
 def check_executor_args(parser, executor: str | None, tasks: int | None, cluster: dict | None) -> None:
-    """argparse's one-line error for `--tasks` / `--cluster` without `--executor`, or a bad `--cluster`
-    (the converter's and kepler-cache's CLIs share these flags)."""
+    """argparse's one-line error for `--tasks` / `--cluster` without `--executor`, a bad `--cluster`, or a
+    Slurm launch without sbatch (the converter's and kepler-cache's CLIs share these flags)."""
     if executor is None and (tasks or cluster):
         parser.error("--tasks and --cluster go with --executor local|slurm|ray")
     if executor is not None:
         try:
-            check_cluster(executor, cluster or {})
+            check_launch(executor, cluster or {})
         except ValueError as err:
             parser.error(str(err))
 
@@ -123,6 +146,9 @@ def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_d
         from datatrove.executor.slurm import SlurmPipelineExecutor
 
         extra = {"qos": cluster["qos"]} if "qos" in cluster else {}
+        if resources["mem_per_cpu_gb"] != int(resources["mem_per_cpu_gb"]):
+            # datatrove writes --mem-per-cpu=<value>G, and sbatch reads whole numbers only: 2.5 GB is 2560M
+            extra["sbatch_args"] = {"mem-per-cpu": f"{round(resources['mem_per_cpu_gb'] * 1024)}M"}
         return SlurmPipelineExecutor(workers=workers, job_name=Path(logging_dir).name, time=cluster.get("time", "08:00:00"),
                                      partition=cluster["partition"], **resources, **extra, **common)
     import ray

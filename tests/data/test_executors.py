@@ -56,3 +56,22 @@ def test_cluster_values_are_type_checked_before_anything_starts(setting, message
     with pytest.raises(ValueError, match=re.escape(f"--cluster: {message}")):
         check_cluster("ray", setting)
     assert check_cluster("slurm", {"partition": "cpu", "mem_per_cpu_gb": 2.5, "cpus_per_task": 8}) is not None
+
+
+@pytest.mark.parametrize("time", ["90", "30:00", "08:00:00", "2-12", "1-12:00", "1-12:00:00", "UNLIMITED"])
+def test_slurm_time_limits_in_sbatchs_formats_are_accepted(time):
+    assert check_cluster("slurm", {"partition": "cpu", "time": time})["time"] == time
+
+
+@pytest.mark.parametrize("time", ["8h", "08:00:00 ", "1d", "-5", ""])
+def test_a_slurm_time_sbatch_cannot_read_is_refused_in_one_line(time):
+    with pytest.raises(ValueError, match=re.escape(f"--cluster: time must be a Slurm time limit") + ".*" + re.escape(repr(time))):
+        check_cluster("slurm", {"partition": "cpu", "time": time})
+
+
+def test_a_fractional_slurm_memory_is_written_in_megabytes(tmp_path):
+    from lerobot_kepler.data.executors import make_executor
+
+    whole = make_executor("slurm", [], 2, 1, tmp_path / "a", partition="cpu", mem_per_cpu_gb=3).get_sbatch_args()
+    half = make_executor("slurm", [], 2, 1, tmp_path / "b", partition="cpu", mem_per_cpu_gb=2.5).get_sbatch_args()
+    assert whole["mem-per-cpu"] == "3G" and half["mem-per-cpu"] == "2560M"  # sbatch reads no "2.5G"

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from datatrove.pipeline.base import PipelineStep
 
-from lerobot_kepler.data.executors import make_executor
+from lerobot_kepler.data.executors import check_launch, make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
@@ -75,6 +75,7 @@ def run_cache_pipeline(dataset_paths, cache_dir, config: KeplerEncoderConfig, ex
     """Cache `dataset_paths` into `cache_dir` with `tasks` datatrove tasks on `executor`; returns `cache_dir`
     (complete, except after a Slurm launch, whose jobs complete it). `token_dtype` as in `launch.cache_features`."""
     cache_dir = Path(cache_dir)
+    check_launch(executor, cluster)  # a bad setting or a missing sbatch: refused before the manifest is written
     token_dtype = resolve_token_dtype(cache_dir, token_dtype)
     roots = dataset_roots(dataset_paths)
     backbone = FrozenViTBackbone(config)  # here for the identity and token shape the manifest records
