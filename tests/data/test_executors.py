@@ -65,7 +65,7 @@ def test_slurm_time_limits_in_sbatchs_formats_are_accepted(time):
 
 @pytest.mark.parametrize("time", ["8h", "08:00:00 ", "1d", "-5", ""])
 def test_a_slurm_time_sbatch_cannot_read_is_refused_in_one_line(time):
-    with pytest.raises(ValueError, match=re.escape(f"--cluster: time must be a Slurm time limit") + ".*" + re.escape(repr(time))):
+    with pytest.raises(ValueError, match=re.escape("--cluster: time must be a Slurm time limit") + ".*" + re.escape(repr(time))):
         check_cluster("slurm", {"partition": "cpu", "time": time})
 
 
