@@ -5,6 +5,10 @@
     torchrun --nproc_per_node N $(which kepler-cache) ...     # the N ranks split the token shards
     kepler-cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]   # datatrove tasks (pipeline.py)
 
+A dataset already cached is checked against what its tokens came from (its video files' sizes and sha256,
+its frame timestamps): one replaced or re-converted since is refused, naming it and what changed, unless
+--rebuild is given, which recomputes it as a fresh cache would.
+
 Resumable: rerun the same command after a kill (of any rank; the rerun may use another process count).
 Prints the cache's bytes per frame. One writer per cache folder (a second one is refused, naming the
 first); training runs that only read the cache stay allowed.
@@ -35,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--token-dtype", choices=TOKEN_DTYPES,
                    help="stored token dtype: float16, bfloat16, or int8 with one scale per token (default: the existing "
                         "cache's, else float16)")
+    p.add_argument("--rebuild", action="store_true", help="recompute the datasets whose frames changed since they were "
+                   "cached (refused otherwise); unchanged datasets are kept")
     p.add_argument("--executor", choices=EXECUTORS, help="run the shards as datatrove tasks on this executor (default: this "
                    "process, or the ranks of a torchrun launch)")
     p.add_argument("--tasks", type=positive_int, help="datatrove tasks (with --executor; default 2)")
@@ -66,7 +72,8 @@ def main(argv=None) -> int:
         config = KeplerEncoderConfig.tiny(**fields) if a.tiny else KeplerEncoderConfig(**fields)
         find_datasets(a.dataset)  # before the backbone loads
         refuse_inside(a.cache, "--cache", {"--dataset": a.dataset})
-        options = {"batch_size": a.batch_size, "shard_rows": a.shard_rows or DEFAULT_SHARD_ROWS, "token_dtype": a.token_dtype}
+        options = {"batch_size": a.batch_size, "shard_rows": a.shard_rows or DEFAULT_SHARD_ROWS, "token_dtype": a.token_dtype,
+                   "rebuild": a.rebuild}
         if a.executor is not None:
             from lerobot_kepler.training.cache.pipeline import run_cache_pipeline
 

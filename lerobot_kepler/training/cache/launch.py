@@ -56,7 +56,8 @@ def to_launch_device(backbone, task: int | None = None):
 
 
 def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_size: int = 32,
-                   shard_rows: int = DEFAULT_SHARD_ROWS, progress: bool = True, token_dtype: str | None = None) -> Path:
+                   shard_rows: int = DEFAULT_SHARD_ROWS, progress: bool = True, token_dtype: str | None = None,
+                   rebuild: bool = False) -> Path:
     """Compute `backbone`'s patch tokens for every frame of the converted datasets at `dataset_paths`
     (dataset folders or folders of them) into `cache_dir`; resumable. Returns `cache_dir`. Under torchrun /
     accelerate every rank calls it: the ranks split the shards (module docstring).
@@ -65,7 +66,9 @@ def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_si
     object with `forward(images [B,3,H,W] uint8) -> [B, N_v, D_v]`, `.name`, `.image_size`,
     `.weights_hash()` such as `lerobot_kepler.model.backbone.FrozenViTBackbone`.
     `token_dtype`: one of TOKEN_DTYPES (token_shards.py); None = the existing cache's (so that training reads
-    a cache of any dtype), else DEFAULT_TOKEN_DTYPE."""
+    a cache of any dtype), else DEFAULT_TOKEN_DTYPE.
+    `rebuild`: recompute the datasets whose frames changed since they were cached (steps.prepare_cache),
+    which are refused otherwise."""
     cache_dir = Path(cache_dir)
     token_dtype = resolve_token_dtype(cache_dir, token_dtype)
     backbone = load_backbone(backbone)
@@ -73,14 +76,15 @@ def cache_features(dataset_paths, cache_dir: str | Path, backbone=None, batch_si
     shape = token_shape(backbone)
     rank, world = launch_rank()
     with process_group(world, COLLECTIVE_TIMEOUT), contextlib.ExitStack() as lock:
-        complete = is_complete(cache_dir, roots)
+        complete = not rebuild and is_complete(cache_dir, roots)  # a rebuild may write: it takes the lock
         identity = None if complete else backbone_identity(backbone)  # one weights hash per process
 
         def prepare() -> None:
             if rank == 0:
                 if not complete:  # a complete cache is only read: no lock, so any number of runs may share it
                     lock.enter_context(writer_lock(cache_dir, "feature-cache writer"))
-                prepare_cache(roots, cache_dir, identity or backbone_identity(backbone), shape, shard_rows, token_dtype)
+                prepare_cache(roots, cache_dir, identity or backbone_identity(backbone), shape, shard_rows, token_dtype,
+                              rebuild)
 
         on_all_ranks(world, prepare)
         on_all_ranks(world, lambda: cache_shards(cache_dir, roots, backbone, rank, world, batch_size, progress and rank == 0,

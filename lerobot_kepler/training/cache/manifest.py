@@ -5,7 +5,8 @@ Layout of a cache folder (one sub-folder per converted dataset):
 
     manifest.json             format, version, backbone identity (timm name + sha256 of the weights,
                               image size, token shape), token dtype, and per dataset: source root,
-                              robot type, rows, shard row ranges, split source, complete flag
+                              robot type, rows, shard row ranges, split source, source fingerprint
+                              (data.provenance: what the tokens came from), complete flag
     <dataset>/rows.npz        per-row packet fields (Table "chunk packet") and row metadata, written
                               once, atomically: motor [N,1,8,3] f32, motor_mask [N,8,3] bool,
                               ee [N,13,15] f32, ee_mask [N,13] bool, robot_id [N], ts [N],

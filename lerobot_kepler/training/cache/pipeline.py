@@ -71,17 +71,18 @@ def logs_folder(cache_dir: Path) -> Path:
 
 def run_cache_pipeline(dataset_paths, cache_dir, config: KeplerEncoderConfig, executor: str = "local", tasks: int = 2,
                        workers: int = -1, batch_size: int = 32, shard_rows: int = DEFAULT_SHARD_ROWS,
-                       token_dtype: str | None = None, **cluster) -> Path:
+                       token_dtype: str | None = None, rebuild: bool = False, **cluster) -> Path:
     """Cache `dataset_paths` into `cache_dir` with `tasks` datatrove tasks on `executor`; returns `cache_dir`
-    (complete, except after a Slurm launch, whose jobs complete it). `token_dtype` as in `launch.cache_features`."""
+    (complete, except after a Slurm launch, whose jobs complete it). `token_dtype`, `rebuild` as in `launch.cache_features`."""
     cache_dir = Path(cache_dir)
     check_launch(executor, cluster)  # a bad setting or a missing sbatch: refused before the manifest is written
     token_dtype = resolve_token_dtype(cache_dir, token_dtype)
     roots = dataset_roots(dataset_paths)
     backbone = FrozenViTBackbone(config)  # here for the identity and token shape the manifest records
-    lock = contextlib.nullcontext() if is_complete(cache_dir, roots) else writer_lock(cache_dir, "feature-cache writer")
+    complete = not rebuild and is_complete(cache_dir, roots)
+    lock = contextlib.nullcontext() if complete else writer_lock(cache_dir, "feature-cache writer")
     with lock:
-        prepare_cache(roots, cache_dir, backbone_identity(backbone), token_shape(backbone), shard_rows, token_dtype)
+        prepare_cache(roots, cache_dir, backbone_identity(backbone), token_shape(backbone), shard_rows, token_dtype, rebuild)
         logs = logs_folder(cache_dir)
         shards = make_executor(executor, [CacheShards(cache_dir, roots, config.to_dict(), batch_size)], tasks, workers,
                                logs / "shards", **cluster)

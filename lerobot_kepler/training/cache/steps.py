@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from lerobot_kepler.spec import features as kf
 
 from lerobot_kepler.data.datasets import load_dataset, split_fingerprint
 from lerobot_kepler.data.outputs import check_space, naming
+from lerobot_kepler.data.provenance import source_changes, source_fingerprint, token_camera
 from lerobot_kepler.data.shards import owned_shards, row_ranges
 from lerobot_kepler.spec.packet import build_packet
 from lerobot_kepler.training.cache.manifest import (MANIFEST, PACKET_KEYS, ROWS_FILE, TARGET_COLUMNS, backbone_identity,
@@ -64,11 +66,39 @@ def _write_rows(folder: Path, fields: dict[str, np.ndarray]) -> None:
     os.replace(tmp, folder / ROWS_FILE)
 
 
-def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int) -> None:
+def _check_source(root: Path, cache_dir: Path, manifest: dict, source: dict, rebuild: bool) -> dict | None:
+    """The dataset's manifest entry, if its tokens and rows may be kept: refused (one line naming the dataset
+    and what changed) when the frames they came from changed since, unless `rebuild`, which drops them."""
+    name = root.name
+    entry = manifest["datasets"].get(name)
+    if entry is None:
+        return None
+    if "source" not in entry:  # a cache made before sources were fingerprinted: nothing to compare with
+        logger.warning("WARNING: feature cache %s: %s was cached before its source was fingerprinted; recording the "
+                       "current one (rerun kepler-cache with --rebuild if the dataset was replaced since)", cache_dir, name)
+        entry["source"] = source
+        write_json_atomic(cache_dir / MANIFEST, manifest)
+        return entry
+    changes = source_changes(entry["source"], source)
+    if not changes:
+        return entry
+    if not rebuild:
+        raise ValueError(f"{cache_dir / MANIFEST}: dataset {name} ({root}) changed since its tokens were cached: "
+                         f"{'; '.join(changes)}; rerun kepler-cache with --rebuild to recompute them, or use another cache folder")
+    logger.info("feature cache: %s changed since it was cached (%s): recomputing it", name, "; ".join(changes))
+    shutil.rmtree(cache_dir / name, ignore_errors=True)
+    del manifest["datasets"][name]
+    write_json_atomic(cache_dir / MANIFEST, manifest)
+    return None
+
+
+def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int, rebuild: bool = False) -> None:
     name = root.name
     entry = manifest["datasets"].get(name)
     if entry is not None and Path(entry["root"]) != root.resolve():
         raise ValueError(f"{cache_dir / MANIFEST}: dataset name {name!r} already cached from {entry['root']}, not {root}")
+    source = source_fingerprint(root)
+    entry = _check_source(root, cache_dir, manifest, source, rebuild)
     fingerprint = split_fingerprint(root)
     if entry is not None and entry["complete"] and entry.get("split_fingerprint") == fingerprint:
         logger.info("feature cache: %s already complete", name)
@@ -94,7 +124,7 @@ def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int) -
     manifest["datasets"][name] = {
         "root": str(root.resolve()), "robot_type": probe_dataset.robot_type, "num_rows": len(probe_dataset),
         "shard_rows": shard_rows, "shards": row_ranges(len(probe_dataset), shard_rows),
-        "split_source": probe_dataset.split_source, "split_fingerprint": fingerprint, "complete": False,
+        "split_source": probe_dataset.split_source, "split_fingerprint": fingerprint, "source": source, "complete": False,
     }
     write_json_atomic(cache_dir / MANIFEST, manifest)
     num_tokens, vision_dim = manifest["token_shape"]
@@ -104,12 +134,17 @@ def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int) -
 
 
 def prepare_cache(roots: list[Path], cache_dir: Path, identity: dict, token_shape: list[int], shard_rows: int,
-                  token_dtype: str) -> dict:
+                  token_dtype: str, rebuild: bool = False) -> dict:
     """Step 1, one process: the manifest (checked against the backbone and dtype), every dataset's rows.npz
-    and shard plan, the free-space check. Returns the manifest."""
+    and shard plan, the free-space check. Returns the manifest.
+
+    A dataset already in the cache is checked against the source fingerprint its entry records
+    (`data.provenance`: its video files' sizes and sha256, its episodes' places in them, its frame timestamps):
+    one that changed is refused, naming it and what changed; `rebuild` drops its rows and tokens instead, so
+    that it is computed again as in a fresh cache. Unchanged datasets are kept either way."""
     manifest = open_manifest(cache_dir, identity, token_shape, token_dtype)
     for root in roots:
-        _prepare_one(root, cache_dir, manifest, shard_rows)
+        _prepare_one(root, cache_dir, manifest, shard_rows, rebuild)
     return manifest
 
 
@@ -136,7 +171,7 @@ def cache_shards(cache_dir: str | Path, roots: list[Path], backbone, rank: int =
         if root not in loaded:
             loaded = {root: load_dataset(root)}  # one dataset's columns at a time
         ds = loaded[root]
-        video_key = kf.IMAGE if kf.IMAGE in ds.video_keys else ds.video_keys[0]
+        video_key = token_camera(list(ds.video_keys))
         written += fill_shard(shard, root, video_key, ds.columns["episode_index"], ds.columns["timestamp"], ds.fps,
                               backbone, batch_size, bar)
     bar.close()
