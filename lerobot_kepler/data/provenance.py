@@ -8,14 +8,17 @@ from, its frame size and robot type, and a content fingerprint of those frames.
 The fingerprint is what a frame's tokens are a function of: the bytes of the camera's video files, each
 episode's place in them (meta/episodes: chunk, file, from/to timestamp) and every row's timestamp in its
 episode (data/*/*.parquet, row order): the frame of a row is the one nearest that time (data.frames).
-It hashes the files' bytes in chunks (sha256, about a second per GB) and reads two columns of the data
-files; nothing else of the dataset (the states, added latent columns) enters it.
+It hashes the files' bytes in chunks, several files at once (sha256 releases the GIL: about 2 s per GB on
+one core of this 2-core machine, against hours of decoding and backbone for the same frames), and reads two
+columns of the data files; nothing else of the dataset (the states, added latent columns) enters it.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -84,8 +87,10 @@ def source_fingerprint(root: str | Path) -> dict:
     if not keys:
         raise ValueError(f"{root / INFO}: the dataset has no video feature to take frames from")
     camera = token_camera(keys)
-    videos = {str(p.relative_to(root)): {"bytes": p.stat().st_size, "sha256": file_sha256(p)}
-              for p in sorted((root / "videos" / camera).rglob("*")) if p.is_file()}
+    files = [p for p in sorted((root / "videos" / camera).rglob("*")) if p.is_file()]
+    with ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
+        hashes = list(pool.map(file_sha256, files))
+    videos = {str(p.relative_to(root)): {"bytes": p.stat().st_size, "sha256": h} for p, h in zip(files, hashes)}
     episodes, _ = _columns_sha256(sorted((root / "meta" / "episodes").glob("*/*.parquet")),
                                   ["episode_index", *(f"videos/{camera}/{c}" for c in EPISODE_VIDEO_COLUMNS)])
     timestamps, rows = _columns_sha256(sorted((root / "data").glob("*/*.parquet")), ["episode_index", "timestamp"])
