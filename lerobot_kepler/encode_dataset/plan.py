@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from lerobot_kepler.spec.features import KEPLER_PATCH_GRID, KEPLER_TOKENS
 from lerobot_kepler.spec.latents import EXPORTED
 from lerobot_kepler.spec.robots import get_robot, known_robots
+
+logger = logging.getLogger(__name__)
 
 PROG = "kepler-encode-dataset"
 CODEBASE_VERSION = "v3.0"
@@ -46,6 +49,7 @@ class EncodePlan:
     shard_rows: int = DEFAULT_SHARD_ROWS
     tokens: bool = False  # also write KEPLER_TOKENS [M, d]
     patch_grid: int | None = None  # also write KEPLER_PATCH_GRID [k*k, D_v] for this k
+    camera_given: bool = False  # --camera was passed (else `camera` is the dataset's only video feature)
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -122,12 +126,43 @@ def _patch_grid(value) -> int | None:
 
 def check_encoder(plan: EncodePlan, encoder) -> None:
     """What only the loaded encoder can tell, checked before any frame is encoded: a --patch-grid k no finer
-    than its backbone's patch grid (every frame is resized to the backbone's input, so the grid is fixed)."""
+    than its backbone's patch grid (every frame is resized to the backbone's input, so the grid is fixed),
+    and the dataset against what the encoder was trained on (`check_trained_on`)."""
     if plan.patch_grid:
         rows, cols = encoder.backbone.vit.patch_embed.grid_size
         if plan.patch_grid > min(rows, cols):
             raise UsageError(f"--patch-grid {plan.patch_grid}: must be at most the patch grid {rows}x{cols} "
                              f"of the backbone of --encoder {plan.encoder}")
+    check_trained_on(plan, encoder.config)
+
+
+def check_trained_on(plan: EncodePlan, config) -> list[str]:
+    """The dataset's camera, frame size and robot type against the encoder config's TRAINED_ON fields
+    (unrecorded ones are not compared); returns the mismatches, warned about in one line.
+
+    Refused: a camera picked by default (no --camera) that is not the one camera the encoder was trained
+    on: its latents would silently be of another view. Named with --camera, any camera is encoded, with
+    the warning. A frame size or robot type the encoder never saw only warns: every frame is resized to
+    the backbone's input, and z_v reads no state."""
+    cameras, sizes, robots = config.trained_camera_keys, config.trained_frame_sizes, config.trained_robot_types
+    mismatches = []
+    if plan.camera is not None and cameras and plan.camera not in cameras:
+        if len(cameras) == 1 and not plan.camera_given:
+            raise UsageError(f"--camera: --encoder {plan.encoder} was trained on camera {cameras[0]}, which {plan.dataset} "
+                             f"lacks (its only video feature is {plan.camera}); pass --camera {plan.camera} to encode it anyway")
+        mismatches.append(f"camera {plan.camera} (trained on {', '.join(cameras)})")
+    if plan.camera is not None and sizes:
+        from lerobot_kepler.data.provenance import frame_size
+
+        height, width = frame_size(_read_info(plan.dataset), plan.camera)
+        if [height, width] not in sizes:
+            mismatches.append(f"frames {height}x{width} (trained on {', '.join(f'{h}x{w}' for h, w in sizes)})")
+    if robots and plan.robot_type not in robots:
+        mismatches.append(f"robot {plan.robot_type} (trained on {', '.join(robots)})")
+    if mismatches:
+        logger.warning("WARNING: %s: --dataset %s differs from what --encoder %s was trained on: %s; its latents may be "
+                       "off the encoder's training distribution", PROG, plan.dataset, plan.encoder, "; ".join(mismatches))
+    return mismatches
 
 
 def _check_state_streams(dataset: Path, info: dict, latent: str) -> None:
@@ -165,6 +200,7 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
     info = _read_info(dataset)
     features = info["features"]
     # the token export is of the vision-only pass, so it decodes frames whatever the latent
+    camera_given = camera is not None
     camera = _pick_camera(dataset, features, camera) if needs_camera(latent) or exported else None
     written = {feature: None, **exported}
     replaces = tuple(name for name, flag in written.items() if _check_feature(dataset, features, name, overwrite, flag))
@@ -180,4 +216,4 @@ def make_plan(dataset, encoder: str, out, camera: str | None = None, feature: st
         raise UsageError(f"--encoder {err}") from err
     return EncodePlan(dataset, out, str(encoder), revision, camera, feature, latent, drop_cameras, overwrite,
                       str(info.get("robot_type")), int(info["fps"]), replaces, batch_size, device, shard_rows,
-                      bool(tokens), patch_grid)
+                      bool(tokens), patch_grid, camera_given)

@@ -27,6 +27,8 @@ MODEL_TYPE = "kepler_encoder"
 
 # int fields that are not sizes or counts (every other int field must be >= 1).
 NON_COUNT_FIELDS = ("backbone_seed",)
+# The training data's description (optional; kepler-train fills it): see the fields' comment.
+TRAINED_ON = ("trained_camera_keys", "trained_frame_sizes", "trained_robot_types")
 
 
 def _matches(value, hint) -> bool:
@@ -91,6 +93,13 @@ class KeplerEncoderConfig:
     motor_channels: int = MOTOR_CHANNELS
     ee_rows: int = EE_WINDOW_ROWS
     ee_channels: int = EE_CHANNELS
+    # What the encoder was trained on, recorded by kepler-train from its datasets (TRAINED_ON): the camera
+    # (video feature) keys its frames came from, their frame sizes [H, W], the robot types. None: not
+    # recorded (checkpoints made before these fields, encoders built by hand). They change no weight;
+    # kepler-encode-dataset compares a dataset with them.
+    trained_camera_keys: list[str] | None = None
+    trained_frame_sizes: list[list[int]] | None = None
+    trained_robot_types: list[str] | None = None
     config_version: int = CONFIG_VERSION
 
     def __post_init__(self):
@@ -101,6 +110,14 @@ class KeplerEncoderConfig:
             raise ValueError(f"KeplerEncoderConfig: sizes and counts must be >= 1, got {', '.join(bad)}")
         if self.dim % self.heads:
             raise ValueError(f"KeplerEncoderConfig: dim={self.dim} must be divisible by heads={self.heads}")
+        for name in ("trained_camera_keys", "trained_robot_types"):
+            value = getattr(self, name)
+            if value is not None and not all(isinstance(v, str) and v for v in value):
+                raise ValueError(f"KeplerEncoderConfig: {name} must be a list of names, got {value!r}")
+        sizes = self.trained_frame_sizes
+        if sizes is not None and not all(isinstance(hw, list) and len(hw) == 2 and all(_matches(v, int) and v >= 1 for v in hw)
+                                         for hw in sizes):
+            raise ValueError(f"KeplerEncoderConfig: trained_frame_sizes must be a list of [H, W] pixel sizes, got {sizes!r}")
 
     @classmethod
     def tiny(cls, **overrides) -> KeplerEncoderConfig:
@@ -109,7 +126,10 @@ class KeplerEncoderConfig:
         return cls(**{**base, **overrides})
 
     def to_dict(self) -> dict:
-        return {"model_type": MODEL_TYPE, **dataclasses.asdict(self)}
+        # An unrecorded TRAINED_ON field is left out: such a config.json reads as before these fields existed,
+        # by this version and by older ones, which refuse unknown fields.
+        data = dataclasses.asdict(self)
+        return {"model_type": MODEL_TYPE, **{k: v for k, v in data.items() if not (k in TRAINED_ON and v is None)}}
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "config") -> KeplerEncoderConfig:

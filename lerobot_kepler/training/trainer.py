@@ -14,7 +14,8 @@ pinned memory and non-blocking copies on a GPU); the loss terms stay on the devi
 (one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`engine.loop`, the epoch runner
 both trainers share).
 
-Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; plus monitor.safetensors/.json, the
+Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; its config records the cameras, frame sizes
+and robot types it was trained on (`trained_on`); plus monitor.safetensors/.json, the
 predictor heads and EMA target for lerobot_kepler.monitor), train_log.jsonl (one line per
 epoch: every loss term, the held-out latent health of training/health.py (RankMe of backbone
 tokens, z and z_v, ridge R^2 of z_v on motor, spreads of z, z_v and each EMA target), EMA momentum,
@@ -39,6 +40,7 @@ from accelerate.utils import InitProcessGroupKwargs
 from lerobot_kepler.model.backbone import PRECISIONS, resolve_precision
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.data.datasets import find_datasets
+from lerobot_kepler.data.provenance import frame_size, read_info, token_camera, video_keys
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS, TRAIN_CONFIG
 from lerobot_kepler.model.predictors import save_predictors
@@ -128,6 +130,17 @@ def _train_rows(cfg: TrainConfig, rows: CachedRows) -> np.ndarray:
     return train_rows
 
 
+def trained_on(roots: list[Path], rows: CachedRows, train_rows: np.ndarray) -> dict:
+    """The encoder config's TRAINED_ON fields for the datasets of `roots` that give `train_rows`: each one's
+    token camera and its frame size [H, W] (meta/info.json), and the rows' robot types; sorted, distinct."""
+    used = {rows.names[i] for i in np.unique(rows.dataset_id[train_rows])}
+    infos = [read_info(root) for root in roots if root.name in used]
+    cameras = [token_camera(video_keys(info)) for info in infos]
+    return {"trained_camera_keys": sorted(set(cameras)),
+            "trained_frame_sizes": sorted({tuple(frame_size(info, key)) for info, key in zip(infos, cameras)}),
+            "trained_robot_types": sorted({str(r) for r in np.unique(rows.robot_type[train_rows])})}
+
+
 def _fingerprint(cfg: TrainConfig) -> dict:
     return {k: v for k, v in cfg.to_dict().items() if k not in NON_RESULT_FIELDS}
 
@@ -151,8 +164,11 @@ def train(cfg: TrainConfig) -> Path:
     encoder.backbone.to(accelerator.device)  # caching runs the backbone on the accelerator when there is one
     # Every rank caches its share of the token shards (cache.launch); all ranks leave it with the cache complete.
     cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress)
-    rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
+    roots = find_datasets(cfg.datasets)
+    rows = CachedRows(cache_dir, [r.name for r in roots])
     train_rows = _train_rows(cfg, rows)
+    for name, value in trained_on(roots, rows, train_rows).items():  # saved with the encoder's config
+        setattr(encoder.config, name, [list(v) for v in value] if name == "trained_frame_sizes" else value)
     heldout = sample_rows(rows.select(held_out=True, robots=cfg.robots), cfg.rankme_rows, cfg.seed)
     health_fit = sample_rows(train_rows, cfg.rankme_rows, cfg.seed)
 
