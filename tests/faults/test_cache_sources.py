@@ -12,8 +12,8 @@ CACHE = "lerobot_kepler.training.cache.cli"
 VIDEOS = "videos/observation.images.primary/"
 
 
-def _cache(main_of, dataset, cache, *extra):
-    return main_of(CACHE)("--dataset", dataset, "--cache", cache, "--tiny", "--batch-size", 8, *extra)
+def _cache(main_of, dataset, cache, *extra, also=()):
+    return main_of(CACHE)("--dataset", *also, dataset, "--cache", cache, "--tiny", "--batch-size", 8, *extra)
 
 
 def test_a_dataset_replaced_at_its_path_is_refused_and_rebuild_equals_a_fresh_cache(main_of, converted_copy, tmp_path,
@@ -38,14 +38,16 @@ def test_a_dataset_replaced_at_its_path_is_refused_and_rebuild_equals_a_fresh_ca
 
 
 def test_video_bytes_changed_at_the_same_size_are_named(main_of, converted_copy, tmp_path, refused, tree):
-    target, cache = converted_copy(tmp_path) / "rh20t_cfg3", tmp_path / "cache"
+    data = converted_copy(tmp_path)
+    target, cache = data / "rh20t_cfg3", tmp_path / "cache"
     assert _cache(main_of, target, cache).returncode == 0
     video = sorted((target / VIDEOS).rglob("*.mp4"))[0]
     raw = bytearray(video.read_bytes())
     raw[-1] ^= 0xFF  # one byte of the last sample: same size, other content
     video.write_bytes(bytes(raw))
     before = tree(cache)
-    line = refused(_cache(main_of, target, cache), "kepler-cache", "dataset rh20t_cfg3",
+    # with a new dataset named first: it is not added either, every dataset is checked before any is written
+    line = refused(_cache(main_of, target, cache, also=[data / "rh20t_cfg1"]), "kepler-cache", "dataset rh20t_cfg3",
                    f"{video.relative_to(target)}: content differs (same {len(raw)} bytes)")
     assert "timestamps" not in line and tree(cache) == before
 

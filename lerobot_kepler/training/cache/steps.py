@@ -66,6 +66,15 @@ def _write_rows(folder: Path, fields: dict[str, np.ndarray]) -> None:
     os.replace(tmp, folder / ROWS_FILE)
 
 
+def _refuse_changed(root: Path, cache_dir: Path, manifest: dict, source: dict) -> None:
+    """ValueError, one line naming the dataset and what changed, if its frames changed since it was cached."""
+    entry = manifest["datasets"].get(root.name)
+    changes = source_changes(entry["source"], source) if entry is not None and "source" in entry else []
+    if changes:
+        raise ValueError(f"{cache_dir / MANIFEST}: dataset {root.name} ({root}) changed since its tokens were cached: "
+                         f"{'; '.join(changes)}; rerun kepler-cache with --rebuild to recompute them, or use another cache folder")
+
+
 def _check_source(root: Path, cache_dir: Path, manifest: dict, source: dict, rebuild: bool) -> dict | None:
     """The dataset's manifest entry, if its tokens and rows may be kept: refused (one line naming the dataset
     and what changed) when the frames they came from changed since, unless `rebuild`, which drops them."""
@@ -83,8 +92,7 @@ def _check_source(root: Path, cache_dir: Path, manifest: dict, source: dict, reb
     if not changes:
         return entry
     if not rebuild:
-        raise ValueError(f"{cache_dir / MANIFEST}: dataset {name} ({root}) changed since its tokens were cached: "
-                         f"{'; '.join(changes)}; rerun kepler-cache with --rebuild to recompute them, or use another cache folder")
+        _refuse_changed(root, cache_dir, manifest, source)
     logger.info("feature cache: %s changed since it was cached (%s): recomputing it", name, "; ".join(changes))
     shutil.rmtree(cache_dir / name, ignore_errors=True)
     del manifest["datasets"][name]
@@ -92,12 +100,11 @@ def _check_source(root: Path, cache_dir: Path, manifest: dict, source: dict, reb
     return None
 
 
-def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int, rebuild: bool = False) -> None:
+def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int, source: dict, rebuild: bool) -> None:
     name = root.name
     entry = manifest["datasets"].get(name)
     if entry is not None and Path(entry["root"]) != root.resolve():
         raise ValueError(f"{cache_dir / MANIFEST}: dataset name {name!r} already cached from {entry['root']}, not {root}")
-    source = source_fingerprint(root)
     entry = _check_source(root, cache_dir, manifest, source, rebuild)
     fingerprint = split_fingerprint(root)
     if entry is not None and entry["complete"] and entry.get("split_fingerprint") == fingerprint:
@@ -143,8 +150,12 @@ def prepare_cache(roots: list[Path], cache_dir: Path, identity: dict, token_shap
     one that changed is refused, naming it and what changed; `rebuild` drops its rows and tokens instead, so
     that it is computed again as in a fresh cache. Unchanged datasets are kept either way."""
     manifest = open_manifest(cache_dir, identity, token_shape, token_dtype)
-    for root in roots:
-        _prepare_one(root, cache_dir, manifest, shard_rows, rebuild)
+    sources = [source_fingerprint(root) for root in roots]
+    if not rebuild:  # every dataset is checked before any is written
+        for root, source in zip(roots, sources):
+            _refuse_changed(root, cache_dir, manifest, source)
+    for root, source in zip(roots, sources):
+        _prepare_one(root, cache_dir, manifest, shard_rows, source, rebuild)
     return manifest
 
 
