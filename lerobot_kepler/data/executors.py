@@ -16,17 +16,12 @@ refused at once, naming the request and the nodes (Ray itself would wait for suc
 
 from __future__ import annotations
 
-import os
-import random
 import re
 import shutil
-import time
 from pathlib import Path
 
 from numbers import Real
 
-from datatrove.executor import ray as ray_executor
-from datatrove.utils.stats import PipelineStats
 
 EXECUTORS = ("local", "slurm", "ray")
 CLUSTER_KEYS = {
@@ -96,38 +91,6 @@ def check_executor_args(parser, executor: str | None, tasks: int | None, cluster
             parser.error(str(err))
 
 
-class InProcessRankWorker(ray_executor.RankWorker):
-    """datatrove's Ray actor, running its ranks in the actor's own process instead of a pool forked inside it.
-
-    datatrove's actor makes a `multiprocess` pool per task. Ray advises against forking its workers (a fork
-    copies a gRPC lock held by another thread: in one full `make test` both forked ranks sat idle forever after
-    their shard was written), and with spawned pool processes the pool's watcher thread still spun at full CPU
-    in another (load 120 on 2 cores, CI out of its 90 minutes). An actor already is a process of its own, one
-    per task (tasks_per_job=1, datatrove's default), so the pool adds only that risk."""
-
-    def run_for_rank(self, executor_ref, ranks: list[int], node_ips: list[str], node_idx: int) -> PipelineStats:
-        os.environ["RAY_NODELIST"], os.environ["RAY_NODEID"] = ",".join(node_ips), str(node_idx)
-        node_rank = -1 if executor_ref.nodes_per_task == 1 else node_idx
-        first = 0 if executor_ref.log_first else 1  # datatrove's rank ids: 0 is the one that logs to the console
-        for rank_id, rank in enumerate(ranks, start=first):
-            time.sleep(random.randint(0, executor_ref.randomize_start_duration))
-            executor_ref._run_for_rank(rank, rank_id, node_rank=node_rank)
-        return PipelineStats()  # as datatrove's: the stats are merged from the ranks' files
-
-
-class InProcessRayExecutor(ray_executor.RayPipelineExecutor):
-    """datatrove's Ray executor with InProcessRankWorker as its actor. datatrove looks the actor class up as
-    a global of its module when it submits a task, so it is swapped there for the length of a run only."""
-
-    def run(self):
-        default = ray_executor.RankWorker
-        ray_executor.RankWorker = InProcessRankWorker
-        try:
-            return super().run()
-        finally:
-            ray_executor.RankWorker = default
-
-
 def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_dir: Path, depends=None, **cluster):
     """A datatrove executor of `kind` ("local", "slurm", "ray") running `pipeline` over `tasks` ranks."""
     check_cluster(kind, cluster)
@@ -162,6 +125,8 @@ def make_executor(kind: str, pipeline: list, tasks: int, workers: int, logging_d
         if started:  # a refused launch leaves no cluster behind
             ray.shutdown()
         raise
+    from lerobot_kepler.data.ray_executor import InProcessRayExecutor  # imports Ray's datatrove executor: only for a Ray run
+
     return InProcessRayExecutor(workers=workers, **resources, **common)
 
 

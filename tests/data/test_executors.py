@@ -11,7 +11,8 @@ import re
 
 import pytest
 
-from lerobot_kepler.data.executors import InProcessRankWorker, InProcessRayExecutor, check_cluster, ray_request
+from lerobot_kepler.data.executors import check_cluster, ray_request
+from lerobot_kepler.data.ray_executor import InProcessRankWorker, InProcessRayExecutor
 
 
 def test_the_ray_actor_runs_each_rank_in_its_own_process_and_marks_it_done(tmp_path, monkeypatch):
