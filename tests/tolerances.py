@@ -97,7 +97,7 @@ def encoder_outputs(magnitude, encoder, images: bool = True):
     """`network` for a KeplerEncoder's latents: its fuser in float32 over the context and its null key, after
     its backbone (`backbone_outputs`) when the latents are computed from `images`."""
     fuser = encoder.fuser
-    context = encoder.backbone.num_tokens + fuser.config.motor_rows + fuser.config.ee_rows + 1
+    context = encoder.backbone.num_tokens + fuser.config.motor_rows + fuser.config.ee_rows + fuser.config.scene_dim + 1
     bound = network(magnitude, *matrix_products(fuser, context))
     return bound + backbone_outputs(magnitude, encoder.backbone) if images else bound
 

@@ -26,7 +26,7 @@ MODEL_TYPE = "kepler_encoder"
 
 
 # int fields that are not sizes or counts (every other int field must be >= 1).
-NON_COUNT_FIELDS = ("backbone_seed",)
+NON_COUNT_FIELDS = ("backbone_seed", "scene_dim")
 
 
 def _matches(value, hint) -> bool:
@@ -91,6 +91,9 @@ class KeplerEncoderConfig:
     motor_channels: int = MOTOR_CHANNELS
     ee_rows: int = EE_WINDOW_ROWS
     ee_channels: int = EE_CHANNELS
+    # Scene tokens (the masked modality "s", spec/latents.py): the width S of the scene vector, one token per
+    # entry; 0 = no scene (the default: such an encoder computes what it did before the scene existed).
+    scene_dim: int = 0
     config_version: int = CONFIG_VERSION
 
     def __post_init__(self):
@@ -99,6 +102,8 @@ class KeplerEncoderConfig:
                if name not in NON_COUNT_FIELDS and value is not None and value < 1]
         if bad:
             raise ValueError(f"KeplerEncoderConfig: sizes and counts must be >= 1, got {', '.join(bad)}")
+        if self.scene_dim < 0:
+            raise ValueError(f"KeplerEncoderConfig: scene_dim must be >= 0 (0 = no scene), got {self.scene_dim}")
         if self.dim % self.heads:
             raise ValueError(f"KeplerEncoderConfig: dim={self.dim} must be divisible by heads={self.heads}")
 

@@ -1,7 +1,9 @@
 """The cross-attention fuser (Section "Architecture", eqs. (3)-(9)), Perceiver-style.
 
-M learned queries cross-attend, through L pre-norm blocks, to the context C = [T_v ‖ T_m ‖ T_e] of
-projected vision, motor and ee tokens, then are mean-pooled into z. One extra always-visible learned
+M learned queries cross-attend, through L pre-norm blocks, to the context C = [T_v ‖ T_m ‖ T_e (‖ T_s)] of
+projected vision, motor, ee (and, with `scene_dim > 0`, scene) tokens, then are mean-pooled into z. The
+scene vector enters as one token per entry, its value scaling a learned per-entry direction (eq. (4)'s
+W_s for a width-1 input) plus a per-entry position, so a padded entry is one invalid token. One extra always-visible learned
 null key/value is appended to C: the paper leaves open what a query does when every key is blocked
 (z_v of a robot with no camera frame, or a fully hidden context); the null key makes that case finite
 by construction instead of relying on softmax/SDPA edge behaviour (method-notes).
@@ -13,6 +15,7 @@ mask, or -inf logits on the explicit path that also returns the attention weight
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from collections.abc import Iterable
 
@@ -22,12 +25,13 @@ from einops import rearrange, repeat
 from torch import nn
 
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
-from lerobot_kepler.spec.latents import MODALITIES
+from lerobot_kepler.spec.latents import MODALITIES, SCENE, present
 
 
 @dataclass
 class Context:
-    """Projected token set of eq. (5): tokens [B, N, d], valid [B, N] (True = valid), per-modality slices."""
+    """Projected token set of eq. (5): tokens [B, N, d], valid [B, N] (True = valid), per-modality slices
+    (one for each of MODALITIES; an absent modality's is empty)."""
 
     tokens: torch.Tensor
     valid: torch.Tensor
@@ -104,18 +108,25 @@ class KeplerFuser(nn.Module):
         self.proj_v = nn.Linear(config.vision_dim, d)  # W_v
         self.proj_m = nn.Linear(2 * config.motor_channels, d)  # W_m on phi_m = [x ⊙ v ‖ v]
         self.proj_e = nn.Linear(config.ee_channels, d)  # W_e
-        self.modality_embed = nn.ParameterDict({k: nn.Parameter(torch.randn(d) * 0.02) for k in MODALITIES})
+        self.modality_embed = nn.ParameterDict({k: nn.Parameter(torch.randn(d) * 0.02) for k in present(scene=False)})
         self.pos_m = nn.Parameter(torch.randn(config.motor_rows, d) * 0.02)
         self.pos_e = nn.Parameter(torch.randn(config.ee_rows, d) * 0.02)
         self.null_token = nn.Parameter(torch.randn(d) * 0.02)
         self.queries = nn.Parameter(torch.randn(config.num_queries, d) * 0.02)  # Q^(0) = {xi_i}
         self.blocks = nn.ModuleList(FuserBlock(d, config.heads, config.ffn_mult) for _ in range(config.depth))
+        self.modalities = present(config.scene_dim > 0)
+        if config.scene_dim:  # created last, so the other weights start as those of an encoder without a scene
+            self.modality_embed[SCENE] = nn.Parameter(torch.randn(d) * 0.02)
+            self.proj_s = nn.Parameter(torch.randn(config.scene_dim, d))  # W_s: value x_i -> x_i * W_s[i]
+            self.pos_s = nn.Parameter(torch.randn(config.scene_dim, d) * 0.02)
 
-    def embed(self, vision_tokens, motor, motor_mask, ee, ee_mask) -> Context:
+    def embed(self, vision_tokens, motor, motor_mask, ee, ee_mask, scene=None, scene_mask=None) -> Context:
         """Project the streams to width d and concatenate them (eqs. (3)-(5)).
 
         vision_tokens [B, N_v, D_v]; motor [B, 8, 3] or [B, 1, 8, 3]; motor_mask [B, 8, 3] bool;
-        ee [B, 13, 15]; ee_mask [B, 13] bool. A motor row is a valid token if any of its channels is."""
+        ee [B, 13, 15]; ee_mask [B, 13] bool; scene [B, S'] and scene_mask [B, S'] bool, read only by an
+        encoder with scene_dim = S > 0 (S' < S is padded with absent entries; absent: all S invalid).
+        A motor row is a valid token if any of its channels is."""
         if motor.ndim == 4:
             motor = motor[:, 0]  # the singleton time axis of the packet
         motor_mask = motor_mask.to(motor.dtype)
@@ -128,11 +139,32 @@ class KeplerFuser(nn.Module):
         t_e = self.proj_e(ee * ee_mask[..., None].to(ee.dtype)) + (e["e"] + self.pos_e).to(dtype)
         b, n_v = vision_tokens.shape[:2]
         valid_v = torch.ones(b, n_v, dtype=torch.bool, device=vision_tokens.device)
-        tokens = torch.cat([t_v, t_m, t_e], dim=1)  # eq. (5) [eq:context]
-        valid = torch.cat([valid_v, motor_mask.bool().any(-1), ee_mask.bool()], dim=1)
-        n_m, n_e = t_m.shape[1], t_e.shape[1]
-        slices = {"v": slice(0, n_v), "m": slice(n_v, n_v + n_m), "e": slice(n_v + n_m, n_v + n_m + n_e)}
+        parts, valids = [t_v, t_m, t_e], [valid_v, motor_mask.bool().any(-1), ee_mask.bool()]
+        if self.config.scene_dim:
+            t_s, valid_s = self.embed_scene(scene, scene_mask, b, vision_tokens.device)
+            parts.append(t_s.to(dtype))
+            valids.append(valid_s)
+        tokens = torch.cat(parts, dim=1)  # eq. (5) [eq:context]
+        valid = torch.cat(valids, dim=1)
+        ends = list(itertools.accumulate(p.shape[1] for p in parts))
+        ends += [ends[-1]] * (len(MODALITIES) - len(parts))  # an absent scene: an empty slice
+        slices = {k: slice(start, end) for k, start, end in zip(MODALITIES, [0, *ends], ends)}
         return Context(tokens, valid, slices)
+
+    def embed_scene(self, scene, scene_mask, b: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """Scene tokens T_s [B, S, d] and their validity [B, S]: entry i is x_i * W_s[i] + pos_s[i] + e_s
+        (eq. (4) per entry); entries beyond the given width, or not given at all, are invalid."""
+        width = self.config.scene_dim
+        values = torch.zeros(b, width, device=device)
+        valid = torch.zeros(b, width, dtype=torch.bool, device=device)
+        if scene is not None:
+            if scene.shape[-1] > width:
+                raise ValueError(f"scene vector of width {scene.shape[-1]} for an encoder with scene_dim={width}")
+            n, scene = scene.shape[-1], scene.to(device, torch.float32)
+            valid[:, :n] = scene.isfinite() if scene_mask is None else scene_mask.to(device).bool() & scene.isfinite()
+            values[:, :n] = torch.where(valid[:, :n], scene, 0.0)
+        tokens = values[..., None] * self.proj_s + self.pos_s + self.modality_embed[SCENE]
+        return tokens, valid
 
     @staticmethod
     def attend_mask(ctx: Context, hide: Iterable[str] = ()) -> torch.Tensor:

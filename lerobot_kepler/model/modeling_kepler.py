@@ -7,8 +7,9 @@
     encoder.save_pretrained("out/")                                   # config.json, model.safetensors, README.md
 
 A packet (see `lerobot_kepler.spec.packet`) holds `rgb` images or `vision_tokens` [B, N_v, D_v] (precomputed
-patch tokens, e.g. from a feature cache) and optionally motor / motor_mask / ee / ee_mask; an absent
-state stream must be hidden.
+patch tokens, e.g. from a feature cache) and optionally motor / motor_mask / ee / ee_mask, and scene /
+scene_mask (read by an encoder with `scene_dim > 0` only); an absent state or scene stream enters as
+invalid tokens.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.fuser import Context, KeplerFuser
 from lerobot_kepler.spec.images import as_image_batch
-from lerobot_kepler.spec.latents import HIDDEN, Z_V
+from lerobot_kepler.spec.latents import HIDDEN, Z_V, variants
 
 BACKBONE_PREFIX = "backbone."
 
@@ -53,14 +54,15 @@ class KeplerEncoder(nn.Module):
         raise KeyError("packet needs 'rgb' (images) or 'vision_tokens' (patch tokens)")
 
     def context(self, packet: dict) -> Context:
-        """Projected token set of eq. (5); absent motor / ee streams enter as fully invalid tokens."""
+        """Projected token set of eq. (5); absent motor / ee / scene streams enter as fully invalid tokens."""
         vision = self.vision_tokens(packet)
         b, dev, cfg = vision.shape[0], vision.device, self.config
         motor = packet.get("motor", torch.zeros(b, cfg.motor_rows, cfg.motor_channels, device=dev))
         motor_mask = packet.get("motor_mask", torch.zeros(b, cfg.motor_rows, cfg.motor_channels, dtype=torch.bool, device=dev))
         ee = packet.get("ee", torch.zeros(b, cfg.ee_rows, cfg.ee_channels, device=dev))
         ee_mask = packet.get("ee_mask", torch.zeros(b, cfg.ee_rows, dtype=torch.bool, device=dev))
-        return self.fuser.embed(vision, motor.to(dev, torch.float32), motor_mask.to(dev), ee.to(dev, torch.float32), ee_mask.to(dev))
+        return self.fuser.embed(vision, motor.to(dev, torch.float32), motor_mask.to(dev), ee.to(dev, torch.float32), ee_mask.to(dev),
+                                packet.get("scene"), packet.get("scene_mask"))
 
     # ---- latents --------------------------------------------------------------------------------
     def encode(self, packet: dict, hide: Iterable[str] = ()) -> torch.Tensor:
@@ -105,11 +107,13 @@ class KeplerEncoder(nn.Module):
         return queries, pooled_patch_grid(vision, self.backbone.vit.patch_embed.grid_size, patch_grid)
 
     def latents(self, packet: dict) -> dict[str, torch.Tensor]:
-        """z, z^(\\k) for k in v, m, e, and z_v (eq. (8)), each [B, d], from one shared context."""
+        """z, z^(\\k) for each modality k the encoder has (v, m, e[, s]), and z_v (eq. (8)), each [B, d],
+        from one shared context."""
         ctx = self.context(packet)
-        attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in HIDDEN.values()])
+        table = variants(HIDDEN, self.fuser.modalities)
+        attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in table.values()])
         fused = self.fuser.pool(ctx.tokens, attend)
-        return dict(zip(HIDDEN, fused.unbind(0)))
+        return dict(zip(table, fused.unbind(0)))
 
     # ---- bookkeeping ----------------------------------------------------------------------------
     @property

@@ -31,7 +31,7 @@ from torch import nn
 from lerobot_kepler.model import hub
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.fuser import Context, KeplerFuser
-from lerobot_kepler.spec.latents import MODALITIES
+from lerobot_kepler.spec.latents import MODALITIES, present
 
 PREDICTORS_WEIGHTS = "monitor.safetensors"
 PREDICTORS_CONFIG = "monitor.json"
@@ -40,6 +40,7 @@ PREDICTORS_VERSION = 2  # 2: target moments and target_norm (a version-1 file lo
 TARGET_MODES = ("encoder", "projection")
 TARGET_NORMS = ("none", "batch")
 MOMENTS_MIN_MOMENTUM = 0.01  # running moments: cumulative average for the first 100 updates, then EMA 0.99
+BASE_MODALITIES = present(scene=False)  # what every encoder has: v, m, e
 # EMA target of modality k under the eq. (2) reading: only k visible.
 TARGET_HIDES = {k: tuple(o for o in MODALITIES if o != k) for k in MODALITIES}
 
@@ -58,12 +59,14 @@ def pooled_modality(ctx: Context, k: str) -> tuple[torch.Tensor, torch.Tensor]:
 
 @torch.no_grad()
 def modality_targets(target_fuser: KeplerFuser, streams: tuple[torch.Tensor, ...], mode: str) -> dict[str, torch.Tensor]:
-    """sg[target_k] [B, d] for k in v, m, e from the EMA fuser; `streams` are `KeplerFuser.embed`'s inputs."""
+    """sg[target_k] [B, d] for each modality k of the EMA fuser (v, m, e[, s]); `streams` are
+    `KeplerFuser.embed`'s inputs."""
     ctx = target_fuser.embed(*streams)
+    modalities = target_fuser.modalities
     if mode == "projection":
-        return {k: pooled_modality(ctx, k)[0] for k in MODALITIES}
-    attend = torch.stack([target_fuser.attend_mask(ctx, TARGET_HIDES[k]) for k in MODALITIES])
-    return dict(zip(MODALITIES, target_fuser.pool(ctx.tokens, attend).unbind(0)))
+        return {k: pooled_modality(ctx, k)[0] for k in modalities}
+    attend = torch.stack([target_fuser.attend_mask(ctx, TARGET_HIDES[k]) for k in modalities])
+    return dict(zip(modalities, target_fuser.pool(ctx.tokens, attend).unbind(0)))
 
 
 def prediction_error(head: nn.Module, latent: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -71,8 +74,8 @@ def prediction_error(head: nn.Module, latent: torch.Tensor, target: torch.Tensor
     return (head(latent) - target).square().mean(-1)
 
 
-def make_heads(dim: int, hidden_mult: int) -> nn.ModuleDict:
-    return nn.ModuleDict({k: predictor_head(dim, hidden_mult) for k in MODALITIES})
+def make_heads(dim: int, hidden_mult: int, modalities: tuple[str, ...] = BASE_MODALITIES) -> nn.ModuleDict:
+    return nn.ModuleDict({k: predictor_head(dim, hidden_mult) for k in modalities})
 
 
 def standardise(x: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
@@ -82,22 +85,23 @@ def standardise(x: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, eps: flo
 
 
 class TargetMoments(nn.Module):
-    """Running per-channel moments of the targets: mean, var [3, d] (rows in MODALITIES order) and the
-    number of updates [3]. An update of row k blends in a batch's moments with weight max(1 / (n + 1),
+    """Running per-channel moments of the targets: mean, var [K, d] (one row per modality of `modalities`,
+    in that order: K = 3, or 4 with a scene) and the number of updates [K]. An update of row k blends in a batch's moments with weight max(1 / (n + 1),
     MOMENTS_MIN_MOMENTUM): a plain average at first (no bias towards the initial 0 / 1), then an EMA
     that follows the slowly moving EMA target."""
 
-    def __init__(self, dim: int):
+    def __init__(self, dim: int, modalities: tuple[str, ...] = BASE_MODALITIES):
         super().__init__()
-        self.register_buffer("mean", torch.zeros(len(MODALITIES), dim))
-        self.register_buffer("var", torch.ones(len(MODALITIES), dim))
-        self.register_buffer("count", torch.zeros(len(MODALITIES)))
+        self.modalities = tuple(modalities)
+        self.register_buffer("mean", torch.zeros(len(modalities), dim))
+        self.register_buffer("var", torch.ones(len(modalities), dim))
+        self.register_buffer("count", torch.zeros(len(modalities)))
 
     @torch.no_grad()
     def update(self, k: str, mean: torch.Tensor, var: torch.Tensor, n: torch.Tensor) -> None:
         """Blend in one batch's moments [d] of target k over n [1] rows (n = 0: no change). Tensor-only,
         so a training step needs no host sync for it."""
-        i = MODALITIES.index(k)
+        i = self.modalities.index(k)
         seen = (n > 0).to(self.mean.dtype).reshape(())
         w = torch.clamp(1.0 / (self.count[i] + 1.0), min=MOMENTS_MIN_MOMENTUM) * seen
         self.mean[i].lerp_(mean.to(self.mean.dtype), w)
@@ -106,7 +110,7 @@ class TargetMoments(nn.Module):
 
     def standardise(self, k: str, x: torch.Tensor) -> torch.Tensor:
         """x [B, d] in units of target k's running std, centred on its running mean."""
-        i = MODALITIES.index(k)
+        i = self.modalities.index(k)
         return standardise(x, self.mean[i], self.var[i])
 
 
@@ -121,9 +125,10 @@ class Predictors(nn.Module):
         if target_norm not in TARGET_NORMS:
             raise ValueError(f"predictor target_norm must be one of {TARGET_NORMS}, got {target_norm!r}")
         self.mode, self.hidden_mult, self.target_norm = mode, hidden_mult, target_norm
-        self.heads = make_heads(config.dim, hidden_mult)
+        modalities = present(config.scene_dim > 0)
+        self.heads = make_heads(config.dim, hidden_mult, modalities)
         self.target_fuser = KeplerFuser(config)
-        self.moments = TargetMoments(config.dim)
+        self.moments = TargetMoments(config.dim, modalities)
 
     def error(self, k: str, latent: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """|| h_k(latent) - target_k ||^2 / d in units of target k's variance, [B]: with raw-target heads the

@@ -32,9 +32,12 @@ import torch
 from lerobot_kepler.model.fuser import KeplerFuser
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.model.predictors import Predictors, load_predictors, modality_targets
-from lerobot_kepler.spec.latents import MODALITIES, Z_V
+from lerobot_kepler.spec.latents import Z_V, present
 
-STATE = Z_V  # the state modalities, which z_v hides (eq. (8))
+# The monitor scores vision against the body state, the modalities every encoder has; a scene is no input
+# of the monitored robot (an encoder trained with one hides it in z_v and the packet here carries none).
+MODALITIES = present(scene=False)
+STATE = tuple(k for k in Z_V if k in MODALITIES)  # the state modalities, which z_v hides (eq. (8))
 CROSS = tuple(f"{k}_from_v" for k in STATE)
 EQ2, COMBINED = "eq2", "combined"
 AGGREGATES = (EQ2, COMBINED)  # means of the per-term scores above
@@ -96,7 +99,7 @@ class SurpriseMonitor:
         streams = tuple(s.float() if s.is_floating_point() else s for s in streams)
         fuser = self.encoder.fuser
         ctx = fuser.embed(*streams)
-        hides = [(k,) for k in MODALITIES] + [STATE]
+        hides = [(k,) for k in MODALITIES] + [Z_V]
         latents = fuser.pool(ctx.tokens, torch.stack([fuser.attend_mask(ctx, h) for h in hides])).unbind(0)  # z^(\\k), z_v
         targets = modality_targets(self.predictors.target_fuser, streams, self.predictors.mode)
         pairs = [(k, k, latents[i]) for i, k in enumerate(MODALITIES)] + [(f"{k}_from_v", k, latents[-1]) for k in STATE]

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from sklearn.metrics import r2_score
 
-from lerobot_kepler.spec.latents import MODALITIES, Z_V
+from lerobot_kepler.spec.latents import Z_V
 from lerobot_kepler.metrics import rankme, ridge_probe
 from lerobot_kepler.model.predictors import pooled_modality
 from lerobot_kepler.training.data import CachedRows
@@ -94,7 +94,7 @@ def heldout_health(objective, rows: CachedRows, train: np.ndarray, heldout: np.n
            "r2_z_v_motor_heldout": ridge_r2(fit["z_v"], motor_targets(rows, train), held["z_v"], motor_targets(rows, heldout)),
            "spread_z": spread(held["z"]), "spread_z_v": spread(held["z_v"])}
     if with_targets:
-        for k in MODALITIES:
+        for k in objective.fuser.modalities:
             out[f"spread_target_{k}"] = spread(held[f"target_{k}"][held[f"has_{k}"]])
     dim = held["z_v"].shape[1]
     if out["rankme_z_v_heldout"] < WARN_FRACTION * dim:

@@ -1,6 +1,6 @@
 """The training objective (Section "Training objective"): eq. (2) plus per-modality and joint SIGReg.
 
-    L = w_pred * sum_k L_pred,k + w_sig * (sum_k SIGReg(u_k) + SIGReg(z)),   k in {v, m, e}
+    L = w_pred * sum_k L_pred,k + w_sig * (sum_k SIGReg(u_k) + SIGReg(z)),   k in {v, m, e[, s]}
     L_pred,k = mean over samples with modality k of || h_k(z^(\\k)) - sg[target_k] ||^2 / d
 
 - z^(\\k): the fused latent with modality k hidden (eq. (8)); h_k: per-modality MLP predictor head.
@@ -13,6 +13,10 @@
   all-False ee mask (lerobot_kepler.spec.packet), as do frames whose high-rate window is empty. The ee
   (and motor) SIGReg runs only when the global batch holds at least `min_sigreg_samples` of them.
 - The squared error is averaged over the d channels (MSE, as the Figure caption writes it).
+- The scene s (object and goal positions, an encoder with `scene_dim > 0` only) is one more masked
+  modality, with the same terms as m and e: hidden in z^(\\s) and in z_v, its EMA target predicted by
+  h_s, its SIGReg on samples that have it. Where the dataset has no scene the encoder has none, and every
+  term is the one of the three-modality objective.
 
 Named settings (`ObjectiveConfig.named`, `kepler-train --objective`), see `OBJECTIVES`:
 - `paper`: the above, exactly.
@@ -42,15 +46,21 @@ import torch.distributed as dist
 from torch import nn
 
 from lerobot_kepler.model.fuser import Context, KeplerFuser
-from lerobot_kepler.model.predictors import (Predictors, TargetMoments, make_heads, modality_targets, pooled_modality, prediction_error,
-                                       standardise)
+from lerobot_kepler.model.predictors import (BASE_MODALITIES, Predictors, TargetMoments, make_heads, modality_targets, pooled_modality,
+                                             prediction_error, standardise)
 from lerobot_kepler.training.ema import ema_update, make_target, momentum_at
 from lerobot_kepler.losses.sigreg import SlicedEppsPulley, global_count
-from lerobot_kepler.spec.latents import MODALITIES, ONLINE, Z_V
+from lerobot_kepler.spec.latents import ONLINE, Z_V, variants
 
-# The non-empty proper subsets of {v, m, e} (the `subsets` hidden sets), as [6, 3] membership.
-SUBSETS = [s for n in (1, 2) for s in itertools.combinations(MODALITIES, n)]
-SUBSET_HIDES = torch.tensor([[k in s for k in MODALITIES] for s in SUBSETS])
+
+def proper_subsets(modalities: tuple[str, ...]) -> list[tuple[str, ...]]:
+    """The non-empty proper subsets of `modalities` (the `subsets` hidden sets), smallest first."""
+    return [s for n in range(1, len(modalities)) for s in itertools.combinations(modalities, n)]
+
+
+# The `subsets` hidden sets of an encoder without a scene: the 6 non-empty proper subsets of {v, m, e}
+# (with a scene, the 14 of {v, m, e, s}: `proper_subsets`).
+SUBSETS = proper_subsets(BASE_MODALITIES)
 
 # Named objectives: ObjectiveConfig field overrides. Where the paper is silent the choice is ours,
 # each made by a measurement (see the README "Objective" section and ObjectiveConfig's docstring).
@@ -181,12 +191,13 @@ def _moments(target: torch.Tensor, present: torch.Tensor) -> tuple[torch.Tensor,
     return n, mean, (s2 / n.clamp(min=1.0) - mean.square()).clamp(min=0.0)
 
 
-def subset_attend(ctx: Context, draws: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Masks for per-sample hidden sets: draws [D, B] indices into SUBSETS -> attend [D, B, N] (True =
-    may attend) and hidden [D, B, 3] (whether modality k is hidden in that row's set)."""
-    hidden = SUBSET_HIDES.to(draws.device)[draws]  # [D, B, 3]
-    member = torch.zeros(len(MODALITIES), ctx.tokens.shape[1], dtype=torch.bool, device=draws.device)
-    for i, k in enumerate(MODALITIES):
+def subset_attend(ctx: Context, draws: torch.Tensor, modalities: tuple[str, ...] = BASE_MODALITIES) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masks for per-sample hidden sets: draws [D, B] indices into proper_subsets(modalities) -> attend
+    [D, B, N] (True = may attend) and hidden [D, B, K] (whether modality k is hidden in that row's set)."""
+    table = torch.tensor([[k in s for k in modalities] for s in proper_subsets(modalities)])
+    hidden = table.to(draws.device)[draws]  # [D, B, K]
+    member = torch.zeros(len(modalities), ctx.tokens.shape[1], dtype=torch.bool, device=draws.device)
+    for i, k in enumerate(modalities):
         member[i, ctx.slices[k]] = True
     hide_tokens = (hidden.float() @ member.float()) > 0  # [D, B, N]
     return ctx.valid[None] & ~hide_tokens, hidden
@@ -196,7 +207,8 @@ class KeplerObjective(nn.Module):
     """Online fuser + predictor heads (trained) and the EMA target fuser (not trained).
 
     `forward(batch, step)` -> dict of scalar losses with "loss" the total; batch holds
-    vision_tokens [B, N_v, D_v], motor [B, 1, 8, 3], motor_mask [B, 8, 3], ee [B, 13, 15], ee_mask [B, 13].
+    vision_tokens [B, N_v, D_v], motor [B, 1, 8, 3], motor_mask [B, 8, 3], ee [B, 13, 15], ee_mask [B, 13],
+    and for an encoder with a scene, scene [B, S] and scene_mask [B, S] (absent: no sample has a scene).
     """
 
     def __init__(self, fuser: KeplerFuser, config: ObjectiveConfig):
@@ -204,9 +216,10 @@ class KeplerObjective(nn.Module):
         self.config = config
         self.fuser = fuser
         dim = fuser.config.dim
-        self.heads = make_heads(dim, config.head_hidden_mult)  # h_k live in lerobot_kepler.model.predictors (they travel with the encoder)
+        self.modalities = fuser.modalities  # v, m, e[, s]
+        self.heads = make_heads(dim, config.head_hidden_mult, self.modalities)  # h_k live in lerobot_kepler.model.predictors (they travel with the encoder)
         self.target_fuser = make_target(fuser)
-        self.moments = TargetMoments(dim)  # running target moments: they travel with the heads (predictors.py)
+        self.moments = TargetMoments(dim, self.modalities)  # running target moments: they travel with the heads (predictors.py)
         self.sigreg = SlicedEppsPulley(config.num_slices)
 
     def train(self, mode: bool = True):
@@ -223,14 +236,14 @@ class KeplerObjective(nn.Module):
 
     @torch.no_grad()
     def targets(self, batch: dict) -> dict[str, torch.Tensor]:
-        """sg[target_k] [B, d] for k in v, m, e (stop-gradient: computed without autograd)."""
+        """sg[target_k] [B, d] for each modality k (stop-gradient: computed without autograd)."""
         return modality_targets(self.target_fuser, batch_streams(batch), self.config.target)
 
     def online_latents(self, ctx: Context, step: int) -> tuple[dict[str, torch.Tensor], dict]:
-        """All online latents of one step from one batched attention: {z, v, m, e[, z_v]} each [B, d]
+        """All online latents of one step from one batched attention: {z, v, m, e[, s][, z_v]} each [B, d]
         (v = z^(\\v), ...), and for `subsets` the drawn latents [D, B, d] with their hidden sets."""
         cfg = self.config
-        hides = dict(ONLINE) if cfg.hidden_sets == "single" else {"z": ()}
+        hides = variants(ONLINE, self.modalities) if cfg.hidden_sets == "single" else {"z": ()}
         if cfg.online_export:
             hides["z_v"] = Z_V
         attend = torch.stack([self.fuser.attend_mask(ctx, hide) for hide in hides.values()])
@@ -238,8 +251,9 @@ class KeplerObjective(nn.Module):
         if cfg.hidden_sets == "subsets":
             b = ctx.tokens.shape[0]
             gen = torch.Generator().manual_seed(int(step) * 1009 + (dist.get_rank() if _world_size() > 1 else 0))
-            draws = torch.rand(b, len(SUBSETS), generator=gen).argsort(1)[:, : cfg.subset_draws].T.to(ctx.tokens.device)
-            sub_attend, drawn["hidden"] = subset_attend(ctx, draws)
+            n_sets = len(proper_subsets(self.modalities))
+            draws = torch.rand(b, n_sets, generator=gen).argsort(1)[:, : cfg.subset_draws].T.to(ctx.tokens.device)
+            sub_attend, drawn["hidden"] = subset_attend(ctx, draws, self.modalities)
             attend = torch.cat([attend, sub_attend])
         pooled = self.fuser.pool(ctx.tokens, attend)
         latents = dict(zip(hides, pooled[: len(hides)].unbind(0)))
@@ -257,7 +271,7 @@ class KeplerObjective(nn.Module):
         cfg = self.config
         terms: dict[str, torch.Tensor] = {}
         total = 0.0
-        for k in MODALITIES:
+        for k in self.modalities:
             pooled, present = pooled_modality(ctx, k)
             n, mean, var = _moments(targets[k], present)
             if self.training:  # the moments the monitor scores with (predictors.TargetMoments)
@@ -267,13 +281,13 @@ class KeplerObjective(nn.Module):
                 error = prediction_error(self.heads[k], latents[k], target)  # eq. (2), per sample
                 terms[f"pred_{k}"], count = _masked_mean(error, present)
             else:  # every drawn set that hides k, on samples with k and with something left to see
-                i = MODALITIES.index(k)
+                i = self.modalities.index(k)
                 sees = drawn["attend"].any(-1)  # [D, B]: any valid token visible
                 error = torch.stack([prediction_error(self.heads[k], z, target) for z in drawn["latents"]])
                 terms[f"pred_{k}"], _ = _masked_mean(error, drawn["hidden"][..., i] & present & sees)
                 count = global_count(int(present.sum()), pooled.device)
             total = total + cfg.pred_weight * terms[f"pred_{k}"]
-            if cfg.export_terms and k != "v":  # h_k(z_v): state from pixels alone
+            if cfg.export_terms and k != "v":  # h_k(z_v): state (and scene) from pixels alone
                 terms[f"pred_{k}_zv"], _ = _masked_mean(prediction_error(self.heads[k], latents["z_v"], target), present)
                 total = total + cfg.pred_weight * terms[f"pred_{k}_zv"]
             if k == "v" or count >= cfg.min_sigreg_samples:
@@ -289,7 +303,7 @@ class KeplerObjective(nn.Module):
         if cfg.sigreg_latents != "z":
             extra = [self.sigreg(latents["z_v"], step)]
             if cfg.sigreg_latents == "all":
-                extra += [self.sigreg(latents[k], step) for k in MODALITIES if k in latents]
+                extra += [self.sigreg(latents[k], step) for k in self.modalities if k in latents]
                 if drawn:
                     sees = drawn["attend"].any(-1)
                     extra += [self.sigreg(z, step, valid=ok) for z, ok in zip(drawn["latents"], sees) if ok.any()]
@@ -308,4 +322,6 @@ class KeplerObjective(nn.Module):
 
 
 def batch_streams(batch: dict) -> tuple[torch.Tensor, ...]:
-    return batch["vision_tokens"], batch["motor"], batch["motor_mask"], batch["ee"], batch["ee_mask"]
+    """`KeplerFuser.embed`'s inputs from a batch: the five packet streams, and the scene where it has one."""
+    streams = (batch["vision_tokens"], batch["motor"], batch["motor_mask"], batch["ee"], batch["ee_mask"])
+    return (*streams, batch["scene"], batch["scene_mask"]) if "scene" in batch else streams

@@ -2,7 +2,7 @@
 
 It computes what `objective.KeplerObjective` computes, the plain way: `nn.MultiheadAttention` blocks,
 and one full forward (projection of the context included) per latent z, z^(\\v), z^(\\m), z^(\\e) and
-per EMA target. Built from a `KeplerObjective`, it starts with the same weights, so both give the
+per EMA target (and z^(\\s) with a scene). Built from a `KeplerObjective`, it starts with the same weights, so both give the
 same loss values; the fast objective differs only in sharing the context projection and running all
 hide-variants as one batched attention.
 """
@@ -15,9 +15,8 @@ import torch
 from torch import nn
 
 from lerobot_kepler.model.fuser import FuserBlock, KeplerFuser
-from lerobot_kepler.spec.latents import MODALITIES
 from lerobot_kepler.model.predictors import TARGET_HIDES, pooled_modality
-from lerobot_kepler.spec.latents import ONLINE
+from lerobot_kepler.spec.latents import ONLINE, variants
 from lerobot_kepler.training.objective import KeplerObjective, batch_streams
 
 
@@ -69,6 +68,7 @@ class ReferenceObjective(KeplerObjective):
     def __init__(self, objective: KeplerObjective):
         nn.Module.__init__(self)
         self.config = objective.config
+        self.modalities = objective.modalities
         self.fuser = reference_fuser(objective.fuser)
         self.heads = copy.deepcopy(objective.heads)
         self.target_fuser = reference_fuser(objective.target_fuser)
@@ -79,13 +79,13 @@ class ReferenceObjective(KeplerObjective):
     @torch.no_grad()
     def targets(self, batch: dict) -> dict[str, torch.Tensor]:
         out = {}
-        for k in MODALITIES:  # one full EMA forward per target
+        for k in self.modalities:  # one full EMA forward per target
             z_k, ctx = reference_encode(self.target_fuser, batch, TARGET_HIDES[k])
             out[k] = pooled_modality(ctx, k)[0] if self.config.target == "projection" else z_k
         return out
 
     def forward(self, batch: dict, step: int) -> dict[str, torch.Tensor]:
         latents = {}
-        for name, hide in ONLINE.items():  # one full online forward per hide-variant
+        for name, hide in variants(ONLINE, self.modalities).items():  # one full online forward per hide-variant
             latents[name], ctx = reference_encode(self.fuser, batch, hide)
         return self.combine(ctx, latents, self.targets(batch), step)

@@ -205,3 +205,75 @@ def test_the_joint_sigreg_ablation_removes_exactly_sigreg_z_from_the_loss(name):
     assert not b["sigreg_z"].requires_grad and a["sigreg_z"].requires_grad
     b["loss"].backward()
     assert ablated.fuser.proj_v.weight.grad.abs().sum() > 0
+
+
+# ---- the scene modality ----------------------------------------------------------------------------------
+
+
+def _scene_objective(scene_dim=7, **kw):
+    torch.manual_seed(0)
+    config = KeplerEncoderConfig(vision_dim=32, dim=32, heads=4, scene_dim=scene_dim)
+    return KeplerObjective(KeplerFuser(config), ObjectiveConfig(num_slices=64, min_sigreg_samples=8, **kw))
+
+
+def _scene_batch(b=48, scene_dim=7, with_scene=40, seed=0):
+    batch = _batch(b=b, seed=seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    mask = torch.ones(b, scene_dim, dtype=torch.bool)
+    mask[:, -2:] = False  # a padded second object
+    mask[with_scene:] = False  # frames without a scene
+    return {**batch, "scene": torch.randn(b, scene_dim, generator=g) * mask, "scene_mask": mask}
+
+
+def test_the_scene_is_one_more_masked_modality_of_the_objective():
+    objective = _scene_objective(export_terms=True)
+    assert objective.modalities == ("v", "m", "e", "s")
+    batch = _scene_batch()
+    terms = objective(batch, step=0)
+    assert {"pred_s", "sigreg_s", "pred_s_zv"} <= set(terms) and terms["pred_s"] > 0 and terms["sigreg_s"] > 0
+    changed = {**batch, "scene": batch["scene"].clone()}
+    changed["scene"][40:] = 100.0  # values of frames without a scene, and padded entries, enter as nothing
+    changed["scene"][:, -2:] = 100.0
+    after = objective(changed, step=0)
+    assert all(torch.equal(terms[k], after[k]) for k in terms)
+    # the scene's own target: only the scene visible in the EMA encoder, so it moves with the scene alone
+    moved = {**batch, "scene": batch["scene"] + 1.0 * batch["scene_mask"]}
+    targets, targets_moved = objective.targets(batch), objective.targets(moved)
+    assert not torch.equal(targets["s"][:40], targets_moved["s"][:40])
+    assert torch.equal(targets["m"], targets_moved["m"]) and torch.equal(targets["v"], targets_moved["v"])
+
+
+def test_the_objective_with_a_scene_trains_and_learns_to_predict_the_scene_target():
+    objective = _scene_objective()
+    batch = _scene_batch()
+    optimizer = torch.optim.AdamW([p for p in objective.parameters() if p.requires_grad], lr=3e-3)
+    first = None
+    for step in range(30):
+        terms = objective(batch, step)
+        optimizer.zero_grad()
+        terms["loss"].backward()
+        if step == 0:
+            first = float(terms["pred_s"].detach())
+            assert objective.heads["s"][1].weight.grad.abs().sum() > 0 and objective.fuser.proj_s.grad.abs().sum() > 0
+        optimizer.step()
+    assert float(objective(batch, 30)["pred_s"]) < 0.5 * first  # h_s(z^(\s)) predicts the scene's EMA target
+    predictors = objective.predictors()
+    assert set(predictors.heads) == {"v", "m", "e", "s"} and predictors.moments.mean.shape[0] == 4
+
+
+def test_without_a_scene_nothing_of_the_scene_is_computed():
+    objective = _objective()
+    assert objective.modalities == ("v", "m", "e")
+    terms = objective(_scene_batch(scene_dim=7), step=0)  # a batch with a scene, an encoder without
+    assert not any(k.endswith("_s") or "_s_" in k for k in terms)
+    assert torch.equal(terms["loss"], objective(_batch(), step=0)["loss"])
+
+
+def test_subsets_with_a_scene_draw_from_the_fourteen_subsets():
+    objective = _scene_objective(hidden_sets="subsets", subset_draws=3, target_norm="batch")
+    batch = _scene_batch(b=64)
+    ctx = objective.fuser.embed(*[batch[k] for k in ("vision_tokens", "motor", "motor_mask", "ee", "ee_mask", "scene", "scene_mask")])
+    _, drawn = objective.online_latents(ctx, step=5)
+    codes = (drawn["hidden"].long() * torch.tensor([1, 2, 4, 8])).sum(-1)
+    assert drawn["hidden"].shape == (3, 64, 4) and len(set(codes.flatten().tolist())) == 14
+    assert torch.isfinite(objective(batch, step=5)["pred_s"])

@@ -128,3 +128,64 @@ def test_fuser_pool_returns_the_same_latent_with_attention(tiny_encoder, random_
     cfg = tiny_encoder.config
     assert len(weights) == cfg.depth and weights[-1].shape == (attend.shape[0], cfg.heads, cfg.num_queries, attend.shape[1] + 1)
     assert (weights[-1][..., ctx.slices["m"]] == 0).all()  # hidden motor tokens get no weight
+
+
+# ---- the scene modality ----------------------------------------------------------------------------------
+
+
+def _scene_encoder(scene_dim=5, seed=0):
+    from lerobot_kepler import KeplerEncoder, KeplerEncoderConfig
+
+    torch.manual_seed(seed)
+    return KeplerEncoder(KeplerEncoderConfig.tiny(backbone_kwargs={"depth": 1}, scene_dim=scene_dim)).eval()
+
+
+def _with_scene(packet, scene_dim=5, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    b = packet["motor"].shape[0]
+    mask = torch.ones(b, scene_dim, dtype=torch.bool)
+    mask[:, -2:] = False  # a padded second object
+    return {**packet, "scene": torch.randn(b, scene_dim, generator=g) * mask, "scene_mask": mask}
+
+
+def test_the_scene_mask_is_honoured(random_packet):
+    encoder = _scene_encoder()
+    packet = _with_scene(random_packet())
+    z = encoder.encode(packet)
+    padded = dict(packet, scene=packet["scene"].clone())
+    padded["scene"][:, -2:] = 1e3  # entries the mask marks as padding
+    assert torch.equal(encoder.encode(padded), z)
+    absent = {k: v for k, v in packet.items() if not k.startswith("scene")}
+    none_valid = dict(packet, scene_mask=torch.zeros_like(packet["scene_mask"]))
+    assert torch.equal(encoder.encode(absent), encoder.encode(none_valid))  # no scene = every entry absent
+    moved = dict(packet, scene=packet["scene"].clone())
+    moved["scene"][:, 0] += 1.0  # a present entry
+    assert not torch.equal(encoder.encode(moved), z)
+
+
+def test_scene_tokens_are_one_modality_with_its_own_slice(random_packet):
+    encoder = _scene_encoder()
+    ctx = encoder.context(_with_scene(random_packet()))
+    assert ctx.slices["s"] == slice(ctx.tokens.shape[1] - 5, ctx.tokens.shape[1])
+    tokens, valid = ctx.modality("s")
+    assert tokens.shape[1:] == (5, encoder.config.dim) and valid[:, :3].all() and not valid[:, 3:].any()
+    assert torch.equal(encoder.encode(_with_scene(random_packet(), seed=2), hide=("s",)), encoder.encode(_with_scene(random_packet()), hide=("s",)))
+    with pytest.raises(ValueError, match="scene_dim=5"):
+        encoder.encode({**random_packet(), "scene": torch.zeros(4, 6)})
+
+
+def test_without_a_scene_the_context_is_the_three_modality_one(tiny_encoder, random_packet):
+    packet = random_packet()
+    ctx = tiny_encoder.context(_with_scene(packet))  # a scene column the encoder was not built to read
+    n = ctx.tokens.shape[1]
+    assert ctx.slices["s"] == slice(n, n) and n == 196 + 8 + 13
+    assert torch.equal(tiny_encoder.encode(_with_scene(packet)), tiny_encoder.encode(packet))
+    assert "s" not in tiny_encoder.fuser.modality_embed and not hasattr(tiny_encoder.fuser, "proj_s")
+
+
+def test_a_scene_encoder_starts_from_the_weights_of_one_without():
+    with_scene, without = _scene_encoder(scene_dim=5), _scene_encoder(scene_dim=0)
+    ours = with_scene.fuser.state_dict()
+    theirs = without.fuser.state_dict()
+    assert set(ours) - set(theirs) == {"modality_embed.s", "proj_s", "pos_s"}
+    assert all(torch.equal(ours[k], v) for k, v in theirs.items())

@@ -1,11 +1,15 @@
 import json
+import tempfile
+from pathlib import Path
 
+import numpy as np
 import pytest
 import timm
 import torch
 from safetensors.torch import load_file, save_file
 
 from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
+from lerobot_kepler.spec.latents import Z_V
 
 from ... import tolerances as tol
 
@@ -130,3 +134,38 @@ def test_encode_tokens_pools_the_patch_grid_and_refuses_a_grid_finer_than_the_pa
     assert torch.equal(tokens, tiny_encoder.encode_tokens(images))
     with pytest.raises(ValueError, match=f"patch_grid={rows + 1}"):
         tiny_encoder.encode_tokens(images, patch_grid=rows + 1)
+
+
+# ---- the scene modality ----------------------------------------------------------------------------------
+
+PRE_SCENE = Path(__file__).parent / "data" / "pre_scene_encoder"
+
+
+def test_an_encoder_saved_before_the_scene_existed_loads_and_gives_its_z_v():
+    """data/pre_scene_encoder: a small encoder saved by the code before the scene modality (commit d3f4402),
+    with the z_v and tokens it gave for the stored images."""
+    encoder = KeplerEncoder.from_pretrained(PRE_SCENE)
+    assert encoder.config.scene_dim == 0 and encoder.fuser.modalities == ("v", "m", "e")
+    expected = np.load(PRE_SCENE / "expected.npz")
+    images = torch.from_numpy(expected["images"])
+    z_v, tokens = encoder.encode_images(images), encoder.encode_tokens(images)
+    bound = tol.encoder_outputs(float(np.abs(expected["z_v"]).max()), encoder)  # another CPU's kernels may round otherwise
+    torch.testing.assert_close(z_v, torch.from_numpy(expected["z_v"]), rtol=0, atol=bound)
+    torch.testing.assert_close(tokens, torch.from_numpy(expected["tokens"]), rtol=0, atol=bound)
+
+
+def test_z_v_ignores_the_scene_exactly_and_z_reads_it(random_packet):
+    torch.manual_seed(0)
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny(backbone_kwargs={"depth": 1}, scene_dim=6)).eval()
+    images = torch.randint(0, 256, (4, 3, 64, 64), dtype=torch.uint8)
+    state = {k: v for k, v in random_packet().items() if k != "vision_tokens"}
+    scenes = [torch.randn(4, 6, generator=torch.Generator().manual_seed(s)) for s in (1, 2)]
+    packets = [{**state, "rgb": images, "scene": s, "scene_mask": torch.ones(4, 6, dtype=torch.bool)} for s in scenes]
+    z_v = encoder.encode_images(images)
+    for packet in packets:
+        assert torch.equal(encoder.encode(packet, hide=Z_V), z_v)  # the exported latent: the scene never enters
+        assert torch.equal(encoder.latents(packet)["z_v"], encoder.latents(packets[0])["z_v"])
+    z = [encoder.encode(p) for p in packets]
+    assert (z[0] - z[1]).abs().max() > tol.encoder_outputs(z_v.abs().max(), encoder)
+    reloaded = KeplerEncoder.from_pretrained(encoder.save_pretrained(Path(tempfile.mkdtemp())))
+    assert reloaded.config.scene_dim == 6 and torch.equal(reloaded.encode(packets[0]), z[0])

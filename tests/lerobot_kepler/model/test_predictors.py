@@ -64,3 +64,14 @@ def test_moments_and_target_norm_round_trip(tmp_path):
     loaded = load_predictors(tmp_path, config)
     assert loaded.target_norm == "batch"
     assert torch.equal(loaded.moments.mean, p.moments.mean) and torch.equal(loaded.moments.var, p.moments.var)
+
+
+def test_the_predictors_of_a_scene_encoder_travel_with_a_head_and_moments_for_the_scene(tmp_path):
+    config = KeplerEncoderConfig(vision_dim=16, dim=16, heads=2, scene_dim=4)
+    predictors = Predictors(config)
+    predictors.moments.update("s", torch.full((16,), 2.0), torch.full((16,), 3.0), torch.ones(1))
+    save_predictors(tmp_path, predictors)
+    loaded = load_predictors(tmp_path, config)
+    assert set(loaded.heads) == {"v", "m", "e", "s"} and torch.equal(loaded.moments.mean[3], torch.full((16,), 2.0))
+    without = Predictors(KeplerEncoderConfig(vision_dim=16, dim=16, heads=2))
+    assert set(without.heads) == {"v", "m", "e"} and without.moments.mean.shape == (3, 16)  # old monitor files load as before
