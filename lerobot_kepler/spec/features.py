@@ -17,6 +17,16 @@ EE_WINDOW_DT_MS = "observation.ee_window_dt_ms"
 SOURCE_TIMESTAMP_MS = "observation.source_timestamp_ms"
 ACTION = "action"
 
+# The scene: a float32 vector per frame of what the scene holds that the robot's own streams do not (object
+# and goal positions), a training target of the encoder (the masked modality `s`), never a policy input. Not
+# LeRobot's observation.environment_state, which ACT feeds its policy: a scene column must not reach a
+# baseline. `<feature>_mask` (same shape, 1 = present) marks padded entries, e.g. a second object a task
+# lacks; without it every finite entry is present. A dataset whose observation.environment_state means
+# the scene (PushT's keypoints) is read as such only when asked (`kepler-train --scene-feature`).
+SCENE_STATE = "observation.scene_state"
+SCENE_STATE_MASK = SCENE_STATE + "_mask"
+ENVIRONMENT_STATE = "observation.environment_state"
+
 MAX_JOINTS = 7  # joint rows q1..q7; robots with fewer joints are zero-padded
 STATE_DIM = MAX_JOINTS + 1  # q1..q7 + gripper width (m)
 EE_WINDOW_ROWS = 13  # high-rate samples kept per camera tick

@@ -6,6 +6,8 @@
 | `motor_mask` | [..., 8, 3] | True = valid (UR5: 7th joint row and velocities masked) |
 | `ee`         | [..., 13, 15] | symlog F/T (6), symlog TCP xyz (3), TCP 6-D rotation (6) per high-rate sample |
 | `ee_mask`    | [..., 13]   | True = filled row; all False for robots without a F/T sensor |
+| `scene`      | [..., S]    | the scene vector (`observation.scene_state`), only where the dataset has one |
+| `scene_mask` | [..., S]    | True = present entry (its `_mask` column, and finite) |
 | `robot_id`   | [...]       | from the robot schema |
 | `ts`         | [...]       | the frame's source timestamp (ms) |
 
@@ -62,10 +64,25 @@ def ee_block(ee_window, ee_window_mask, robot: RobotSchema):
     return block * ee_mask[..., None], ee_mask
 
 
-def build_packet(frame: dict, robot: RobotSchema) -> dict:
+def scene_vector(frame: dict, feature: str = kf.SCENE_STATE):
+    """`feature` [..., S] (+ its optional `<feature>_mask`) -> (scene [..., S] float32, scene_mask [..., S] bool).
+
+    An entry is present where its mask is set and its value finite; absent entries are zero in the vector."""
+    scene = frame[feature]
+    lib = _lib(scene)
+    scene = scene.float() if lib is torch else np.asarray(scene, dtype=np.float32)
+    mask = lib.isfinite(scene)
+    if (mask_key := feature + "_mask") in frame:
+        mask = mask & (_as_bool(frame[mask_key], scene) > 0.5)
+    zero = lib.zeros_like(scene)
+    return lib.where(mask, scene, zero), mask
+
+
+def build_packet(frame: dict, robot: RobotSchema, scene_feature: str | None = kf.SCENE_STATE) -> dict:
     """A converted frame (feature name -> array, with optional leading batch dims) -> chunk packet.
 
-    `rgb` passes the image through unchanged; the encoder's frozen backbone turns it into patch tokens."""
+    `rgb` passes the image through unchanged; the encoder's frozen backbone turns it into patch tokens.
+    `scene` / `scene_mask` come from `scene_feature` where the frame has it (None: never)."""
     motor, motor_mask = motor_grid(frame[kf.STATE], frame[kf.JOINT_VELOCITY], robot)
     ee, ee_mask = ee_block(frame[kf.EE_WINDOW], frame[kf.EE_WINDOW_MASK], robot)
     # LeRobot's reader squeezes (1,)-shaped features, so the timestamp arrives as [..., 1] or [...].
@@ -80,6 +97,8 @@ def build_packet(frame: dict, robot: RobotSchema) -> dict:
         "robot_id": robot_id,
         "ts": ts,
     }
+    if scene_feature is not None and scene_feature in frame:
+        packet["scene"], packet["scene_mask"] = scene_vector(frame, scene_feature)
     if kf.IMAGE in frame:
         packet["rgb"] = frame[kf.IMAGE]
     return packet

@@ -6,6 +6,7 @@
     kepler-train --dataset DATA --out runs/vov --variant vision_only_views  # the multi-view vision-only control
     kepler-train --dataset DATA --out runs/x --objective export_terms       # a named objective
     kepler-train --dataset DATA --out runs/small --tiny --epochs 3 --batch-size 64
+    kepler-train --dataset pusht --out runs/pt --scene-feature observation.environment_state   # keypoints as the scene
 
 --backbone takes a timm name (no weights: a randomly initialised backbone seeded by
 --backbone-seed, logged as such), or weights: a local .safetensors file, a folder holding
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--queries", type=positive_int, help="learned queries M (paper: 8)")
     p.add_argument("--depth", type=positive_int, help="cross-attention blocks L (paper: 2)")
     p.add_argument("--heads", type=positive_int, help="attention heads (paper: 8)")
+    p.add_argument("--scene-feature", default="auto", metavar="COLUMN",
+                   help="the column read as the scene modality (hidden in z_v, predicted by the objective): auto (default) = "
+                        "observation.scene_state where a dataset has it, else none; none = no scene; or a column name, e.g. "
+                        "observation.environment_state for a dataset whose environment state is the scene")
     p.add_argument("--no-joint-sigreg", action="store_true",
                    help="the paper's no-joint-SIGReg ablation: leave SIGReg(z) out of the loss (still logged)")
     p.add_argument("--objective", default=None,
@@ -87,7 +92,7 @@ def parse_args(argv=None) -> TrainConfig:
     return TrainConfig(
         datasets=a.dataset, out=a.out, cache=a.cache, epochs=a.epochs, batch_size=a.batch_size, lr=a.lr,
         weight_decay=a.weight_decay, seed=a.seed, variant=a.variant, robots=a.robots, budget_frames=a.budget_frames,
-        budget_like_robots=a.budget_like, encoder=encoder, tiny=a.tiny, objective=ObjectiveConfig.named(a.objective, **objective),
+        budget_like_robots=a.budget_like, encoder=encoder, tiny=a.tiny, scene_feature=a.scene_feature, objective=ObjectiveConfig.named(a.objective, **objective),
         precision=a.precision, checkpoint_every=a.checkpoint_every, resume=not a.no_resume, progress=not a.no_progress, overwrite=a.overwrite,
     )
 

@@ -2,6 +2,9 @@
 
 Row selection implements the trainer's data variants: the group split (train rows only; held-out
 rows for monitoring), specialists (a subset of robot types), and a data-budget-matched random subset.
+The scene modality's input is one column the datasets declare (`resolve_scene`: `observation.scene_state`
+by default where a dataset has it, another column such as `observation.environment_state` only when
+named); a dataset without it gives batches whose scene entries are all absent.
 `prefetch` runs the gathering of the next batches (memory-map reads, the cast, pinning, the device
 copy) on a background thread while the training thread computes.
 """
@@ -9,6 +12,7 @@ copy) on a background thread while the training thread computes.
 from __future__ import annotations
 
 import itertools
+import json
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -18,15 +22,41 @@ from collections.abc import Callable, Iterable, Iterator
 import numpy as np
 import torch
 
+from lerobot_kepler.spec import features as kf
+from lerobot_kepler.spec.packet import scene_vector
 from lerobot_kepler.spec.robots import get_robot
 from lerobot_kepler.training.cache.manifest import PACKET_KEYS, read_manifest
 from lerobot_kepler.training.cache.reader import open_dataset
+
+SCENE_AUTO, SCENE_OFF = "auto", "none"  # kepler-train --scene-feature: the default, and no scene
+
+
+def resolve_scene(option: str, roots: list[Path]) -> tuple[str | None, int]:
+    """`--scene-feature` -> (the column read as the scene or None, its width S: the encoder's scene_dim).
+
+    "auto": `observation.scene_state` where a dataset declares it, else no scene; "none": no scene; another
+    name: that column, which some dataset must declare. S is the widest declaration (narrower ones pad)."""
+    if option == SCENE_OFF:
+        return None, 0
+    feature = kf.SCENE_STATE if option == SCENE_AUTO else option
+    widths = []
+    for root in roots:
+        spec = json.loads((Path(root) / "meta" / "info.json").read_text())["features"].get(feature)
+        if spec is not None:
+            if len(spec["shape"]) != 1:
+                raise ValueError(f"{root}: scene feature {feature} has shape {spec['shape']}; a scene is a vector")
+            widths.append(int(spec["shape"][0]))
+    if not widths:
+        if option == SCENE_AUTO:
+            return None, 0
+        raise ValueError(f"--scene-feature {feature}: no dataset of {[str(r) for r in roots]} declares it")
+    return feature, max(widths)
 
 
 class CachedRows:
     """All rows of the named cached datasets, concatenated; `batch(rows)` gathers a packet."""
 
-    def __init__(self, cache_dir: str | Path, names: list[str]):
+    def __init__(self, cache_dir: str | Path, names: list[str], scene_feature: str | None = None, scene_dim: int = 0):
         manifest = read_manifest(cache_dir)
         self.names = list(names)
         # bf16 and int8 shards decode to float32 (cache.token_shards.DecodedShard): those are never gathered
@@ -38,7 +68,12 @@ class CachedRows:
             f, tokens = open_dataset(cache_dir, name)
             fields.append(f)
             self.tokens.append(tokens)
-        self.fields = {k: np.concatenate([f[k] for f in fields]) for k in fields[0]}
+        self.scene_dim = scene_dim if scene_feature else 0
+        if self.scene_dim:  # scene [N, S] and scene_mask [N, S]: padded to S, absent where a dataset has none
+            for f in fields:
+                f["scene"], f["scene_mask"] = self._scene(f, scene_feature)
+        common = set.intersection(*(set(f) for f in fields))
+        self.fields = {k: np.concatenate([f[k] for f in fields]) for k in fields[0] if k in common}
         self.dataset_id = np.concatenate([np.full(len(f["held_out"]), i) for i, f in enumerate(fields)])
         self.local_row = np.concatenate([np.arange(len(f["held_out"])) for f in fields])
         self.robot_type = np.concatenate([np.full(len(f["held_out"]), manifest["datasets"][n]["robot_type"])
@@ -46,6 +81,18 @@ class CachedRows:
 
     def __len__(self) -> int:
         return len(self.dataset_id)
+
+    def _scene(self, fields: dict, feature: str) -> tuple[np.ndarray, np.ndarray]:
+        n = len(fields["held_out"])
+        scene, mask = np.zeros((n, self.scene_dim), np.float32), np.zeros((n, self.scene_dim), bool)
+        if feature in fields:
+            values, present = scene_vector(fields, feature)
+            scene[:, : values.shape[1]], mask[:, : values.shape[1]] = values, present
+        return scene, mask
+
+    @property
+    def packet_keys(self) -> tuple[str, ...]:
+        return (*PACKET_KEYS, "scene", "scene_mask") if self.scene_dim else PACKET_KEYS
 
     def select(self, held_out: bool, robots: list[str] | None = None) -> np.ndarray:
         """Row indices on one side of the group split, optionally of some robot types only."""
@@ -75,11 +122,11 @@ class CachedRows:
               dtype: torch.dtype = torch.float32, pin: bool = False) -> dict:
         """Packet of `rows`: vision_tokens [B, N_v, D_v] in `dtype` and the packet fields as tensors.
 
-        `state_masked`: the vision-only control, whose motor and ee streams are permanently invalid.
+        `state_masked`: the vision-only control, whose motor, ee (and scene) streams are permanently invalid.
         `dtype`: the training step's (engine.step.token_dtype), cast once from the cache's tokens (an fp16
         cache is gathered as fp16, a bf16 or int8 one as its decoded fp32).
         `pin`: gather into page-locked memory and copy to `device` without blocking (a CUDA device)."""
-        packet = {k: torch.from_numpy(self.fields[k][rows]) for k in PACKET_KEYS}
+        packet = {k: torch.from_numpy(self.fields[k][rows]) for k in self.packet_keys}
         if dtype == torch.float32 or not self.float16:
             packet["vision_tokens"] = torch.from_numpy(self.vision_tokens(rows)).to(dtype)
         else:
@@ -90,6 +137,8 @@ class CachedRows:
         if state_masked:
             packet["motor_mask"] = torch.zeros_like(packet["motor_mask"])
             packet["ee_mask"] = torch.zeros_like(packet["ee_mask"])
+            if "scene_mask" in packet:
+                packet["scene_mask"] = torch.zeros_like(packet["scene_mask"])
         return packet
 
 

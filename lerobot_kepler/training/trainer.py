@@ -44,7 +44,7 @@ from lerobot_kepler.spec.run_config import NON_RESULT_FIELDS, TRAIN_CONFIG
 from lerobot_kepler.model.predictors import save_predictors
 from lerobot_kepler.training.cache.launch import COLLECTIVE_TIMEOUT, cache_features
 from lerobot_kepler.engine.checkpoint import LOG_FILE, PRETRAINED_DIR, check_out, load_checkpoint
-from lerobot_kepler.training.data import CachedRows, budget_subset, epoch_order, prefetch
+from lerobot_kepler.training.data import SCENE_AUTO, CachedRows, budget_subset, epoch_order, prefetch, resolve_scene
 from lerobot_kepler.training.health import heldout_health, sample_rows
 from lerobot_kepler.engine.loop import EpochRunner, new_state
 from lerobot_kepler.training.objective import DEFAULT_OBJECTIVE, KeplerObjective, ObjectiveConfig
@@ -74,6 +74,9 @@ class TrainConfig:
     budget_like_robots: list[str] | None = None  # ... sized like the train rows of these robots
     encoder: dict = field(default_factory=dict)  # KeplerEncoderConfig fields (backbone, backbone_weights, dim, ...)
     tiny: bool = False  # start from KeplerEncoderConfig.tiny() (tests, demo) instead of the paper's sizes
+    # The column read as the scene modality (data.resolve_scene): "auto" = observation.scene_state where a
+    # dataset has it, "none" = no scene, or a column name (observation.environment_state for PushT's keypoints).
+    scene_feature: str = SCENE_AUTO
     objective: ObjectiveConfig = field(default_factory=lambda: ObjectiveConfig.named(DEFAULT_OBJECTIVE))
     rankme_rows: int = 4096  # held-out (and train, for the ridge fit) rows of the per-epoch health monitor
     precision: str = "auto"  # the training step's: "auto" = bf16 where native (backbone.resolve_precision), "bf16", "fp32"
@@ -129,7 +132,11 @@ def _train_rows(cfg: TrainConfig, rows: CachedRows) -> np.ndarray:
 
 
 def _fingerprint(cfg: TrainConfig) -> dict:
-    return {k: v for k, v in cfg.to_dict().items() if k not in NON_RESULT_FIELDS}
+    # scene_feature enters only when set: a run checkpointed before the option existed resumes
+    fingerprint = {k: v for k, v in cfg.to_dict().items() if k not in NON_RESULT_FIELDS}
+    if fingerprint["scene_feature"] == SCENE_AUTO:
+        del fingerprint["scene_feature"]
+    return fingerprint
 
 
 def train(cfg: TrainConfig) -> Path:
@@ -144,14 +151,16 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.batch_size % world:
         raise ValueError(f"batch_size {cfg.batch_size} must be divisible by the {world} processes")
 
+    roots = find_datasets(cfg.datasets)
+    scene_feature, scene_dim = resolve_scene(cfg.scene_feature, roots)
     torch.manual_seed(cfg.seed)  # fuser and predictor-head initialisation
-    encoder = KeplerEncoder(cfg.encoder_config())
+    encoder = KeplerEncoder(dataclasses.replace(cfg.encoder_config(), scene_dim=scene_dim))
     objective = (ViewsObjective if cfg.variant == "vision_only_views" else KeplerObjective)(encoder.fuser, cfg.objective)
     cache_dir = Path(cfg.cache) if cfg.cache else out / "feature_cache"
     encoder.backbone.to(accelerator.device)  # caching runs the backbone on the accelerator when there is one
     # Every rank caches its share of the token shards (cache.launch); all ranks leave it with the cache complete.
     cache_features(cfg.datasets, cache_dir, encoder.backbone, progress=cfg.progress)
-    rows = CachedRows(cache_dir, [r.name for r in find_datasets(cfg.datasets)])
+    rows = CachedRows(cache_dir, [r.name for r in roots], scene_feature, scene_dim)
     train_rows = _train_rows(cfg, rows)
     heldout = sample_rows(rows.select(held_out=True, robots=cfg.robots), cfg.rankme_rows, cfg.seed)
     health_fit = sample_rows(train_rows, cfg.rankme_rows, cfg.seed)
@@ -174,8 +183,9 @@ def train(cfg: TrainConfig) -> Path:
     state_masked = cfg.variant != "fused"
     precision = cfg.step_precision()
     on_gpu = accelerator.device.type == "cuda"
-    logger.info("training on %d rows (%d held out), %d steps/epoch of %d, %d processes, %d trainable parameters, %s",
-                len(train_rows), len(heldout), steps_per_epoch, batch_size, world, encoder.num_trainable_parameters(), precision)
+    logger.info("training on %d rows (%d held out), %d steps/epoch of %d, %d processes, %d trainable parameters, %s, scene %s",
+                len(train_rows), len(heldout), steps_per_epoch, batch_size, world, encoder.num_trainable_parameters(), precision,
+                f"{scene_feature} ({scene_dim} entries)" if scene_dim else "off")
 
     def gather(order: np.ndarray, i: int) -> dict:
         """This process's share of the epoch's i-th global batch, on the device in the step's dtype."""

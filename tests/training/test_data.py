@@ -65,3 +65,64 @@ def test_prefetching_yields_the_synchronous_batches_in_order(tiny_cache):
     early.close()  # a loop that stops early: queued gathers are cancelled, nothing hangs
     with pytest.raises(ValueError, match="depth"):
         next(prefetch(rows.batch, chunks, depth=0))
+
+
+def _cache_with_a_scene(tiny_cache, tmp_path, name: str, width: int):
+    """A copy of the tiny cache (tokens linked) whose dataset `name` holds a scene column and its mask."""
+    import shutil
+
+    from lerobot_kepler.spec import features as kf
+
+    shutil.copy(tiny_cache / "manifest.json", tmp_path / "manifest.json")
+    for dataset in NAMES:
+        (tmp_path / dataset).mkdir()
+        for path in (tiny_cache / dataset).iterdir():
+            (tmp_path / dataset / path.name).symlink_to(path)
+    rows_file = tmp_path / name / "rows.npz"
+    with np.load(rows_file.resolve()) as rows:
+        fields = dict(rows)
+    n = len(fields["held_out"])
+    fields[kf.SCENE_STATE] = np.random.default_rng(0).normal(size=(n, width)).astype(np.float32)
+    fields[kf.SCENE_STATE_MASK] = np.ones((n, width), np.float32)
+    fields[kf.SCENE_STATE_MASK][:, -1] = 0  # a padded entry
+    rows_file.unlink()
+    np.savez(rows_file, **fields)
+    return tmp_path, fields[kf.SCENE_STATE]
+
+
+def test_batches_carry_the_scene_padded_and_absent_where_a_dataset_has_none(tiny_cache, tmp_path):
+    from lerobot_kepler.spec import features as kf
+
+    cache, scene = _cache_with_a_scene(tiny_cache, tmp_path, NAMES[1], width=4)
+    rows = CachedRows(cache, NAMES[:3], kf.SCENE_STATE, scene_dim=6)  # a wider encoder: the 2 extra entries pad
+    first = np.flatnonzero(rows.dataset_id == 1)
+    batch = rows.batch(first[:5])
+    assert batch["scene"].shape == (5, 6) and torch.equal(batch["scene"][:, :3], torch.from_numpy(scene[:5, :3]))
+    assert batch["scene_mask"][:, :3].all() and not batch["scene_mask"][:, 3:].any() and not batch["scene"][:, 3:].any()
+    others = rows.batch(np.flatnonzero(rows.dataset_id != 1)[:5])
+    assert not others["scene_mask"].any()  # datasets without the column: the scene is absent
+    assert not rows.batch(first[:5], state_masked=True)["scene_mask"].any()  # the vision-only control sees none
+    assert "scene" not in CachedRows(cache, NAMES[:3]).batch(first[:5])  # no scene feature asked for: off
+
+
+def test_the_scene_feature_is_resolved_from_the_datasets_declarations(converted_root, tmp_path):
+    import json
+
+    from lerobot_kepler.data.datasets import find_datasets
+    from lerobot_kepler.spec import features as kf
+    from lerobot_kepler.training.data import resolve_scene
+
+    roots = find_datasets([converted_root])[:2]
+    assert resolve_scene("auto", roots) == (None, 0)  # no dataset declares a scene: off
+    with pytest.raises(ValueError, match="no dataset"):
+        resolve_scene(kf.ENVIRONMENT_STATE, roots)
+    declared = tmp_path / roots[0].name / "meta"
+    declared.mkdir(parents=True)
+    info = json.loads((roots[0] / "meta" / "info.json").read_text())
+    info["features"][kf.SCENE_STATE] = {"dtype": "float32", "shape": [17], "names": None}
+    info["features"][kf.ENVIRONMENT_STATE] = {"dtype": "float32", "shape": [4], "names": None}
+    (declared / "info.json").write_text(json.dumps(info))
+    both = [tmp_path / roots[0].name, roots[1]]
+    assert resolve_scene("auto", both) == (kf.SCENE_STATE, 17)
+    assert resolve_scene(kf.ENVIRONMENT_STATE, both) == (kf.ENVIRONMENT_STATE, 4)  # only when asked
+    assert resolve_scene("none", both) == (None, 0)

@@ -9,8 +9,10 @@ Layout of a cache folder (one sub-folder per converted dataset):
     <dataset>/rows.npz        per-row packet fields (Table "chunk packet") and row metadata, written
                               once, atomically: motor [N,1,8,3] f32, motor_mask [N,8,3] bool,
                               ee [N,13,15] f32, ee_mask [N,13] bool, robot_id [N], ts [N],
-                              episode_index, frame_index, held_out [N] bool, group [N] str, and the
-                              raw state / TCP pose / force-torque columns (probe targets)
+                              episode_index, frame_index, held_out [N] bool, group [N] str, the
+                              raw state / TCP pose / force-torque columns (probe targets), and the
+                              raw scene columns a dataset has (SCENE_COLUMNS: read as the scene
+                              modality by `kepler-train --scene-feature`)
     <dataset>/tokens-XXXXX.npy, done-XXXXX.npy (+ scales-XXXXX.npy for int8): the token shards (token_shards.py)
 """
 
@@ -34,6 +36,7 @@ DEFAULT_TOKEN_DTYPE = "float16"
 DEFAULT_SHARD_ROWS = 16384  # 16384 x 196 x 768 x 2 B ~ 4.9 GB per ViT-B/16 fp16 shard
 PACKET_KEYS = ("motor", "motor_mask", "ee", "ee_mask", "robot_id", "ts")
 TARGET_COLUMNS = (kf.STATE, kf.TCP_POSE, kf.FORCE_TORQUE)
+SCENE_COLUMNS = (kf.SCENE_STATE, kf.SCENE_STATE_MASK, kf.ENVIRONMENT_STATE)
 
 
 def backbone_identity(backbone) -> dict:

@@ -14,6 +14,7 @@ inside a mapped write.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from pathlib import Path
@@ -28,7 +29,7 @@ from lerobot_kepler.data.datasets import load_dataset, split_fingerprint
 from lerobot_kepler.data.outputs import check_space, naming
 from lerobot_kepler.data.shards import owned_shards, row_ranges
 from lerobot_kepler.spec.packet import build_packet
-from lerobot_kepler.training.cache.manifest import (MANIFEST, PACKET_KEYS, ROWS_FILE, TARGET_COLUMNS, backbone_identity,
+from lerobot_kepler.training.cache.manifest import (MANIFEST, PACKET_KEYS, ROWS_FILE, SCENE_COLUMNS, TARGET_COLUMNS, backbone_identity,
                                                     check_identity, dataset_shards, open_manifest, read_manifest,
                                                     write_json_atomic)
 from lerobot_kepler.training.cache.token_shards import TokenShard, fill_shard, token_bytes
@@ -53,8 +54,18 @@ def _row_fields(probe_dataset) -> dict[str, np.ndarray]:
         held_out=probe_dataset.held_out,
         group=probe_dataset.group.astype(str),
     )
-    fields.update({k: columns[k].astype(np.float32) for k in TARGET_COLUMNS if k in columns})
+    fields.update({k: columns[k].astype(np.float32) for k in (*TARGET_COLUMNS, *SCENE_COLUMNS) if k in columns})
     return fields
+
+
+def _lacks_scene(folder: Path, root: Path) -> bool:
+    """Whether the cached rows.npz lacks a scene column the dataset declares (a cache made before scene
+    columns were cached): its rows are re-read, the tokens kept."""
+    if not (folder / ROWS_FILE).is_file():
+        return False
+    declared = json.loads((root / "meta" / "info.json").read_text())["features"]
+    with np.load(folder / ROWS_FILE, allow_pickle=False) as rows:
+        return any(k in declared and k not in rows.files for k in SCENE_COLUMNS)
 
 
 def _write_rows(folder: Path, fields: dict[str, np.ndarray]) -> None:
@@ -70,13 +81,14 @@ def _prepare_one(root: Path, cache_dir: Path, manifest: dict, shard_rows: int) -
     if entry is not None and Path(entry["root"]) != root.resolve():
         raise ValueError(f"{cache_dir / MANIFEST}: dataset name {name!r} already cached from {entry['root']}, not {root}")
     fingerprint = split_fingerprint(root)
-    if entry is not None and entry["complete"] and entry.get("split_fingerprint") == fingerprint:
+    folder = cache_dir / name
+    lacks_scene = _lacks_scene(folder, root)
+    if entry is not None and entry["complete"] and entry.get("split_fingerprint") == fingerprint and not lacks_scene:
         logger.info("feature cache: %s already complete", name)
         return
     probe_dataset = load_dataset(root)  # the evaluation's split rules: training sees the same groups
-    folder = cache_dir / name
     folder.mkdir(exist_ok=True)
-    if not (folder / ROWS_FILE).is_file():
+    if not (folder / ROWS_FILE).is_file() or lacks_scene:
         _write_rows(folder, _row_fields(probe_dataset))
     elif entry is not None and entry.get("split_fingerprint") != fingerprint:
         # The tokens do not depend on the split, the rows' held_out and group do: re-read them, so that

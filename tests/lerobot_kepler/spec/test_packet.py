@@ -81,3 +81,20 @@ def test_single_reader_frame_with_squeezed_timestamp():
     packet = build_packet({k: torch.as_tensor(v) for k, v in frame.items()}, get_robot("kuka"))
     assert packet["ts"].shape == () and int(packet["ts"]) == 1631270670081
     assert packet["motor"].shape == (1, 8, 3) and packet["robot_id"].shape == ()
+
+
+def test_the_scene_enters_the_packet_with_its_mask_only_where_the_frame_has_one():
+    assert "scene" not in build_packet(_frame(), get_robot("sawyer"))
+    scene = np.arange(15, dtype=np.float32).reshape(3, 5)
+    scene[0, 1] = np.nan
+    mask = np.ones((3, 5), np.float32)
+    mask[:, 4] = 0  # a padded entry
+    frame = {**_frame(), kf.SCENE_STATE: scene, kf.SCENE_STATE_MASK: mask}
+    for lib in (np.asarray, torch.as_tensor):
+        packet = build_packet({k: lib(v) for k, v in frame.items()}, get_robot("sawyer"))
+        expected = (mask > 0) & np.isfinite(scene)
+        assert np.array_equal(np.asarray(packet["scene_mask"]), expected)
+        assert np.array_equal(np.asarray(packet["scene"]), np.where(expected, scene, 0))
+    assert "scene" not in build_packet(frame, get_robot("sawyer"), scene_feature=None)
+    environment = build_packet({**_frame(), kf.ENVIRONMENT_STATE: scene}, get_robot("sawyer"), scene_feature=kf.ENVIRONMENT_STATE)
+    assert environment["scene_mask"].sum() == 14  # no mask column: every finite entry is present
