@@ -37,7 +37,7 @@ from tqdm import tqdm
 from converters.metaworld import PROG
 from converters.metaworld.splits import foreign_split, merge_splits
 from lerobot_env_kepler.constants import DEFAULT_SIZE, FPS
-from lerobot_env_kepler.kepler_metaworld import STREAM_KEYS, KeplerMetaworldEnv, canonical_task
+from lerobot_env_kepler.kepler_metaworld import SCENE_NAMES, STREAM_KEYS, KeplerMetaworldEnv, canonical_task
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.spec import features as kf
 
@@ -90,10 +90,13 @@ class RecordConfig:
 
 
 def dataset_features(size: int) -> dict[str, dict]:
-    """The data contract's features (lerobot_kepler.spec.features) with MetaWorld's 4-d action, plus the
-    success flag, reward and episode seed."""
+    """The data contract's features (lerobot_kepler.spec.features) with MetaWorld's 4-d action, the scene
+    (object and goal positions, with its mask; kepler_metaworld.SCENE_NAMES), plus the success flag, reward
+    and episode seed."""
     features = kf.converted_features(size, size)
     features[kf.ACTION] = {"dtype": "float32", "shape": (4,), "names": ACTION_NAMES}
+    features[kf.SCENE_STATE] = {"dtype": "float32", "shape": (len(SCENE_NAMES),), "names": SCENE_NAMES}
+    features[kf.SCENE_STATE_MASK] = {"dtype": "float32", "shape": (len(SCENE_NAMES),), "names": SCENE_NAMES}
     features[SUCCESS_COLUMN] = {"dtype": "bool", "shape": (1,), "names": None}
     features[REWARD_COLUMN] = {"dtype": "float32", "shape": (1,), "names": None}
     features[SEED_COLUMN] = {"dtype": "int64", "shape": (1,), "names": None}
@@ -206,6 +209,7 @@ def plan(cfg: RecordConfig, report: dict) -> list[str]:
         else:
             logger.info("%s: already recorded with these settings; kept", root)
     return todo
+
 
 
 def merge_report(out: Path, entry: dict, splits) -> dict:

@@ -11,6 +11,21 @@ the Kepler state plus every other Kepler stream as extra keys, which LeRobot's `
 passes through as `observation.<key>`. So the recorder (converters.metaworld.record) and `lerobot-eval`
 produce the same features from the same code, and the dataset keeps the contract's names unchanged.
 
+Streams MetaWorld itself does not give:
+- F/T: a simulated wrist sensor, the contact wrench on the hand in the hand frame (`wrist_ft.py`), at every
+  physics step. `observation.force_torque` is the wrench at the frame; `observation.ee_window` holds the
+  `frame_skip` physics steps of the control tick that led to the frame (F/T + TCP pose per step, mask 1),
+  each row the state at the start of its step, so `ee_window_dt_ms` = sample time - frame time, the data
+  contract's dt, runs -12.5 .. -2.5 ms: a causal window [t_prev, t_now), what `lerobot-eval` can observe
+  (RH20T's rows follow their tick instead, dt >= 0; the encoder reads neither dt).
+- The scene, `observation.scene_state` [17] (SCENE_NAMES), from MetaWorld's 39-d observation: object 1's
+  position and quaternion (obs[4:11]), object 2's (obs[11:18], zeros for a one-object task, which
+  `observation.scene_state_mask` marks absent, as a quaternion MetaWorld gives as zeros: the stick tasks'
+  second "object" is a site with a position only) and the goal position (obs[36:39]; absent where the task
+  hides it, MetaWorld's partially observable mode). The quaternions are MetaWorld's own, whose component
+  order differs by task (scipy's x y z w for some, MuJoCo's w x y z for others). It is a training target of
+  the encoder, never a policy input (lerobot_kepler.spec.features).
+
 Rendering: LeRobot's env renders 480x480 with MuJoCo's default 4096² shadow map and 4x MSAA, about
 107 ms a frame on a 2-core CPU with EGL/mesa (llvmpipe); the shadow pass dominates and does not shrink
 with the image. Here the shadow map and MSAA are off (`fast_render`) and the frame is rendered at the
@@ -34,11 +49,19 @@ from gymnasium import spaces
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
 
 from lerobot_env_kepler.constants import CAMERA, DEFAULT_MAX_STEPS, DEFAULT_SIZE, FPS
+from lerobot_env_kepler.wrist_ft import SubstepRecorder, hand_wrench, tcp_pose
 from lerobot_kepler.spec import features as kf
 
 SAWYER_JOINTS = [f"right_j{i}" for i in range(7)]
 PADS = ("rightpad", "leftpad")  # gripper width = distance of the finger pads, as MetaWorld's own obs
-HAND_BODY = "hand"  # agent_pos[:3] of LeRobot's env is this body's position
+
+# observation.scene_state: (names, slice of MetaWorld's 39-d observation), metaworld 3.0.0's sawyer_xyz_env.py
+# `_get_obs` = [hand xyz, gripper, 14 padded object entries, the same 18 of the previous step, goal xyz].
+SCENE_PARTS = (("obj1", ("x", "y", "z", "q0", "q1", "q2", "q3"), slice(4, 11)),
+               ("obj2", ("x", "y", "z", "q0", "q1", "q2", "q3"), slice(11, 18)),
+               ("goal", ("x", "y", "z"), slice(36, 39)))
+SCENE_NAMES = [f"{part}_{name}" for part, names, _ in SCENE_PARTS for name in names]
+SCENE_DIM = len(SCENE_NAMES)  # 17
 
 # Extra observation keys -> (data-contract feature, per-frame shape). agent_pos is observation.state.
 STREAM_KEYS = {
@@ -49,6 +72,8 @@ STREAM_KEYS = {
     "ee_window_mask": kf.EE_WINDOW_MASK,
     "ee_window_dt_ms": kf.EE_WINDOW_DT_MS,
     "source_timestamp_ms": kf.SOURCE_TIMESTAMP_MS,
+    "scene_state": kf.SCENE_STATE,
+    "scene_state_mask": kf.SCENE_STATE_MASK,
 }
 
 
@@ -64,27 +89,57 @@ def canonical_task(task: str) -> str:
     return name
 
 
-def kepler_streams(env, step_index: int, fps: float) -> dict[str, np.ndarray]:
-    """The Kepler streams of the MuJoCo state now: state [8], joint velocity [7], TCP pose [7], zero F/T
-    and an ee window whose mask marks every row absent (no F/T sensor, as for Franka)."""
+def scene_streams(env, raw_obs: np.ndarray) -> dict[str, np.ndarray]:
+    """observation.scene_state [17] and its mask from MetaWorld's 39-d observation (SCENE_PARTS): object 2
+    is absent for a one-object task, a quaternion where MetaWorld gives zeros (no unit quaternion is zero),
+    the goal where the task hides it."""
+    scene = np.concatenate([raw_obs[part] for _, _, part in SCENE_PARTS]).astype(np.float32)
+    mask = np.ones(SCENE_DIM, dtype=np.float32)
+    objects = len(env._get_pos_objects()) // 3  # MetaWorld pads a missing second object with zeros
+    for k in range(2):
+        if k >= objects:
+            mask[7 * k: 7 * k + 7] = 0
+        elif not scene[7 * k + 3: 7 * k + 7].any():
+            mask[7 * k + 3: 7 * k + 7] = 0
+    if env._partially_observable:  # MetaWorld zeroes the goal of the observation
+        mask[14:] = 0
+    return {"scene_state": scene, "scene_state_mask": mask}
+
+
+def kepler_streams(env, step_index: int, fps: float, substeps: np.ndarray, hand: np.ndarray) -> dict[str, np.ndarray]:
+    """The Kepler streams of the MuJoCo state now: state [8], joint velocity [7], TCP pose [7], the wrist
+    wrench [6] and the ee window of the control tick's physics steps `substeps` [k, 13] (module docstring)."""
     data = env.data
     q = np.array([data.joint(j).qpos[0] for j in SAWYER_JOINTS], dtype=np.float32)
     dq = np.array([data.joint(j).qvel[0] for j in SAWYER_JOINTS], dtype=np.float32)
     width = np.float32(np.linalg.norm(data.body(PADS[0]).xpos - data.body(PADS[1]).xpos))
-    hand = data.body(HAND_BODY)
-    tcp = np.concatenate([hand.xpos, hand.xquat]).astype(np.float32)  # x y z, qw qx qy qz (MuJoCo order)
+    rows = substeps[-kf.EE_WINDOW_ROWS:]
     window = np.zeros((kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM), dtype=np.float32)
-    window[0, kf.FT_DIM:] = tcp  # the TCP sample of this tick; F/T columns stay zero (no sensor)
+    window[: len(rows)] = rows
+    mask, dt = np.zeros(kf.EE_WINDOW_ROWS, dtype=np.float32), np.zeros(kf.EE_WINDOW_ROWS, dtype=np.float32)
+    mask[: len(rows)] = 1.0
+    # row i is the state at the start of physics step i of the tick, len(rows) - i steps before the frame
+    dt[: len(rows)] = (np.arange(len(rows)) - len(rows)) * env.model.opt.timestep * 1000.0
     return {
         "agent_pos": np.concatenate([q, [width]]).astype(np.float32),
         "joint_velocity": dq,
-        "tcp_pose": tcp,
-        "force_torque": np.zeros(kf.FT_DIM, dtype=np.float32),
+        "tcp_pose": tcp_pose(data),
+        "force_torque": hand_wrench(env.model, data, hand),
         "ee_window": window,
-        "ee_window_mask": np.zeros(kf.EE_WINDOW_ROWS, dtype=np.float32),
-        "ee_window_dt_ms": np.zeros(kf.EE_WINDOW_ROWS, dtype=np.float32),
+        "ee_window_mask": mask,
+        "ee_window_dt_ms": dt,
         "source_timestamp_ms": np.array([round(step_index * 1000.0 / fps)], dtype=np.int64),
     }
+
+
+def free_render_contexts(env) -> None:
+    """Free the MuJoCo render contexts of a MuJoCo env's viewers, each in its own GL context, before the env
+    is closed. gymnasium's close frees the GL contexts only; a render context left to the garbage collector
+    runs mjr_freeContext in whichever GL context is current then, another env's, and deletes that env's
+    framebuffer (GL names are the same in every context): its frames come back black from then on."""
+    for viewer in env.mujoco_renderer._viewers.values():
+        viewer.make_context_current()
+        viewer.con.free()
 
 
 def make_fast(model) -> None:
@@ -107,6 +162,7 @@ class KeplerMetaworldEnv(MetaworldEnv):
         self._max_episode_steps = max_episode_steps
         self._step_index = 0
         self._seed = None
+        self._substeps = SubstepRecorder()
         self.episode_log = episode_log  # .jsonl: the env's own record of resets and is_success steps
         stream_spaces = {
             "agent_pos": spaces.Box(-np.inf, np.inf, (kf.STATE_DIM,), np.float32),
@@ -117,6 +173,8 @@ class KeplerMetaworldEnv(MetaworldEnv):
             "ee_window_mask": spaces.Box(0, 1, (kf.EE_WINDOW_ROWS,), np.float32),
             "ee_window_dt_ms": spaces.Box(-np.inf, np.inf, (kf.EE_WINDOW_ROWS,), np.float32),
             "source_timestamp_ms": spaces.Box(0, np.iinfo(np.int64).max, (1,), np.int64),
+            "scene_state": spaces.Box(-np.inf, np.inf, (SCENE_DIM,), np.float32),
+            "scene_state_mask": spaces.Box(0, 1, (SCENE_DIM,), np.float32),
         }
         self.observation_space = spaces.Dict(
             {"pixels": spaces.Dict({CAMERA: spaces.Box(0, 255, (size, size, 3), np.uint8)}), **stream_spaces}
@@ -134,16 +192,21 @@ class KeplerMetaworldEnv(MetaworldEnv):
             env.model.cam_pos[2] = [0.75, 0.075, 0.7]
         if self.fast_render:
             make_fast(env.model)
+        self._substeps.install(env)  # before the first reset: every physics step is read
         env.reset()
         env._freeze_rand_vec = False
         env.seeded_rand_vec = True
         self._env = env
 
     def _render_frame(self) -> np.ndarray:
+        viewer = self._env.mujoco_renderer._get_viewer("rgb_array")
         if self.fast_render:
-            scene = self._env.mujoco_renderer._get_viewer("rgb_array").scn
-            scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        # gymnasium's offscreen viewer renders into whichever GL context is current: with several envs in one
+        # process (a vector env, a replay beside a recording) the last one made, or none once another is closed
+        # (mujoco.egl's GLContext.free releases the thread's context)
+        viewer.make_context_current()
         image = self._env.render()
         if self.camera_name == "corner2":
             image = np.flip(image, (0, 1))  # LeRobot's correction: this camera's frames are upside down
@@ -155,7 +218,15 @@ class KeplerMetaworldEnv(MetaworldEnv):
 
     def _format_raw_obs(self, raw_obs: np.ndarray) -> dict[str, Any]:
         self.last_raw_obs = raw_obs  # MetaWorld's 39-d observation, what the scripted expert reads
-        return {"pixels": {CAMERA: self._render_frame()}, **kepler_streams(self._env, self._step_index, self.fps)}
+        substeps = self._substeps.take(self._env.frame_skip)  # the physics steps of the tick that led here
+        return {"pixels": {CAMERA: self._render_frame()},
+                **kepler_streams(self._env, self._step_index, self.fps, substeps, self._substeps.hand),
+                **scene_streams(self._env, raw_obs)}
+
+    def close(self) -> None:
+        if self._env is not None:
+            free_render_contexts(self._env)
+        super().close()
 
     def _log(self, event: dict) -> None:
         if self.episode_log:

@@ -18,7 +18,7 @@ from lerobot.datasets import LeRobotDataset
 
 from converters.metaworld.__main__ import main
 from converters.metaworld.record import SEED_COLUMN, SUCCESS_COLUMN
-from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
+from lerobot_env_kepler.kepler_metaworld import SCENE_DIM, SCENE_NAMES, KeplerMetaworldEnv
 from lerobot_kepler.data.datasets import hash_split, load_dataset
 from lerobot_kepler.spec import features as kf
 
@@ -58,9 +58,16 @@ def test_dataset_loads_with_the_data_contract(dataset, recorded):
     for key, shape in [(kf.STATE, (kf.STATE_DIM,)), (kf.JOINT_VELOCITY, (kf.MAX_JOINTS,)), (kf.TCP_POSE, (kf.TCP_DIM,)),
                        (kf.EE_WINDOW, (kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM)), (kf.ACTION, (4,))]:
         assert tuple(frame[key].shape) == shape, key
-    # No F/T sensor: the ee mask marks every row absent and F/T is zero; the TCP pose is a unit quaternion.
-    assert float(frame[kf.EE_WINDOW_MASK].abs().sum()) == 0 and float(frame[kf.FORCE_TORQUE].abs().sum()) == 0
+    # The simulated wrist F/T: the window holds the 5 physics steps (2.5 ms) of the tick before the frame (mask 1,
+    # dt = sample time - frame time); reach-v3's hand touches nothing, so its wrench is zero. The TCP pose is a
+    # unit quaternion.
+    assert frame[kf.EE_WINDOW_MASK].tolist() == [1.0] * 5 + [0.0] * 8 and float(frame[kf.FORCE_TORQUE].abs().sum()) == 0
+    assert frame[kf.EE_WINDOW_DT_MS][:5].tolist() == [-12.5, -10.0, -7.5, -5.0, -2.5]
     assert abs(float(frame[kf.TCP_POSE][3:].norm()) - 1) < 1e-4
+    # The scene: object and goal positions with names in the schema, the second object (reach-v3 has one) absent.
+    assert dataset.meta.features[kf.SCENE_STATE]["names"] == SCENE_NAMES and tuple(frame[kf.SCENE_STATE].shape) == (SCENE_DIM,)
+    assert frame[kf.SCENE_STATE_MASK].tolist() == [1.0] * 7 + [0.0] * 7 + [1.0] * 3
+    assert float(frame[kf.SCENE_STATE][-3:].abs().sum()) > 0  # the goal
     report = json.loads((recorded / "record_report.json").read_text())["tasks"][0]
     assert report["expert_attempts"] >= 2 and 0 < report["expert_success_rate"] <= 1
     assert report["kept_seeds"] == [int(_episode(dataset, e)[0][SEED_COLUMN]) for e in range(2)]
@@ -79,6 +86,9 @@ def test_replaying_the_actions_from_the_seed_succeeds_again(dataset, episode):
             # Lossless video: the decoded frame is the rendered one; the state streams are the env's.
             np.testing.assert_array_equal(_uint8(frame[kf.IMAGE]), obs["pixels"]["primary"])
             np.testing.assert_allclose(frame[kf.STATE].numpy(), obs["agent_pos"], atol=0, rtol=tol.unit_roundoff(np.float32))  # stored as float32
+            for key in (kf.FORCE_TORQUE, kf.EE_WINDOW, kf.EE_WINDOW_MASK, kf.EE_WINDOW_DT_MS, kf.SCENE_STATE,
+                        kf.SCENE_STATE_MASK):  # float32 in the env already: stored exactly
+                np.testing.assert_array_equal(frame[key].numpy(), obs[key.removeprefix("observation.")])
             obs, _, terminated, _, info = env.step(frame[kf.ACTION].numpy())
             assert info["is_success"] == (i == len(frames) - 1)
         assert terminated
