@@ -206,10 +206,25 @@ def plan(cfg: RecordConfig, report: dict) -> list[str]:
                 why = "recorded with " + ", ".join(f"--{k.replace('_', '-')} {old.get(k)} (now {v})"
                                                    for k, v in cfg.settings().items() if old.get(k) != v)
             raise FileExistsError(f"{root}: already exists, {why}; pass --overwrite to replace it")
+        elif missing := _missing_features(root, cfg.size):
+            raise FileExistsError(f"{root}: recorded without {', '.join(missing)} (an older recorder); "
+                                  "pass --overwrite to replace it")
         else:
             logger.info("%s: already recorded with these settings; kept", root)
     return todo
 
+
+def _missing_features(root: Path, size: int) -> list[str]:
+    """The features this recorder writes that the dataset at `root` lacks (its meta/info.json): a dataset
+    recorded before the scene and the wrist F/T existed would otherwise be kept beside new ones."""
+    info = root / "meta" / "info.json"
+    if not info.is_file():
+        return []
+    try:
+        have = json.loads(info.read_text())["features"]
+    except (ValueError, KeyError) as err:
+        raise ValueError(f"{info}: unreadable dataset info ({err}); pass --overwrite to record it afresh") from None
+    return sorted(set(dataset_features(size)) - set(have))
 
 
 def merge_report(out: Path, entry: dict, splits) -> dict:

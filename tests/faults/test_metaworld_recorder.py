@@ -73,6 +73,21 @@ def test_a_finished_task_recorded_with_other_settings_is_refused_naming_them(tmp
     assert str(out / "reach-v3") in line and "--seed 0 (now 5)" in line and "--overwrite" in line
 
 
+def test_a_finished_task_recorded_without_the_scene_is_refused_naming_its_columns(tmp_path, capsys):
+    from converters.metaworld.record import dataset_features
+    from lerobot_kepler.spec import features as kf
+
+    out = tmp_path / "D"
+    (out / "reach-v3" / "meta").mkdir(parents=True)
+    old = {k: v for k, v in dataset_features(int(SIZE)).items() if k not in (kf.SCENE_STATE, kf.SCENE_STATE_MASK)}
+    (out / "reach-v3" / "meta" / "info.json").write_text(json.dumps({"features": old}, default=list))
+    settings = {"episodes": 1, "seed": 0, "size": int(SIZE), "max_steps": 500, "max_attempts": 13}
+    (out / "record_report.json").write_text(json.dumps({"tasks": [{"task": "reach-v3", "config": settings}]}))
+    assert _record(out, "reach-v3") == 2  # the same settings: only the missing columns tell it apart
+    line = _one_error_line(capsys)
+    assert str(out / "reach-v3") in line and f"{kf.SCENE_STATE}, {kf.SCENE_STATE_MASK}" in line and "--overwrite" in line
+
+
 def test_another_tools_split_file_is_left_alone(tmp_path, capsys):
     from converters.rh20t.splits import splits_table
 
