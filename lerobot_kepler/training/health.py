@@ -9,6 +9,8 @@ issue 13 was invisible in it, so every epoch logs, on held-out rows:
 - `r2_z_v_motor_heldout`: ridge R^2 (StandardScaler + Ridge(alpha=10), the paper's probe) of z_v on
   the motor stream (the valid sin/cos/gripper channels of the packet, all robots pooled), fit on up to
   `rows` train rows; a quick monitor, not the per-robot probe of kepler-probe;
+- `r2_z_v_scene_heldout` (a run with a scene only): the same probe of z_v on the present scene entries
+  (object and goal positions), what the scene modality asks z_v to carry;
 - `spread_<name>`: mean over channels of the per-channel std over rows, for z, z_v and each EMA
   target (`target_v`, `target_m`, `target_e`, over the rows that have the modality): a target
   with no spread makes its prediction term trivially small.
@@ -46,6 +48,11 @@ def motor_targets(rows: CachedRows, index: np.ndarray) -> np.ndarray:
     """[N, 24] motor stream with invalid channels zeroed (the real one, also for the vision-only controls)."""
     motor, mask = rows.fields["motor"][index][:, 0], rows.fields["motor_mask"][index]
     return (motor * mask).reshape(len(index), -1).astype(np.float64)
+
+
+def scene_targets(rows: CachedRows, index: np.ndarray) -> np.ndarray:
+    """[N, S] scene vector with absent entries zeroed (constant columns are left out by `ridge_r2`)."""
+    return (rows.fields["scene"][index] * rows.fields["scene_mask"][index]).astype(np.float64)
 
 
 @torch.no_grad()
@@ -93,6 +100,8 @@ def heldout_health(objective, rows: CachedRows, train: np.ndarray, heldout: np.n
            "rankme_z_v_heldout": rankme(held["z_v"]),
            "r2_z_v_motor_heldout": ridge_r2(fit["z_v"], motor_targets(rows, train), held["z_v"], motor_targets(rows, heldout)),
            "spread_z": spread(held["z"]), "spread_z_v": spread(held["z_v"])}
+    if "scene" in rows.fields:
+        out["r2_z_v_scene_heldout"] = ridge_r2(fit["z_v"], scene_targets(rows, train), held["z_v"], scene_targets(rows, heldout))
     if with_targets:
         for k in objective.fuser.modalities:
             out[f"spread_target_{k}"] = spread(held[f"target_{k}"][held[f"has_{k}"]])
