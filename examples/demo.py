@@ -8,7 +8,7 @@
 6. train the Kepler encoder and the vision-only control on its tokens,    -> demo_out/train/, demo_out/train_vo/ (tokens: demo_out/feature_cache/)
    matched: same objective, epochs, seed, batch, backbone; only the state differs
 7. probe report: raw pixels, PT-ViT random-init and self-pretrained,      -> demo_out/report/
-   PCA-256, Kepler z_v, its weight-shuffled copy, vision-only control;
+   PCA-64, Kepler z_v, its weight-shuffled copy, vision-only control;
    paired bootstrap of the two PT-ViTs and of z_v against every row
    + the README's demo tables rendered from results.json                -> demo_out/report/readme_section.md
 8. gallery: monitor ROC (vs the untrained encoder), attention, patch PCA,  -> demo_out/gallery/
@@ -36,8 +36,8 @@ from lerobot_kepler.spec import features as kf
 from lerobot_kepler.data.datasets import find_datasets
 
 SEED = 0
-# 14 robot scenes per configuration, each its own (cfg, task, user) group: with seed 0 the split holds
-# 2-8 groups out per configuration (tests/examples/test_demo_corpus.py). Two fixed cameras per scene:
+# 14 robot scenes per configuration, each its own (cfg, task, user) group: with seed 0 the split gives each
+# configuration 2-8 test, 1-3 validation and 5-10 train groups (tests/examples/test_demo_corpus.py). Two fixed cameras per scene:
 # the converter reads one, the second is the fallback the camera traps need.
 SCENES_PER_CONFIG, FRAMES, FIXED_CAMERAS = 14, 36, 2
 PRETRAIN_LOCAL_VIEWS = 2
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=FRAMES)
     parser.add_argument("--pretrain-epochs", type=int, default=4)
     parser.add_argument("--pretrain-frames", type=int, default=1024, help="train frames the backbone pretrains on")
-    # 20 epochs (540 steps): z_v's held-out RankMe passes 25% of d after about 13 (issue 13; README "Objective").
+    # 20 epochs (540 steps): z_v's held-out RankMe passes 25% of d after about 13 (docs/training.md, "Objectives").
     parser.add_argument("--epochs", type=int, default=20, help="Kepler encoder training epochs")
     args = parser.parse_args(argv)
     out = args.out
@@ -146,8 +146,8 @@ def main(argv: list[str] | None = None) -> None:
     # The control differs in one factor: state masked in every step (the paper's z_v^vo). The default
     # objective's state terms (h_m, h_e of eq. (2) and h_m(z_v), h_e(z_v)) then have no sample and add 0;
     # nothing replaces them. What applies to vision alone stays: h_v from the empty context, SIGReg on u_v,
-    # z and z_v, batch-standardised targets. (Before issue 19 the control ran the `paper` objective: the
-    # "z_v minus control" row then mixed the objective with the state.)
+    # z and z_v, batch-standardised targets. (A control trained under the `paper` objective would make the
+    # "z_v minus control" row mix the objective with the state.)
     control = train_demo_encoder(out / "lerobot", out / "train_vo", args.epochs, backbone, "vision_only")
     print(f"trained encoders: {encoder}, {control} ({time.time() - t:.0f} s)")
 

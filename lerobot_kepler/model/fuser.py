@@ -6,7 +6,7 @@ scene vector enters as one token per entry, its value scaling a learned per-entr
 W_s for a width-1 input) plus a per-entry position, so a padded entry is one invalid token. One extra always-visible learned
 null key/value is appended to C: the paper leaves open what a query does when every key is blocked
 (z_v of a robot with no camera frame, or a fully hidden context); the null key makes that case finite
-by construction instead of relying on softmax/SDPA edge behaviour (method-notes).
+by construction instead of relying on softmax/SDPA edge behaviour.
 
 Mask convention: every mask in this module is True = valid / may attend (the chunk-packet convention).
 The block mask of eq. (6) is its negation, applied in one place (`CrossAttention`: SDPA's boolean

@@ -19,7 +19,7 @@ UR5_DOF7 = {"ur5": {"robot_id": 1, "dof": 7, "joint_velocity": False, "force_sen
 
 
 @pytest.mark.parametrize("features, name", [("pixels,pixels", "'pixels'"), ("a=ptvit,a=pixels", "'a'"),
-                                            ("pixels:24,pixels:32", "'pixels'"), ("ptvit,pca256,ptvit", "'ptvit'")])
+                                            ("pixels:24,pixels:32", "'pixels'"), ("ptvit,pca64,ptvit", "'ptvit'")])
 def test_duplicate_feature_names_are_refused_before_loading(main_of, converted_copy, tmp_path, refused, tree, features, name):
     data = converted_copy(tmp_path) / "rh20t_cfg3"
     before = tree(data)
@@ -159,7 +159,7 @@ def test_the_converters_out_inside_its_src_is_refused(main_of, rh20t_root, tmp_p
     for scene in sorted((rh20t_root / "RH20T_cfg3").iterdir())[:1]:
         (src / "RH20T_cfg3" / scene.name).symlink_to(scene)
     proc = main_of("converters.rh20t.__main__")("--src", src, "--out", src / "converted")
-    refused(proc, "python -m converters.rh20t", "--out", "inside --src", str(src))
+    refused(proc, "kepler-convert-rh20t", "--out", "inside --src", str(src))
     assert not (src / "converted").exists()
 
 
