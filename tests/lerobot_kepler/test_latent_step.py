@@ -17,6 +17,8 @@ from lerobot.utils.feature_utils import dataset_to_policy_features
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.latent_step import KEPLER_LATENT, KeplerLatentProcessorStep
 
+from .. import tolerances as tol
+
 
 @pytest.fixture(scope="module")
 def encoder_dir(tiny_encoder, tmp_path_factory):
@@ -194,3 +196,53 @@ def test_the_old_module_path_warns_and_is_the_new_module():
         import lerobot_kepler.processor_kepler as old
     assert old is latent_step and old.KeplerLatentProcessorStep is ProcessorStepRegistry.get(latent_step.REGISTRY_NAME)
     assert all(w.filename == __file__ for w in caught)
+
+
+# ---- the scene is masked at export ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scene_encoder_dir(tmp_path_factory):
+    from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
+    from lerobot_kepler.model.modeling_kepler import KeplerEncoder
+
+    torch.manual_seed(0)
+    encoder = KeplerEncoder(KeplerEncoderConfig.tiny(backbone_kwargs={"depth": 1}, scene_dim=17)).eval()
+    return encoder.save_pretrained(tmp_path_factory.mktemp("scene_encoder"))
+
+
+def _sawyer_frame(seed: int) -> dict:
+    """A batch of 2 MetaWorld-like observations: camera, the sawyer's state streams, its scene and its
+    environment state."""
+    g = torch.Generator().manual_seed(seed)
+    window_mask = torch.zeros(2, kf.EE_WINDOW_ROWS)
+    window_mask[:, :5] = 1
+    return {kf.IMAGE: torch.rand(2, 3, 48, 64, generator=torch.Generator().manual_seed(0)),
+            kf.STATE: torch.randn(2, kf.STATE_DIM, generator=torch.Generator().manual_seed(1)),
+            kf.JOINT_VELOCITY: torch.randn(2, kf.MAX_JOINTS, generator=torch.Generator().manual_seed(2)),
+            kf.EE_WINDOW: torch.randn(2, kf.EE_WINDOW_ROWS, kf.EE_SAMPLE_DIM, generator=torch.Generator().manual_seed(3)),
+            kf.EE_WINDOW_MASK: window_mask, kf.SOURCE_TIMESTAMP_MS: torch.zeros(2, dtype=torch.int64),
+            kf.SCENE_STATE: torch.randn(2, 17, generator=g), kf.SCENE_STATE_MASK: (torch.rand(2, 17, generator=g) > 0.3).float(),
+            kf.ENVIRONMENT_STATE: torch.randn(2, 4, generator=g)}
+
+
+@pytest.mark.parametrize("latent", ["z_v", "z", "z_state"])
+def test_what_the_step_exports_is_unchanged_when_only_the_scene_changes(scene_encoder_dir, latent):
+    """An encoder trained with a scene (scene_dim 17, MetaWorld's) reads it only as a training target: the
+    exported latent and tokens of frames that differ in observation.scene_state (its mask) and
+    observation.environment_state alone are the same bits."""
+    step = KeplerLatentProcessorStep(encoder_path=str(scene_encoder_dir), latent=latent, robot_type="sawyer",
+                                     tokens_key=kf.KEPLER_TOKENS)
+    frames = [_sawyer_frame(seed) for seed in (10, 11)]
+    assert not torch.equal(frames[0][kf.SCENE_STATE], frames[1][kf.SCENE_STATE])
+    out = [step.observation(dict(frame)) for frame in frames]
+    for key in (KEPLER_LATENT, kf.KEPLER_TOKENS):
+        assert torch.equal(out[0][key], out[1][key]), key
+    # the encoder itself does read the scene where a packet carries it: z of the two frames' packets differs
+    from lerobot_kepler.spec.packet import build_packet
+    from lerobot_kepler.spec.robots import get_robot
+
+    encoder = step.encoder
+    with torch.no_grad():
+        z = [encoder.encode({**build_packet(f, get_robot("sawyer")), "rgb": f[kf.IMAGE]}) for f in frames]
+    assert (z[0] - z[1]).abs().max() > tol.encoder_outputs(z[0].abs().max(), encoder)
