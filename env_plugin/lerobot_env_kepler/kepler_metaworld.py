@@ -12,7 +12,7 @@ passes through as `observation.<key>`. So the recorder (converters.metaworld.rec
 produce the same features from the same code, and the dataset keeps the contract's names unchanged.
 
 Streams MetaWorld itself does not give:
-- F/T: a simulated wrist sensor, the contact wrench on the hand in the hand frame (`wrist_ft.py`), at every
+- F/T: a simulated wrist sensor, the contact wrench on the hand in the base frame, as the TCP pose (`wrist_ft.py`), at every
   physics step. `observation.force_torque` is the wrench at the frame; `observation.ee_window` holds the
   `frame_skip` physics steps of the control tick that led to the frame (F/T + TCP pose per step, mask 1),
   each row the state at the start of its step, so `ee_window_dt_ms` = sample time - frame time, the data

@@ -3,9 +3,11 @@
 The Sawyer model carries no F/T sensor, so the wrench is summed from MuJoCo's contact solution: for every
 contact between a body of the hand's subtree (the hand, its claws and finger pads) and any other body,
 `mujoco.mj_contactForce` gives the 6-D contact wrench in the contact frame; it is rotated to the world
-frame, taken about the hand's origin (torque += r x f, r from the hand origin to the contact point) and
-rotated into the hand frame, as a sensor mounted at the wrist flange would measure it. Only contact forces
-enter (no gravity or inertia of the hand), so the wrench is zero in free motion and grows with a push.
+frame and taken about the hand's origin (torque += r x f, r from the hand origin to the contact point): the
+wrench a wrist sensor measures, expressed in the robot base frame as the data contract's other F/T source
+(RH20T's force_torque_base) and the TCP pose are. MetaWorld's Sawyer base sits at the world origin,
+unrotated, so base axes are world axes. Only contact forces enter (no gravity or inertia of the hand), so
+the wrench is zero in free motion and grows with a push.
 
 Sign: MuJoCo's contact frame has its normal pointing from geom1 to geom2 and the solved force acts on
 geom2 along it (the reaction on geom1); the wrench here is the one acting ON the hand.
@@ -43,9 +45,9 @@ def tcp_pose(data) -> np.ndarray:
 
 def hand_wrench(model, data, hand: np.ndarray) -> np.ndarray:
     """The contact wrench acting on the bodies `hand` (subtree_bodies), [6]: Fx Fy Fz (N), Tx Ty Tz (N·m)
-    in the hand frame, torque about the hand origin. Contacts inside the subtree cancel and are skipped."""
+    in the base (= world) frame, torque about the hand origin. Contacts inside the subtree cancel and are skipped."""
     body = data.body(HAND_BODY)
-    origin, to_hand = body.xpos, body.xmat.reshape(3, 3).T  # xmat: hand -> world
+    origin = body.xpos
     force, torque = np.zeros(3), np.zeros(3)
     ncon = data.ncon
     if ncon == 0:
@@ -60,7 +62,7 @@ def hand_wrench(model, data, hand: np.ndarray) -> np.ndarray:
         f, t = sign * frame.T @ wrench[:3], sign * frame.T @ wrench[3:]
         force += f
         torque += t + np.cross(data.contact.pos[i] - origin, f)
-    return np.concatenate([to_hand @ force, to_hand @ torque]).astype(np.float32)
+    return np.concatenate([force, torque]).astype(np.float32)
 
 
 class SubstepRecorder:

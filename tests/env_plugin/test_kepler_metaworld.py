@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import gc
 
+import mujoco
 import numpy as np
+import pytest
 from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.metaworld import MetaworldEnv
 from lerobot.envs.utils import preprocess_observation
@@ -14,6 +16,7 @@ from lerobot.envs.utils import preprocess_observation
 from lerobot_env_kepler import ENV_TYPE, KeplerMetaworldEnvConfig
 from lerobot_env_kepler.kepler_metaworld import (SAWYER_JOINTS, SCENE_DIM, SCENE_NAMES, STREAM_KEYS, KeplerMetaworldEnv,
                                                    free_render_contexts)
+from lerobot_env_kepler.wrist_ft import hand_wrench, subtree_bodies
 from lerobot_kepler.spec import features as kf
 from lerobot_kepler.spec.robots import get_robot
 
@@ -54,6 +57,8 @@ def test_sawyer_schema_limits_are_the_model_files():
     try:
         env.reset(seed=0)
         model_limits = [tuple(env._env.model.joint(j).range) for j in SAWYER_JOINTS]
+        base = env._env.data.body("base")  # TCP pose and F/T are world-frame values: base-frame ones only so
+        assert not base.xpos.any() and np.array_equal(base.xquat, [1, 0, 0, 0])
     finally:
         env.close()
     # the schema writes the model's ranges with 4 decimals
@@ -77,6 +82,26 @@ def test_a_closed_env_leaves_the_frames_of_another_intact():
         assert np.array_equal(env.render(), first)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("hand_geom, table_geom, hand_first", [
+    ('type="sphere" size="0.05"', 'type="box" size="1 1 0.5" pos="0 0 -0.5"', True),  # MuJoCo orders a pair by geom type
+    ('type="box" size="0.05 0.05 0.05"', 'type="plane" size="1 1 0.1"', False)])
+def test_the_wrench_is_the_one_on_the_hand_whichever_geom_mujoco_lists_first(hand_geom, table_geom, hand_first):
+    """A hand resting on a table: the table pushes it up with its weight, in world (= base) axes, whether the
+    contact's geom1 (from which MuJoCo's contact normal points) is the hand's or the table's."""
+    hand = f'<body name="hand" pos="0 0 0.1"><freejoint/><geom {hand_geom} mass="2"/></body>'
+    table = f'<body name="table"><geom {table_geom}/></body>'
+    model = mujoco.MjModel.from_xml_string(f"<mujoco><worldbody>{hand}{table}</worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    for _ in range(2000):  # 4 s: settled
+        mujoco.mj_step(model, data)
+    mujoco.mj_forward(model, data)
+    inside = subtree_bodies(model, "hand")
+    assert data.ncon >= 1 and all(inside[model.geom_bodyid[data.contact.geom1[:data.ncon]]] == hand_first)
+    wrench, weight = hand_wrench(model, data, inside), float(model.body("hand").mass[0] * -model.opt.gravity[2])
+    assert abs(wrench[2] - weight) < abs(wrench[2] + weight)  # up, not down: the force on the hand, not on the table
+    assert np.abs(wrench[:2]).max() < wrench[2] / 2 and np.abs(wrench[3:]).max() < wrench[2] / 2
 
 
 def _expert_rollout(env, seed: int, steps: int) -> tuple[list[dict], list[np.ndarray]]:
