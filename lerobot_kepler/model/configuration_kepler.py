@@ -26,7 +26,7 @@ MODEL_TYPE = "kepler_encoder"
 
 
 # int fields that are not sizes or counts (every other int field must be >= 1).
-NON_COUNT_FIELDS = ("backbone_seed",)
+NON_COUNT_FIELDS = ("backbone_seed", "scene_dim")
 # The training data's description (optional; kepler-train fills it): see the fields' comment.
 TRAINED_ON = ("trained_camera_keys", "trained_frame_sizes", "trained_robot_types")
 
@@ -93,6 +93,9 @@ class KeplerEncoderConfig:
     motor_channels: int = MOTOR_CHANNELS
     ee_rows: int = EE_WINDOW_ROWS
     ee_channels: int = EE_CHANNELS
+    # Scene tokens (the masked modality "s", spec/latents.py): the width S of the scene vector, one token per
+    # entry; 0 = no scene (the default: such an encoder computes what it did before the scene existed).
+    scene_dim: int = 0
     # What the encoder was trained on, recorded by kepler-train from its datasets (TRAINED_ON): the camera
     # (video feature) keys its frames came from, their frame sizes [H, W], the robot types. None: not
     # recorded (checkpoints made before these fields, encoders built by hand). They change no weight;
@@ -108,6 +111,8 @@ class KeplerEncoderConfig:
                if name not in NON_COUNT_FIELDS and value is not None and value < 1]
         if bad:
             raise ValueError(f"KeplerEncoderConfig: sizes and counts must be >= 1, got {', '.join(bad)}")
+        if self.scene_dim < 0:
+            raise ValueError(f"KeplerEncoderConfig: scene_dim must be >= 0 (0 = no scene), got {self.scene_dim}")
         if self.dim % self.heads:
             raise ValueError(f"KeplerEncoderConfig: dim={self.dim} must be divisible by heads={self.heads}")
         for name in ("trained_camera_keys", "trained_robot_types"):
