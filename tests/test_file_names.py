@@ -19,6 +19,7 @@ SAME_ROLE = {
     "figures.py": "its subpackage's PNG figures, each with its recipe in the caption",
     "report.py": "its subpackage's results.json and Markdown report, rendered from one list of records",
     "trainer.py": "one training stage's loop and its config (pretraining: the backbone; training: the encoder)",
+    "record.py": "a simulator recorder's config and the loop that writes its datasets (MetaWorld, robosuite)",
     "splits.py": "a converter's splits.csv: the group-held-out split of the datasets it wrote",
     "pipeline.py": "its subpackage's work as a datatrove pipeline on data.executors (the RH20T conversion, the feature cache)",
     "reader.py": "the reader of its subpackage's on-disk format (RH20T's raw scene files, the feature cache's shards)",

@@ -8,10 +8,9 @@ S, S+1, ... are tried in turn until `episodes` successful ones are kept (at most
 failed attempts are dropped but counted in the expert success rate, and every tried seed is listed
 in OUT/record_report.json so the evaluation can avoid all of them.
 
-Camera frames are stored as lossless HEVC (x265 lossless=1, gbrp: RGB planes without chroma
-subsampling) so a decoded frame is bit-identical to the rendered one, and the latent the
-`kepler_latent` step computes live at evaluation time can be checked for equality with the dataset
-column (tests/closed_loop/test_study.py).
+Camera frames are stored as lossless HEVC (converters.lossless_video: x265 lossless=1, gbrp) so a
+decoded frame is bit-identical to the rendered one, and the latent the `kepler_latent` step computes live at
+evaluation time can be checked for equality with the dataset column (tests/closed_loop/test_study.py).
 
 Several recordings may share OUT: each holds OUT's writer lock, and merges its tasks into splits.csv and
 record_report.json (a task's rows and entry are replaced, the others kept), each written atomically after
@@ -22,39 +21,29 @@ recorded with the same settings.
 
 from __future__ import annotations
 
-import json
-import logging
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from lerobot.configs.video import RGBEncoderConfig
 from lerobot.datasets import LeRobotDataset
 from tqdm import tqdm
 
+from converters import recordings
 from converters.metaworld import PROG
 from converters.metaworld.splits import foreign_split, merge_splits
+from converters.lossless_video import lossless_video
 from lerobot_env_kepler.constants import DEFAULT_SIZE, FPS
 from lerobot_env_kepler.kepler_metaworld import STREAM_KEYS, KeplerMetaworldEnv, canonical_task
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.spec import features as kf
-
-logger = logging.getLogger(__name__)
 
 ROBOT_TYPE = "sawyer"
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]  # MetaWorld's mocap action, in [-1, 1]
 SEED_COLUMN = "episode_seed"  # not an observation.* name, so no policy reads it as an input
 SUCCESS_COLUMN = "next.success"
 REWARD_COLUMN = "next.reward"
-REPORT = "record_report.json"
 SETTINGS = ("episodes", "seed", "size", "max_steps", "max_attempts")  # what a kept task must have been recorded with
-
-
-def lossless_video() -> RGBEncoderConfig:
-    return RGBEncoderConfig(vcodec="hevc", pix_fmt="gbrp", crf=None, g=2,
-                            extra_options={"x265-params": "lossless=1:log-level=error"})
 
 
 @dataclass
@@ -125,14 +114,10 @@ def _frame(obs: dict, action, success: bool, reward: float, seed: int, task: str
     return frame
 
 
-def _mark(out: Path, task: str) -> Path:
-    return out / f".recording_{task}"
-
-
 def record_task(cfg: RecordConfig, task: str) -> dict:
     """Write OUT/<task>/ (replacing what `plan` cleared for it) and return the task's report entry."""
     root = cfg.out / task
-    _mark(cfg.out, task).touch()
+    recordings.mark(cfg.out, task).touch()
     shutil.rmtree(root, ignore_errors=True)
     dataset = LeRobotDataset.create(f"local/metaworld_{task}", fps=FPS, features=dataset_features(cfg.size), root=root,
                                     robot_type=ROBOT_TYPE, use_videos=True, rgb_encoder=lossless_video(),
@@ -160,7 +145,7 @@ def record_task(cfg: RecordConfig, task: str) -> dict:
         dataset.finalize()
     if len(kept) < cfg.episodes:
         shutil.rmtree(root)  # too few demonstrations: nothing of this task is kept
-        _mark(cfg.out, task).unlink()
+        recordings.mark(cfg.out, task).unlink()
         raise RuntimeError(f"--task {task}: the expert succeeded on only {len(kept)} of {len(tried)} seeds "
                            f"from {cfg.seed}; need --episodes {cfg.episodes} (raise --max-steps or lower --episodes)")
     n_success = sum(t["success"] for t in tried)
@@ -171,54 +156,22 @@ def record_task(cfg: RecordConfig, task: str) -> dict:
 
 def read_report(out: Path) -> dict:
     """OUT/record_report.json, or an empty one; a damaged file is named."""
-    path = Path(out) / REPORT
-    if not path.is_file():
-        return {"fps": FPS, "robot_type": ROBOT_TYPE, "tasks": [], "splits": {}}
-    try:
-        report = json.loads(path.read_text())
-        if not isinstance(report.get("tasks"), list):
-            raise ValueError("no list of tasks")
-    except ValueError as err:
-        raise ValueError(f"{path}: empty or broken record report ({err}); remove it (and what it lists) to record afresh") from None
-    return report
+    return recordings.read_report(out, "tasks", _header())
 
 
 def plan(cfg: RecordConfig, report: dict) -> list[str]:
-    """The tasks to record: those without a dataset, one left unfinished (its mark), and with --overwrite
-    every one. A finished task recorded with the same settings is kept; with other settings (or by
-    another writer) it is refused before any work."""
-    entries = {t["task"]: t for t in report["tasks"]}
-    todo = []
-    for task in cfg.tasks:
-        root = cfg.out / task
-        if not root.exists() or cfg.overwrite:
-            todo.append(task)
-        elif _mark(cfg.out, task).exists():
-            logger.warning("WARNING: %s: left unfinished by an earlier run; recording it again", root)
-            todo.append(task)
-        elif (old := entries.get(task, {}).get("config")) != cfg.settings():
-            if old is None:
-                why = f"not listed in {cfg.out / REPORT}"
-            else:
-                why = "recorded with " + ", ".join(f"--{k.replace('_', '-')} {old.get(k)} (now {v})"
-                                                   for k, v in cfg.settings().items() if old.get(k) != v)
-            raise FileExistsError(f"{root}: already exists, {why}; pass --overwrite to replace it")
-        else:
-            logger.info("%s: already recorded with these settings; kept", root)
-    return todo
+    """The tasks to record (converters.recordings.plan): those without a dataset, one left unfinished, and with
+    --overwrite every one; a finished task recorded with other settings is refused before any work."""
+    return recordings.plan(cfg.out, cfg.tasks, {t["task"]: t for t in report["tasks"]}, cfg.settings(), cfg.overwrite)
 
 
 def merge_report(out: Path, entry: dict, splits) -> dict:
     """Replace `entry`'s task in OUT/record_report.json, keep the others; atomic (temp file + rename)."""
-    report = read_report(out)
-    tasks = [t for t in report["tasks"] if t["task"] != entry["task"]]
-    at = next((i for i, t in enumerate(report["tasks"]) if t["task"] == entry["task"]), len(tasks))
-    tasks.insert(at, entry)
-    report = {"fps": FPS, "robot_type": ROBOT_TYPE, "tasks": tasks, "splits": splits.groupby("split").size().to_dict()}
-    tmp = out / (REPORT + ".tmp")
-    tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, out / REPORT)
-    return report
+    return recordings.merge_report(out, "tasks", "task", entry, _header(), splits)
+
+
+def _header() -> dict:
+    return {"fps": FPS, "robot_type": ROBOT_TYPE}
 
 
 def record(cfg: RecordConfig) -> dict:
@@ -230,5 +183,5 @@ def record(cfg: RecordConfig) -> dict:
         for task in plan(cfg, report):
             entry = record_task(cfg, task)
             report = merge_report(cfg.out, entry, merge_splits(cfg.out, task, entry["kept_seeds"]))
-            _mark(cfg.out, task).unlink()
+            recordings.mark(cfg.out, task).unlink()
     return report

@@ -5,20 +5,20 @@ rule the Kepler tools apply to a dataset without an RH20T sidecar (`lerobot_kepl
 over `episode_index`, keyed by the dataset folder's name), so `kepler-train` and
 `kepler-pretrain-backbone` train on exactly the rows this file calls "train" and hold out the rest.
 
-Recordings into one folder share its splits.csv: each one replaces its own task's rows and keeps the
-others (`merge_splits`); a folder whose splits.csv is another tool's (an RH20T group split) is refused.
+Recordings into one folder share its splits.csv (converters.episode_splits): each one replaces its own task's
+rows and keeps the others (`merge_splits`); a folder whose splits.csv is another tool's (an RH20T group split)
+is refused.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pandas as pd
 
+from converters import episode_splits
 from lerobot_kepler.data.datasets import hash_split
 
-SPLITS_FILE = "splits.csv"
 COLUMNS = ["dataset", "task", "episode_index", "seed", "group_key", "split"]
 
 
@@ -34,41 +34,14 @@ def splits_table(task: str, seeds: list[int]) -> pd.DataFrame:
 def foreign_split(out: Path) -> str | None:
     """Why OUT/splits.csv is not this recorder's to merge into (another tool's split, e.g. an RH20T
     conversion's group split), or None when it is absent or a MetaWorld episode split."""
-    path = Path(out) / SPLITS_FILE
-    if not path.is_file():
-        return None
-    try:
-        header = list(pd.read_csv(path, nrows=0).columns)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
-        return f"{path}: cannot read the split file ({err})"
-    if missing := [c for c in COLUMNS if c not in header]:
-        return (f"{path}: another tool's split file (columns {', '.join(header)}; lacks {', '.join(missing)}); "
-                "recording here would replace its rows: use another --out")
-    return None
+    return episode_splits.foreign_split(out, COLUMNS)
 
 
 def merge_splits(out: Path, task: str, seeds: list[int]) -> pd.DataFrame:
     """Replace `task`'s rows of OUT/splits.csv by its new ones, keeping every other dataset's, and write the
     file atomically (temp file + rename); the caller holds OUT's writer lock. Returns the merged table."""
-    path = Path(out) / SPLITS_FILE
-    kept = []
-    if path.is_file():
-        old = read_splits(out)
-        kept = [old[old["dataset"].astype(str) != task]]
-    table = pd.concat([*kept, splits_table(task, seeds)], ignore_index=True)
-    tmp = path.with_name(SPLITS_FILE + ".tmp")
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-    return table
+    return episode_splits.merge_rows(out, task, splits_table(task, seeds))
 
 
 def read_splits(out: Path) -> pd.DataFrame:
-    path = Path(out) / SPLITS_FILE
-    try:
-        table = pd.read_csv(path)
-    except (OSError, pd.errors.ParserError) as err:
-        raise ValueError(f"{path}: cannot read the split file ({err})") from err
-    missing = [c for c in COLUMNS if c not in table.columns]
-    if missing:
-        raise ValueError(f"{path}: lacks columns {missing}")
-    return table
+    return episode_splits.read_splits(out, COLUMNS)

@@ -5,9 +5,6 @@ its frames bit for bit, its split is the one the Kepler tools use, and lerobot-d
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +20,7 @@ from lerobot_kepler.data.datasets import hash_split, load_dataset
 from lerobot_kepler.spec import features as kf
 
 from .. import tolerances as tol
+from .doctor import doctor_verdict, failing
 
 TASK = "reach-v3"
 SEED = 100
@@ -100,15 +98,8 @@ def test_split_is_the_one_the_kepler_tools_use(recorded):
 
 
 def test_lerobot_doctor_finds_no_fail(recorded):
-    doctor = shutil.which("lerobot-doctor") or str(Path(sys.executable).with_name("lerobot-doctor"))
-    # lerobot-doctor 0.2.0's `anomalies` check crashes on a constant 2-D feature (the all-zero F/T part of
-    # ee_window; see tests/converters/test_outside_judges.py), so it runs every other check.
-    checks = "metadata,temporal,actions,videos,statistics,episodes,consistency,training,portability,per_episode"
-    done = subprocess.run([doctor, "check", str(recorded / TASK), "--json", "--checks", checks],
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    verdict = json.loads(done.stdout)
-    assert verdict["overall_severity"] in ("PASS", "WARN"), [c["name"] for c in verdict["checks"] if c["severity"] == "FAIL"]
+    verdict = doctor_verdict(recorded / TASK)
+    assert verdict["overall_severity"] in ("PASS", "WARN"), failing(verdict)
 
 
 def test_unknown_task_is_one_clear_error(tmp_path, capsys):
