@@ -1,0 +1,68 @@
+"""`python -m converters.robosuite --robot Panda UR5e IIWA Kinova3 --task Lift Door Wipe --episodes N --seed S --out DIR`.
+
+Records scripted contact-rich episodes in robosuite (real contact physics, each arm's wrist F/T sensor) and
+writes one LeRobotDataset v3 per (arm, task) under DIR/<arm>_<task>/, DIR/splits.csv (a group split by
+scene) and DIR/record_report.json (per episode: seed, success, score; per dataset: speed and F/T at
+contact). Recordings into one DIR merge. Interrupted, rerun the same command: finished datasets are kept
+and the unfinished one is recorded again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from converters.robosuite import PROG
+from lerobot_kepler.cli_args import non_negative_int, run_cli
+
+# Only light modules above: robosuite, MuJoCo and LeRobot are imported once the arguments are checked.
+RESUME = "(finished datasets are kept; the unfinished one is recorded again)"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--robot", nargs="+", required=True, help="arms: Panda UR5e IIWA Kinova3")
+    parser.add_argument("--task", nargs="+", required=True, help="tasks: Lift Door Wipe")
+    # counts are checked by RecordConfig, so a bad value is one line `prog: error: ...` like a bad name
+    parser.add_argument("--episodes", required=True, help="episodes (scenes, seeds S .. S+N-1) per arm and task")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="first scene seed")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--size", default="96", help="square camera frame size (pixels, >= 16)")
+    parser.add_argument("--overwrite", action="store_true", help="replace datasets already recorded")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def _count(flag: str, text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: wants an integer") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def work() -> int:
+        from converters.robosuite.record import RecordConfig, record
+
+        cfg = RecordConfig(robots=args.robot, tasks=args.task, episodes=_count("--episodes", args.episodes),
+                           seed=args.seed, out=args.out, size=_count("--size", args.size),
+                           overwrite=args.overwrite, progress=not args.no_progress)
+        report = record(cfg)
+        entries = {d["dataset"]: d for d in report["datasets"]}
+        for name, _, _ in cfg.datasets():
+            d = entries[name]
+            contact = d["ft_norm"]["contact"]["median_N"]
+            print(f"{name}: {len(d['episodes'])} episodes, {d['frames']} frames ({d['frames_per_s']:.1f} frames/s); "
+                  f"success {d['successes']}/{len(d['episodes'])}; |F| median at contact "
+                  f"{'-' if contact is None else f'{contact:.1f}'} N, free {d['ft_norm']['free']['median_N']:.2f} N")
+        print(f"splits: {report['splits']} -> {args.out}/splits.csv")
+        return 0
+
+    return run_cli(PROG, work, resume=lambda: RESUME)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
