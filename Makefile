@@ -30,6 +30,7 @@ $(STAMP): pyproject.toml policies_stub/pyproject.toml env_plugin/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]" -e ./policies_stub -e ./env_plugin
+	$(PY) -m pip install -q --no-deps robosuite==1.5.2  # its deps are the [robosuite] extra (pyproject.toml says why)
 	touch $(STAMP)
 
 install: $(STAMP)
