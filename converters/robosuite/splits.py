@@ -5,8 +5,8 @@ script's waypoints (episode.script_rng), and every arm records the same scene. S
 
     key = "robosuite/{task}/seed{seed}"   (no arm in it: the four arms' episodes of a scene form one group)
 
-and the group is "test" when the project's split hash u(key) < 0.3 (lerobot_kepler.spec.split_hash, the rule
-of the RH20T converter's group split, converters/rh20t/splits.py), else "train". A group's split depends on
+and the group is "test" when the project's split hash u(key) < 0.3, "val" when 0.3 <= u < 0.45, else "train"
+(lerobot_kepler.spec.split_hash, the rule of the RH20T converter's group split, converters/rh20t/splits.py). A group's split depends on
 its key only: it never changes when arms, tasks or seeds are added. The file is an episode split
 (converters.episode_splits), which the Kepler tools read with group_key as the bootstrap's cluster.
 """
@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from lerobot_kepler.spec.split_hash import HELD_OUT_FRACTION as TEST_FRACTION
-from lerobot_kepler.spec.split_hash import unit_hash
+from lerobot_kepler.spec.split_hash import split_of_hash, unit_hash
 
 COLUMNS = ["dataset", "robot", "task", "episode_index", "seed", "group_key", "split", "hash_u"]
 
@@ -26,7 +25,7 @@ def group_key(task: str, seed: int) -> str:
 
 
 def split_of(task: str, seed: int) -> str:
-    return "test" if unit_hash(group_key(task, seed)) < TEST_FRACTION else "train"
+    return split_of_hash(unit_hash(group_key(task, seed)))
 
 
 def splits_table(dataset: str, robot: str, task: str, seeds: list[int]) -> pd.DataFrame:
