@@ -3,8 +3,9 @@
 Records scripted contact-rich episodes in robosuite (real contact physics, each arm's wrist F/T sensor) and
 writes one LeRobotDataset v3 per (arm, task) under DIR/<arm>_<task>/, DIR/splits.csv (a group split by
 scene) and DIR/record_report.json (per episode: seed, success, score; per dataset: speed and F/T at
-contact). Recordings into one DIR merge. Interrupted, rerun the same command: finished datasets are kept
-and the unfinished one is recorded again.
+contact). Recordings into one DIR merge. A rerun with a larger --episodes extends every dataset by the next
+seeds; interrupted, rerun the same command: recorded episodes are kept and the checkpoint under way (at most
+2 episodes of one dataset) is recorded again.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from converters.robosuite import PROG
 from lerobot_kepler.cli_args import non_negative_int, run_cli
 
 # Only light modules above: robosuite, MuJoCo and LeRobot are imported once the arguments are checked.
-RESUME = "(finished datasets are kept; the unfinished one is recorded again)"
+RESUME = "(recorded episodes are kept; the checkpoint under way is recorded again)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,7 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=non_negative_int, default=0, help="first scene seed")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--size", default="96", help="square camera frame size (pixels, >= 16)")
-    parser.add_argument("--overwrite", action="store_true", help="replace datasets already recorded")
+    parser.add_argument("--overwrite", action="store_true", help="replace datasets already recorded (without it: keep or extend them)")
+    parser.add_argument("--minutes", help="start no checkpoint (2 episodes of one dataset) after this many minutes; "
+                                           "a rerun extends the datasets")
     parser.add_argument("--no-progress", action="store_true")
     return parser
 
@@ -41,6 +44,13 @@ def _count(flag: str, text: str) -> int:
         raise ValueError(f"{flag} {text!r}: wants an integer") from None
 
 
+def _number(flag: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: wants a number") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
@@ -49,10 +59,14 @@ def main(argv: list[str] | None = None) -> int:
 
         cfg = RecordConfig(robots=args.robot, tasks=args.task, episodes=_count("--episodes", args.episodes),
                            seed=args.seed, out=args.out, size=_count("--size", args.size),
-                           overwrite=args.overwrite, progress=not args.no_progress)
+                           overwrite=args.overwrite, progress=not args.no_progress,
+                           minutes=None if args.minutes is None else _number("--minutes", args.minutes))
         report = record(cfg)
         entries = {d["dataset"]: d for d in report["datasets"]}
         for name, _, _ in cfg.datasets():
+            if name not in entries:  # --minutes spent before its first checkpoint
+                print(f"{name}: not recorded yet")
+                continue
             d = entries[name]
             contact = d["ft_norm"]["contact"]["median_N"]
             print(f"{name}: {len(d['episodes'])} episodes, {d['frames']} frames ({d['frames_per_s']:.1f} frames/s); "

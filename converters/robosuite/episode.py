@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from converters.robosuite.scripts import OPEN, SCRIPTS, follow
-from converters.robosuite.sim import CONTROL_HZ, STEPS_PER_FRAME, TASKS, Streams, make_env
+from converters.robosuite.sim import CONTROL_HZ, STEPS_PER_FRAME, TASKS, Camera, Streams, make_env
 from lerobot_kepler.spec import features as kf
 
 TASK_TEXT = {"Lift": "lift the cube", "Door": "open the door", "Wipe": "wipe the table"}
@@ -49,10 +49,11 @@ def _score(env, task: str, start: dict) -> float:
     return len(env.wiped_markers) / env.num_markers
 
 
-def run_episode(robot: str, task: str, seed: int, size: int, gripper_stroke_m: float) -> Episode:
-    env, streams = make_env(robot, task, seed), None
+def run_episode(robot: str, task: str, seed: int, camera: Camera, gripper_stroke_m: float) -> Episode:
+    """Scene `seed` of `task` on `robot` in a fresh env, its frames rendered by `camera` (one per dataset)."""
+    env = make_env(robot, task, seed)
     try:
-        streams = Streams(env, size)
+        streams = Streams(env, camera)
         controller = env.robots[0].part_controllers["right"]
         rotvec = Rotation.from_matrix(controller.ref_ori_mat).as_rotvec()  # hold the reset's orientation
         start_pos = controller.ref_pos.copy()
@@ -72,8 +73,6 @@ def run_episode(robot: str, task: str, seed: int, size: int, gripper_stroke_m: f
                 images.append(streams.render())
         episode = Episode(success=success or bool(env._check_success()), score=float(best))
     finally:
-        if streams is not None:
-            streams.close()
         env.close()
     text = f"{task}: {TASK_TEXT[task]}"
     for k, image in enumerate(images):

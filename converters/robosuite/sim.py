@@ -4,9 +4,11 @@ Control: robosuite's OSC_POSE arm controller with absolute targets in the world 
 operational-space waypoints), at CONTROL_HZ = 100, the rate of RH20T's wrist stream; each control step
 advances the physics 5 x 2 ms. The camera ticks every CONTROL_HZ / FPS = 10 control steps (10 Hz).
 
-Rendering is headless (MUJOCO_GL=egl unless set; osmesa also works) by a MuJoCo renderer of the frame's size
-(robosuite's own offscreen context is not made: it costs seconds per env), with the shadow map, MSAA and
-reflections off as in the MetaWorld env plugin (they dominate a small frame's render time on a CPU).
+Rendering is headless (MUJOCO_GL=egl unless set; osmesa also works) by one `Camera` per dataset: a GL context
+and MuJoCo render context of the frame's size, with the shadow map, MSAA and reflections off as in the
+MetaWorld env plugin. robosuite's own offscreen context is never made, and the render context is made once
+and reused by every episode's fresh env of one (arm, task): uploading the scene's textures into it takes
+seconds on a software GL (Mesa llvmpipe), which a context per episode would pay again each time.
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ def make_env(robot: str, task: str, seed: int):
 class Streams:
     """The Kepler streams of one env, read after each control step (`sample`) or at a camera tick (`render`)."""
 
-    def __init__(self, env, size: int):
-        self.env, self.size = env, size
+    def __init__(self, env, camera: Camera | None):  # None: a Streams that never renders
+        self.env, self.camera = env, camera
         self.model, self.data = env.sim.model._model, env.sim.data._data
         robot = env.robots[0]
         self.robot = robot
@@ -69,9 +71,6 @@ class Streams:
         self.sensor = WristSensor(self.model, self.data, sensors["force_ee"], sensors["torque_ee"])
         self.tool_geoms = {self.model.geom(g).id for g in gripper.contact_geoms}
         self.robot_geoms = self.tool_geoms | {self.model.geom(g).id for g in robot.robot_model.contact_geoms}
-        self.model.vis.quality.shadowsize = 0  # before the render context exists, which allocates them
-        self.model.vis.quality.offsamples = 0
-        self.renderer = mujoco.Renderer(self.model, height=size, width=size)
 
     def base_rot(self) -> np.ndarray:
         return self.data.xmat[self.base].reshape(3, 3)
@@ -110,10 +109,59 @@ class Streams:
 
     def render(self) -> np.ndarray:
         """The camera frame now, [size, size, 3] uint8."""
-        self.renderer.update_scene(self.data, camera=CAMERA)
-        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        return self.renderer.render().copy()
+        return self.camera.render(self.model, self.data)
+
+
+def _assets(model) -> tuple:
+    """What a render context holds of a model: its meshes, textures, height fields and skins, by count and size."""
+    return (model.nmesh, tuple(model.mesh_vertnum), tuple(model.mesh_facenum), model.ntex, tuple(model.tex_width),
+            tuple(model.tex_height), model.nhfield, model.nskin, model.nmat)
+
+
+class Camera:
+    """The `CAMERA` view of a scene, [size, size, 3] uint8, rendered offscreen by one reusable render context.
+
+    The context is made from the first model rendered and serves every later model with the same assets (the
+    fresh env of each episode of one arm and task: the layout differs, the meshes and textures do not); a model
+    with other assets gets a context of its own."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.gl = mujoco.GLContext(size, size)
+        self.context, self.assets = None, None
+        self.option, self.camera = mujoco.MjvOption(), mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.rect = mujoco.MjrRect(0, 0, size, size)
+        self.pixels = np.empty((size, size, 3), np.uint8)
+
+    def _context_for(self, model) -> None:
+        if self.context is not None and _assets(model) == self.assets:
+            return
+        if self.size > min(model.vis.global_.offwidth, model.vis.global_.offheight):
+            raise ValueError(f"--size {self.size}: larger than the model's offscreen buffer "
+                             f"({model.vis.global_.offwidth} x {model.vis.global_.offheight})")
+        model.vis.quality.shadowsize = 0  # before the render context exists, which allocates them
+        model.vis.quality.offsamples = 0
+        if self.context is not None:
+            self.context.free()
+        self.context, self.assets = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150), _assets(model)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
+        self.scene = mujoco.MjvScene(model, maxgeom=10000)
+
+    def render(self, model, data) -> np.ndarray:
+        self.gl.make_current()  # a recording holds one Camera per dataset: this one's GL context draws
+        self._context_for(model)
+        self.camera.fixedcamid = model.camera(CAMERA).id
+        mujoco.mjv_updateScene(model, data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        mujoco.mjr_render(self.rect, self.scene, self.context)
+        mujoco.mjr_readPixels(self.pixels, None, self.rect, self.context)
+        return np.flipud(self.pixels).copy()  # OpenGL's rows run bottom-up
 
     def close(self) -> None:
-        self.renderer.close()
+        if self.context is not None:
+            self.gl.make_current()
+            self.context.free()
+            self.context = None
+        self.gl.free()
