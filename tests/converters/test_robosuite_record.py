@@ -90,9 +90,8 @@ def test_force_torque_changes_at_contact(recorded, columns):
     exceed the largest free-motion reading plus m g: no pose or inertia explains it. And in free motion the
     zeroing must hold: an unzeroed reading would be about m g in every frame, the zeroed one stays below m g / 2."""
     env = make_env(ROBOT, TASK, SEED)
-    streams = Streams(env, 16)
+    streams = Streams(env, None)
     weight = streams.sensor.mass * float(np.linalg.norm(env.sim.model.opt.gravity))
-    streams.close()
     env.close()
     norm = np.linalg.norm(columns[kf.FORCE_TORQUE][:, :3], axis=1)
     contact = columns[CONTACT_COLUMN].ravel().astype(bool)
@@ -121,14 +120,16 @@ def test_split_is_by_scene_and_read_by_the_kepler_tools(recorded):
     probe = load_dataset(recorded / NAME)
     assert probe.split_source == str(recorded / "splits.csv")
     held = {int(e): bool(h) for e, h in zip(probe.columns["episode_index"].ravel(), probe.held_out, strict=True)}
-    assert {int(r.episode_index): r.split == "test" for r in table.itertuples()} == held
+    assert {int(r.episode_index): r.split != "train" for r in table.itertuples()} == held
+    assert {int(r.episode_index): r.split == "val" for r in table.itertuples()} == dict(
+        zip(probe.columns["episode_index"].ravel().tolist(), probe.validation.tolist(), strict=True))
     assert set(probe.group) == set(table["group_key"])
     # Every arm's episode of a scene lands in the scene's split: a group never straddles train and test.
     seeds = list(range(40))
     rows = pd.concat([splits_table(f"{r.lower()}_{t.lower()}", r, t, seeds) for r in ROBOTS for t in ("Lift", "Wipe")])
     assert (rows.groupby("group_key")["split"].nunique() == 1).all()
     assert rows.groupby("group_key")["robot"].nunique().eq(len(ROBOTS)).all()
-    assert set(rows["split"]) == {"train", "test"}
+    assert set(rows["split"]) == {"train", "val", "test"}
 
 
 def test_lerobot_doctor_finds_no_fail(recorded):
@@ -141,12 +142,11 @@ def test_robot_schema_is_the_models(robot):
     """dof, joint limits and the F/T sensor of the schema are those of the loaded MuJoCo model."""
     env = make_env(robot, "Lift", 0)
     try:
-        streams = Streams(env, 16)
+        streams = Streams(env, None)
         model = streams.model
         limits = [tuple(model.jnt_range[j]) if model.jnt_limited[j] else (-UNLIMITED_JOINT_RAD, UNLIMITED_JOINT_RAD)
                   for j in streams.joints]
         assert streams.sensor.mass > 0  # the sensor exists and carries the tool
-        streams.close()
     finally:
         env.close()
     schema = get_robot(ROBOT_TYPE[robot])
@@ -160,6 +160,8 @@ def test_robot_schema_is_the_models(robot):
     (["--task", "Stack"], "--task 'Stack'"),
     (["--episodes", "0"], "--episodes 0"),
     (["--episodes", "two"], "--episodes 'two'"),
+    (["--minutes", "0"], "--minutes 0"),
+    (["--minutes", "soon"], "--minutes 'soon'"),
 ])
 def test_bad_arguments_are_one_line(tmp_path, capsys, args, named):
     base = {"--robot": "Panda", "--task": "Lift", "--episodes": "1"}
@@ -171,12 +173,53 @@ def test_bad_arguments_are_one_line(tmp_path, capsys, args, named):
     assert not (tmp_path / "x").exists()  # refused before any work
 
 
-def test_rerun_keeps_or_refuses_a_finished_dataset(recorded, capsys):
-    before = (recorded / "record_report.json").read_text()
+def test_rerun_keeps_refuses_extends_and_resumes(recorded, columns, capsys, monkeypatch):
+    """Same settings: kept. Other --size or fewer --episodes: refused in one line. --minutes spent: nothing
+    started. A larger --episodes interrupted (Ctrl-C) in the middle of its checkpoint, then rerun: the dataset
+    holds the recorded episodes unchanged plus the new seed, once, and reads in LeRobot's reader."""
+    from lerobot.datasets import LeRobotDataset
+
+    import converters.robosuite.episode as episode_module
+    from converters.robosuite.record import backup
+    from converters.recordings import mark
+
+    report_path = recorded / "record_report.json"
+    before = json.loads(report_path.read_text())["datasets"]
     common = ["--robot", ROBOT, "--task", TASK, "--seed", str(SEED), "--out", str(recorded), "--no-progress"]
     assert main([*common, "--episodes", "2", "--size", str(SIZE)]) == 0  # same settings: kept, not re-recorded
-    assert json.loads((recorded / "record_report.json").read_text())["datasets"] == json.loads(before)["datasets"]
+    assert main([*common, "--episodes", "4", "--size", str(SIZE), "--minutes", "1e-9"]) == 0  # spent: nothing started
+    assert json.loads(report_path.read_text())["datasets"] == before
     capsys.readouterr()
-    assert main([*common, "--episodes", "3", "--size", str(SIZE)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--overwrite" in err[0] and "--episodes 2 (now 3)" in err[0], err
+    for argv, named in ((["--episodes", "2", "--size", str(SIZE + 16)], f"--size {SIZE} (now {SIZE + 16})"),
+                        (["--episodes", "1", "--size", str(SIZE)], "already holds 2 episodes")):
+        assert main([*common, *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--overwrite" in err[0] and named in err[0], err
+
+    real = episode_module.run_episode
+
+    def interrupted_at_seed_3(robot, task, seed, *args):
+        if seed == SEED + 3:
+            raise KeyboardInterrupt  # as Ctrl-C: seed 2 of the checkpoint (seeds 2, 3) is already appended
+        return real(robot, task, seed, *args)
+
+    monkeypatch.setattr(episode_module, "run_episode", interrupted_at_seed_3)
+    assert main([*common, "--episodes", "4", "--size", str(SIZE)]) == 130
+    assert mark(recorded, NAME).exists() and backup(recorded, NAME).is_dir()
+    assert json.loads(report_path.read_text())["datasets"] == before  # the report still describes the backup
+    monkeypatch.setattr(episode_module, "run_episode", real)
+    assert main([*common, "--episodes", "3", "--size", str(SIZE)]) == 0
+    assert not mark(recorded, NAME).exists() and not backup(recorded, NAME).exists()
+
+    grown = LeRobotDataset(f"local/{NAME}", root=recorded / NAME, video_backend="pyav")
+    table = grown.hf_dataset.with_format("numpy")[:]
+    seeds = np.asarray(table[SEED_COLUMN]).ravel()
+    assert grown.num_episodes == 3 and sorted(set(seeds.tolist())) == [SEED, SEED + 1, SEED + 2]
+    assert (np.asarray(table["episode_index"]).ravel() == np.repeat([0, 1, 2], np.bincount(seeds - SEED))).all()
+    old = len(columns["index"])  # the two recorded episodes, bit for bit
+    np.testing.assert_array_equal(np.asarray(table[kf.FORCE_TORQUE])[:old], columns[kf.FORCE_TORQUE])
+    assert tuple(grown[len(grown) - 1][kf.IMAGE].shape) == (3, SIZE, SIZE)  # the appended video decodes
+    entry = json.loads(report_path.read_text())["datasets"][0]
+    assert [e["seed"] for e in entry["episodes"]] == [SEED, SEED + 1, SEED + 2] and len(entry["sessions"]) == 2
+    assert entry["frames"] == len(seeds)
+    assert pd.read_csv(recorded / "splits.csv")["seed"].tolist() == [SEED, SEED + 1, SEED + 2]
