@@ -181,15 +181,18 @@ def plan(cfg: RecordConfig, entries: dict[str, dict]) -> dict[str, dict | None]:
     todo = {}
     for name, _, _ in cfg.datasets():
         root, entry = cfg.out / name, entries.get(name)
-        if cfg.overwrite or recordings.mark(cfg.out, name).exists():
+        marked = recordings.mark(cfg.out, name).exists()  # interrupted: `recover` puts back the entry's dataset
+        if cfg.overwrite:
             continue
-        if root.exists() and entry is None:
+        if root.exists() and entry is None and not marked:
             raise FileExistsError(f"{root}: already exists, not listed in {cfg.out / recordings.REPORT}; "
                                   "pass --overwrite to replace it")
-        if root.exists() and (old := entry.get("config")) != cfg.settings():
-            why = ", ".join(f"--{k} {(old or {}).get(k)} (now {v})" for k, v in cfg.settings().items() if (old or {}).get(k) != v)
+        if entry is None or not (root.exists() or marked):
+            continue  # recorded afresh
+        if (old := entry.get("config") or {}) != cfg.settings():
+            why = ", ".join(f"--{k} {old.get(k)} (now {v})" for k, v in cfg.settings().items() if old.get(k) != v)
             raise FileExistsError(f"{root}: already exists, recorded with {why}; pass --overwrite to replace it")
-        if root.exists() and len(entry["episodes"]) > cfg.episodes:
+        if len(entry["episodes"]) > cfg.episodes:
             raise FileExistsError(f"{root}: already holds {len(entry['episodes'])} episodes, more than --episodes "
                                   f"{cfg.episodes}; pass a larger --episodes to extend it or --overwrite to replace it")
     for name, _, _ in cfg.datasets():

@@ -208,6 +208,9 @@ def test_rerun_keeps_refuses_extends_and_resumes(recorded, columns, capsys, monk
     assert mark(recorded, NAME).exists() and backup(recorded, NAME).is_dir()
     assert json.loads(report_path.read_text())["datasets"] == before  # the report still describes the backup
     monkeypatch.setattr(episode_module, "run_episode", real)
+    capsys.readouterr()
+    assert main([*common, "--episodes", "3", "--size", str(SIZE + 16)]) == 2  # resumed only with its own settings
+    assert f"--size {SIZE} (now {SIZE + 16})" in capsys.readouterr().err and mark(recorded, NAME).exists()
     assert main([*common, "--episodes", "3", "--size", str(SIZE)]) == 0
     assert not mark(recorded, NAME).exists() and not backup(recorded, NAME).exists()
 
