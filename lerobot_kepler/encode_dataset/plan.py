@@ -12,6 +12,7 @@ import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from lerobot_kepler.data.provenance import file_sha256
 from lerobot_kepler.spec.features import KEPLER_PATCH_GRID, KEPLER_TOKENS
 from lerobot_kepler.spec.latents import EXPORTED
 from lerobot_kepler.spec.robots import get_robot, known_robots
@@ -67,11 +68,22 @@ class EncodePlan:
         keep = ("dataset", "encoder", "revision", "camera", "latent")
         # the token options only where given, so a run without them resumes as before they existed
         keep += tuple(k for k in ("tokens", "patch_grid") if fields[k])
-        return {**{k: str(fields[k]) for k in keep}, "source_info_sha256": _sha256(self.dataset / "meta" / "info.json")}
+        return {**{k: str(fields[k]) for k in keep}, "source_info_sha256": _sha256(self.dataset / "meta" / "info.json"),
+                "source_sha256": source_sha256(self.dataset)}
 
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def source_sha256(dataset: Path) -> str:
+    """One digest of every file of `dataset`'s data/, videos/ and meta/ (path, size, content): the copy this run
+    writes takes every column and frame from them, so a dataset replaced at the same path between a killed run
+    and its rerun is refused instead of half of it being mixed into the other half."""
+    digest = hashlib.sha256()
+    for path in sorted(p for part in ("data", "videos", "meta") for p in (dataset / part).rglob("*") if p.is_file()):
+        digest.update(f"{path.relative_to(dataset)}\0{path.stat().st_size}\0{file_sha256(path)}\0".encode())
+    return digest.hexdigest()
 
 
 def _read_info(dataset: Path) -> dict:

@@ -131,3 +131,24 @@ def test_unfinished_run_with_other_arguments_is_not_mixed_in(converted_root, enc
     (workdir / "run.json").write_text(json.dumps({"latent": "z", "camera": "elsewhere"}))
     err = _error_line(capsys, ["--dataset", converted_root / SHARD, "--encoder", encoder_dir, "--out", out])
     assert "unfinished run" in err and "--overwrite" in err and not out.exists()
+
+
+def test_an_unfinished_run_over_a_dataset_replaced_since_is_refused(converted_root, encoder_dir, tmp_path, capsys):
+    """The run's record holds a digest of the source's files: the same arguments over a dataset whose files
+    changed (here a data file rewritten with the same rows, uncompressed) give another record, which the store refuses like other arguments."""
+    from lerobot_kepler.encode_dataset.plan import make_plan
+
+    source = tmp_path / "source"
+    shutil.copytree(converted_root / SHARD, source)
+    out = tmp_path / "replaced"
+    before = make_plan(source, str(encoder_dir), out).fingerprint()
+    assert make_plan(source, str(encoder_dir), out).fingerprint() == before  # unchanged files: the run resumes
+    data = next((source / "data").glob("*/*.parquet"))
+    pq.write_table(pq.read_table(data), data, compression="none")
+    after = make_plan(source, str(encoder_dir), out).fingerprint()
+    assert {k for k in before if before[k] != after[k]} == {"source_sha256"}
+    workdir = tmp_path / f".{out.name}.kepler-encode" / "latents"
+    workdir.mkdir(parents=True)
+    (workdir / "run.json").write_text(json.dumps(before))
+    err = _error_line(capsys, ["--dataset", source, "--encoder", encoder_dir, "--out", out])
+    assert "unfinished run" in err and "source_sha256" in err and not out.exists()
