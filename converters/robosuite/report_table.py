@@ -7,8 +7,8 @@ machine's 1-minute load when it finished), and the zeroed wrist force |F| (N) at
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 
@@ -32,13 +32,14 @@ def tables(report: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m converters.robosuite.report_table DIR/record_report.json", file=sys.stderr)
-        return 2
-    print(tables(json.loads(Path(argv[0]).read_text())))
+    parser = argparse.ArgumentParser(prog="python -m converters.robosuite.report_table", description=__doc__.split("\n\n")[0])
+    parser.add_argument("report", type=Path, help="DIR/record_report.json of a recording")
+    args = parser.parse_args(argv)
+    if not args.report.is_file():
+        parser.error(f"{args.report}: no such file")
+    print(tables(json.loads(args.report.read_text())))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())
