@@ -21,6 +21,7 @@ recorded with the same settings.
 
 from __future__ import annotations
 
+import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
