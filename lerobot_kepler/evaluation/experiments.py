@@ -65,6 +65,8 @@ OBJECTIVE_PAIRS = (("export", "kepler", "objective"), ("subsets", "kepler", "obj
                    ("kepler", "vo", "state in training"), ("export", "vo_export", "state in training"),
                    ("vov", "vo", "vision-only objective"))
 SHUFFLED_FACTOR = "training (the same weights, permuted per tensor)"
+# `objective`'s roles that see state in training, each paired against the frozen baselines given beside it
+FUSED_ROLES, FROZEN_BASELINES = ("kepler", "export", "subsets"), ("ptvit", PCA_ROLE)
 # The main experiment's pairs "kepler.z_v - b": what b's row varies, by b's role (the report's "differs only in").
 MAIN_PAIR_FACTORS = {
     "vo": "state in training (the vision-only control; same recipe only if trained so: evaluation.matching)",
@@ -238,20 +240,25 @@ class Runner:
         """z_v of each objective's encoder: ridge R^2 on every main target and force, d_corr, RankMe,
         the paired cluster bootstrap of each pair of OBJECTIVE_PAIRS whose two roles are present (arms
         that differ in the named factor only), and of each encoder against its weight-shuffled copy
-        (`<role>_shuffled`) where one is given."""
+        (`<role>_shuffled`) where one is given. Frozen baselines of the same backbone (`ptvit`, `pca<d>`)
+        given beside them are scored too, and each fused role's z_v is paired against them (the paper's
+        "z_v minus PT-ViT" row, under each objective). Force, where the rows have it, is scored and
+        paired like the main targets: it is the target the state-in-training pairs are about."""
         out = []
         for rows in self.robots.values():
             feats = [f"{r}.z_v" for r in OBJECTIVE_ROLES if f"{r}.z_v" in rows.features]
             shuffled = {f: f"{f.split('.')[0]}{SHUFFLED}.z_v" for f in feats if f"{f.split('.')[0]}{SHUFFLED}.z_v" in rows.features}
+            frozen = [f for f in main_features(rows.features) if pca_role(f) in FROZEN_BASELINES]
             targets = main_targets(rows) + [t for t in ("force",) if t in rows.targets]
-            for feature in feats + list(shuffled.values()):
+            for feature in feats + list(shuffled.values()) + frozen:
                 out += [self._r2(rows, feature, t, "objective") for t in targets]
                 out.append({**rankme_record(rows, feature), "experiment": "objective"})
                 out += [{**r, "experiment": "objective"} for r in geometry_records(rows, feature, main_targets(rows), n_boot=0)
                         if r["metric"] == "dcorr"]
             pairs = [(f"{a}.z_v", f"{b}.z_v", factor) for a, b, factor in OBJECTIVE_PAIRS if {f"{a}.z_v", f"{b}.z_v"} <= set(feats)]
             pairs += [(a, b, SHUFFLED_FACTOR) for a, b in shuffled.items()]
-            out += [self._paired(rows, a, b, t, "objective", factor) for a, b, factor in pairs for t in main_targets(rows)]
+            pairs += [(a, b, MAIN_PAIR_FACTORS[pca_role(b)]) for a in feats if a.split(".")[0] in FUSED_ROLES for b in frozen]
+            out += [self._paired(rows, a, b, t, "objective", factor) for a, b, factor in pairs for t in targets]
         return self._with_mean(out, "objective") + self._paired_mean(out, "objective")
 
     def sigreg_ablation(self) -> list[dict]:

@@ -104,25 +104,35 @@ def main_table_markdown(records: list[dict], robot: str | None = None, labels: d
     return f"robot: {robot}\n\n" + _table(["feature", "dim", "RankMe"] + [f"{t} R²" for t in targets], rows)
 
 
-def objective_table_markdown(records: list[dict], labels: dict | None = None) -> str:
-    """The objective comparison (kepler-probe --experiments objective): z_v of each role on the robot
-    mean ("all"): ridge R^2 per target, d_corr per target, RankMe; then the paired differences."""
+def objective_table_markdown(records: list[dict], labels: dict | None = None, robot: str = "all") -> str:
+    """The objective comparison (kepler-probe --experiments objective): z_v of each role on `robot`
+    (default the robot mean, "all"): ridge R^2 per target, d_corr per target, RankMe; then the paired
+    differences."""
     recs = [r for r in records if r.get("experiment") == "objective"]
-    feats = sorted({r["feature"] for r in recs if r["metric"] == "r2"}, key=lambda f: (_role_rank(f.replace(SHUFFLED, "")), SHUFFLED in f))
+    where = "the robot mean" if robot == "all" else robot
+    return (objective_scores_markdown(recs, labels, robot) + f"\nPaired cluster bootstrap on {where} (a minus b; the arms "
+            "differ only in the named factor):\n\n" + paired_table_markdown(recs, labels, robot=robot))
+
+
+def objective_scores_markdown(records: list[dict], labels: dict | None = None, robot: str = "all") -> str:
+    """The objective comparison's scores on `robot`: one row per feature (ridge R^2 per target, d_corr
+    per target where the probe reports it, RankMe)."""
+    recs = [r for r in records if r.get("experiment") == "objective"]
+    feats = sorted({r["feature"] for r in recs if r["metric"] == "r2" and r["robot"] == robot},
+                   key=lambda f: (_role_rank(f.replace(SHUFFLED, "")), SHUFFLED in f))
     targets = _targets(recs, "objective")
-    dcorr = [t for t in targets if find(recs, metric="dcorr", target=t, robot="all")]
-    rows = [[label(f, labels)] + [cell(find(recs, feature=f, robot="all", metric="r2", target=t)) for t in targets]
-            + [cell(find(recs, feature=f, robot="all", metric="dcorr", target=t)) for t in dcorr]
-            + [cell(find(recs, feature=f, robot="all", metric="rankme"))] for f in feats]
+    dcorr = [t for t in targets if find(recs, metric="dcorr", target=t, robot=robot)]
+    rows = [[label(f, labels)] + [cell(find(recs, feature=f, robot=robot, metric="r2", target=t)) for t in targets]
+            + [cell(find(recs, feature=f, robot=robot, metric="dcorr", target=t)) for t in dcorr]
+            + [cell(find(recs, feature=f, robot=robot, metric="rankme"))] for f in feats]
     header = ["z_v of"] + [f"{t} R²" for t in targets] + [f"d_corr {t}" for t in dcorr] + ["RankMe"]
-    return (_table(header, rows) + "\nPaired cluster bootstrap on the robot mean (a minus b; the arms differ only in the "
-            "named factor):\n\n" + paired_table_markdown(recs, labels))
+    return _table(header, rows)
 
 
-def paired_table_markdown(records: list[dict], labels: dict | None = None, targets=None) -> str:
-    """The robot-mean paired differences ("a − b", the factor the two arms differ in, target,
-    difference, 95% CI, p) of `records`, optionally of `targets` only."""
-    diffs = [r for r in records if r["metric"] == "r2_diff" and r["robot"] == "all" and (targets is None or r["target"] in targets)]
+def paired_table_markdown(records: list[dict], labels: dict | None = None, targets=None, robot: str = "all") -> str:
+    """The paired differences on `robot` (default the robot mean, "all"): "a − b", the factor the two
+    arms differ in, target, difference, 95% CI, p, of `records`, optionally of `targets` only."""
+    diffs = [r for r in records if r["metric"] == "r2_diff" and r["robot"] == robot and (targets is None or r["target"] in targets)]
     rows = [[label(r["feature"], labels), _factor(r), r["target"], _num(r["value"], "r2"),
              f"[{_num(r.get('ci_low'), 'r2')}, {_num(r.get('ci_high'), 'r2')}]", _num(r.get("p"), "r2")] for r in diffs]
     return _table(["a − b", "differs only in", "target", "difference", "95% CI", "p"], rows)

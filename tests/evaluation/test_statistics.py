@@ -7,8 +7,8 @@ from scipy import stats
 
 from lerobot_kepler import metrics
 from lerobot_kepler import bootstrap
-from lerobot_kepler.evaluation.experiments import Runner
-from lerobot_kepler.evaluation.report import objective_table_markdown
+from lerobot_kepler.evaluation.experiments import MAIN_PAIR_FACTORS, Runner
+from lerobot_kepler.evaluation.report import label, objective_table_markdown
 from lerobot_kepler.evaluation.scoring import mean_over_robots, paired_mean_over_robots
 
 from .. import tolerances as tol
@@ -167,6 +167,7 @@ def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference
         y, ee = rng.normal(size=(300, 4)), rng.normal(size=(300, 15))
         feats = {f"{role}.z_v": [np.c_[y + noise * rng.normal(size=y.shape), rng.normal(size=(300, 8))]]
                  for role, noise in (("kepler", 1.0), ("export", 0.5), ("vo", 2.0), ("vov", 1.5), ("export_shuffled", 3.0))}
+        feats["ptvit"] = [np.c_[y + 2.5 * rng.normal(size=y.shape), rng.normal(size=(300, 8))]]  # a frozen baseline, one "seed"
         robots[robot] = RobotRows(robot, 7, feats, {"motor": y, "ee": ee, "force": ee[:, :6]}, groups % 3 == 0,
                                   groups.astype(str), groups, np.tile(np.arange(10), 30), None)
     records = Runner(robots, n_boot=100).run(["objective"])
@@ -179,8 +180,20 @@ def test_objective_experiment_ranks_encoders_and_tests_the_robot_mean_difference
     # arms that differ in more than one factor are never paired: export_terms vs the paper-objective control
     assert ("export.z_v - vo.z_v", "r2_diff") not in mean and ("kepler.z_v - vov.z_v", "r2_diff") not in mean
     assert {"rankme", "dcorr"} <= {m for _, m in mean} | {r["metric"] for r in records if r["robot"] == "ur5"}
+    # the fused roles against the frozen baseline, on the main targets and force; the controls are not paired with it
+    frozen = mean[("export.z_v - ptvit", "r2_diff")]
+    assert frozen["ci_low"] > 0 and frozen["factor"] == MAIN_PAIR_FACTORS["ptvit"] and ("vo.z_v - ptvit", "r2_diff") not in mean
+    force = {r["feature"] for r in records if r["robot"] == "all" and r["target"] == "force" and r["metric"] == "r2_diff"}
+    assert {"kepler.z_v - vo.z_v", "kepler.z_v - ptvit", "export.z_v - ptvit"} <= force
+    assert mean[("ptvit", "r2")]["value"] < r2["vo"]
     own = mean[("export.z_v - export_shuffled.z_v", "r2_diff")]  # each role against its own weight-shuffled copy
     assert own["ci_low"] > 0 and ("kepler.z_v - export_shuffled.z_v", "r2_diff") not in mean
     table = objective_table_markdown(records, {"export.z_v": "export_terms"})
     assert "| export_terms − Kepler z_v | objective | motor |" in table
     assert "| export_terms (weight-shuffled) | " + f"{mean[('export_shuffled.z_v', 'r2')]['value']:.3f}" in table
+    # one robot's table: that robot's cells and paired rows, none of the mean's
+    ur5 = {(r["feature"], r["target"], r["metric"]): r for r in records if r["robot"] == "ur5"}
+    table = objective_table_markdown(records, {"export.z_v": "export_terms"}, robot="ur5")
+    assert "Paired cluster bootstrap on ur5 " in table and "robot mean" not in table
+    assert "| export_terms | " + f"{ur5[('export.z_v', 'motor', 'r2')]['value']:.3f}" in table
+    assert f"| {label('export.z_v - ptvit', {'export.z_v': 'export_terms'})} | {MAIN_PAIR_FACTORS['ptvit']} | force | {ur5[('export.z_v - ptvit', 'force', 'r2_diff')]['value']:.3f} |" in table
