@@ -25,6 +25,12 @@ export_terms, z_v, with the same batch-standardised v target).
     python examples/objective_comparison.py --seeds 3 --roles kepler,export,vo,vov
     python examples/objective_comparison.py --random-backbone     # the default objective on a random-init ViT
     python examples/objective_comparison.py --roles vo,vov --train-only &   # parallel workers, then one probe run
+    python examples/objective_comparison.py --dataset DIR --backbone-weights BB --out OUT --roles kepler,export,vo,vo_export \
+        --probe-dataset DIR2 --score-on test   # another corpus: train on DIR's train groups, score on DIR2's test groups
+
+The frozen baselines of the same backbone (--baselines, default PT-ViT and its PCA-64) are probed beside
+the encoders: each fused role's z_v is paired against them, and every pair is scored on force too where
+the corpus has F/T (experiments.Runner.objective).
 
 Writes OUT/runs/<role>/seed<k>/ (kepler-train output folders; a finished one is reused, so the
 script resumes), OUT/encoders/<role>/seed<k> (links to their pretrained_model/), and
@@ -85,9 +91,13 @@ def check_pairs(out: Path, roles: list[str]) -> None:
                     raise SystemExit(f"{a} vs {b} ({seed_dir.name}): the runs differ in more than {factor!r}: {describe(diffs)}")
 
 
-def features(out: Path, roles: list[str]) -> str:
+def features(out: Path, roles: list[str], shuffled: bool = True, baselines: str = "") -> str:
+    """kepler-probe's --features: each role's encoders, their weight-shuffled copies (when `shuffled`),
+    then `baselines` (e.g. "ptvit,pca64": frozen features of the first encoder's backbone)."""
     specs = [f"{role}=kepler:{out / 'encoders' / role}" for role in roles]
-    specs += [f"{role}_shuffled=shuffled:{out / 'encoders' / role}" for role in roles if role in SHUFFLED_ROLES]
+    if shuffled:
+        specs += [f"{role}_shuffled=shuffled:{out / 'encoders' / role}" for role in roles if role in SHUFFLED_ROLES]
+    specs += [b.strip() for b in baselines.split(",") if b.strip()]
     return ",".join(specs)
 
 
@@ -102,12 +112,21 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=EPOCHS)
     p.add_argument("--n-boot", type=int, default=1000)
     p.add_argument("--train-only", action="store_true", help="train the missing runs, skip the probe (parallel workers)")
+    p.add_argument("--probe-dataset", type=Path, default=None,
+                   help="corpus to probe (default --dataset); its splits.csv must give the training corpus's groups the same split")
+    p.add_argument("--score-on", choices=("test", "val"), default="test",
+                   help="val while choosing a setting (the test groups are not read), test once for the reported table")
+    p.add_argument("--baselines", default="ptvit,pca64", help="frozen features probed beside the encoders ('' for none)")
+    p.add_argument("--no-shuffled", action="store_true", help="skip the weight-shuffled copies of the fused roles")
     args = p.parse_args(argv)
     roles = [r.strip() for r in args.roles.split(",") if r.strip()]
     if unknown := sorted(set(roles) - set(ROLES)):
         p.error(f"--roles: unknown {unknown}; choose from {sorted(ROLES)}")
     if not (args.dataset / "splits.csv").is_file():
         p.error(f"--dataset {args.dataset}: no splits.csv (run `make demo` first, or give a converted corpus)")
+    probe_dataset = args.probe_dataset or args.dataset
+    if not (probe_dataset / "splits.csv").is_file():
+        p.error(f"--probe-dataset {probe_dataset}: no splits.csv")
     backbone = dict(BACKBONE)
     if not args.random_backbone:
         if not (args.backbone_weights / "model.safetensors").is_file():
@@ -126,8 +145,8 @@ def main(argv=None) -> int:
     trained = [r for r in ROLES if (out / "encoders" / r).is_dir()]  # every role trained so far, by any worker
     check_pairs(out, trained)
     experiments = ["objective"] + (["sigreg_ablation"] if "nojsig" in trained else [])
-    probe([args.dataset], features(out, trained), out / "probe", experiments=experiments, n_boot=args.n_boot,
-          figures=False, labels=LABELS)
+    probe([probe_dataset], features(out, trained, not args.no_shuffled, args.baselines), out / "probe",
+          experiments=experiments, n_boot=args.n_boot, figures=False, labels=LABELS, score_on=args.score_on)
     print(f"objective comparison: {out / 'probe' / 'report.md'} (+ results.json)")
     return 0
 
