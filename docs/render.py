@@ -76,6 +76,30 @@ def objective(data: list[dict]) -> str:
     return report.objective_table_markdown(data, labels={**OBJECTIVE_LABELS, **report.labels_of(data)})
 
 
+# The objective-comparison pairs each robot's table shows: z_v against PT-ViT and against its own matched
+# vision-only control, under each objective (the robot mean shows every pair)
+ROBOT_PAIRS = ("kepler.z_v - ptvit", "kepler.z_v - vo.z_v", "export.z_v - ptvit", "export.z_v - vo_export.z_v")
+
+
+def objective_per_robot(data: dict) -> str:
+    """An objective comparison on a recorded corpus (examples/objective_comparison.py's probe records beside
+    the run's settings): the robot mean with every paired row, then each robot's scores with the pairs of
+    ROBOT_PAIRS on ee and force."""
+    from lerobot_kepler.evaluation import report
+
+    records, run = data["records"], data["run"]
+    labels = {**OBJECTIVE_LABELS, **report.labels_of(records)}
+    arms = ", ".join(f"{arm} {n}" for arm, n in run["episodes_per_arm"].items())
+    out = [f"{run['corpus']}: episodes per arm (train corpus) {arms}; {run['seeds']} seed(s), {run['epochs']} epoch(s) of "
+           f"{run['steps_per_epoch']} steps per role; scored once on the test groups ({run['status']}).", "",
+           "**Robot mean**", "", report.objective_table_markdown(records, labels)]
+    for robot in (r for r in report._robots(records) if r != "all"):
+        pairs = [r for r in records if r.get("experiment") == "objective" and r["feature"] in ROBOT_PAIRS]
+        out += ["", f"**{robot}**", "", report.objective_scores_markdown(records, labels, robot), "",
+                report.paired_table_markdown(pairs, labels, targets=("ee", "force"), robot=robot)]
+    return "\n".join(out) + "\n"
+
+
 def shuffled_gap(data: dict) -> str:
     """One corpus and backbone of examples/shuffled_gap.py: each cell against its weight-shuffled copy and raw pixels."""
     return _module("examples/shuffled_gap.py").table(data["rows"])
@@ -136,6 +160,7 @@ def policy_training(data: dict) -> str:
 
 RENDERERS: dict[str, Callable] = {
     "demo-results": demo_results, "test-isa": test_isa, "test-isa-time": test_isa_time, "objective": objective,
+    "objective-per-robot": objective_per_robot,
     "shuffled-gap": shuffled_gap, "act-comparison": act_comparison, "closed-loop": closed_loop,
     "bench-figures": bench_figures, "machine": machine, "policy-training": policy_training,
 }

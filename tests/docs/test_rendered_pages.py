@@ -57,6 +57,37 @@ def test_the_demo_tables_and_the_kernel_path_record_are_on_the_pages():
     assert records <= {path for name, path in named if name == "test-isa"}  # one table per committed record
 
 
+def test_the_per_robot_objective_table_shows_each_robots_pairs_on_ee_and_force_and_every_pair_on_the_mean(tmp_path):
+    import numpy as np
+
+    from lerobot_kepler.evaluation.experiments import Runner
+    from lerobot_kepler.evaluation.scoring import RobotRows
+
+    rng, robots, groups = np.random.default_rng(0), {}, np.repeat(np.arange(20), 10)
+    for robot in ("panda", "ur5e"):
+        y, ee = rng.normal(size=(200, 4)), rng.normal(size=(200, 15))
+        feats = {name: [np.c_[y + noise * rng.normal(size=y.shape), ee[:, :6] + noise * rng.normal(size=(200, 6))]]
+                 for name, noise in (("kepler.z_v", 0.5), ("export.z_v", 0.3), ("vo.z_v", 1.0), ("vo_export.z_v", 1.0), ("ptvit", 2.0))}
+        robots[robot] = RobotRows(robot, 7, feats, {"motor": y, "ee": ee, "force": ee[:, :6]}, groups % 3 == 0,
+                                  groups.astype(str), groups, np.tile(np.arange(10), 20), None)
+    records = Runner(robots, n_boot=50).run(["objective"])
+    run = {"corpus": "a recording", "episodes_per_arm": {"Panda": 9, "UR5e": 8}, "seeds": 1, "epochs": 2, "steps_per_epoch": 70,
+           "status": "complete"}
+    (tmp_path / "t.json").write_text(json.dumps({"records": records, "run": run}))
+    text = render.render("objective-per-robot", str(tmp_path / "t.json"))
+    mean, panda, ur5e = text.split("**Robot mean**")[1].split("**panda**")[0], *text.split("**panda**")[1].split("**ur5e**")
+    assert "episodes per arm (train corpus) Panda 9, UR5e 8; 1 seed(s), 2 epoch(s) of 70 steps" in text
+    assert "export_terms (default) − paper objective | objective | motor |" in mean  # the mean has every pair and target
+    pick = {(r["feature"], r["target"], r["robot"]): r for r in records if r["metric"] == "r2_diff"}
+    for robot, section in (("panda", panda), ("ur5e", ur5e)):
+        assert "| motor |" not in section and " − paper objective |" not in section  # ee and force of ROBOT_PAIRS only
+        for target in ("ee", "force"):
+            rec = pick[("export.z_v - vo_export.z_v", target, robot)]
+            assert f"| {target} | {rec['value']:.3f} | [{rec['ci_low']:.3f}, {rec['ci_high']:.3f}] |" in section
+        r2 = [r for r in records if r["robot"] == robot and r["feature"] == "ptvit" and r["target"] == "force" and r["metric"] == "r2"][0]
+        assert f"{r2['value']:.3f}" in section.split("a − b")[0]
+
+
 @pytest.mark.parametrize(("page", "name", "path", "body"), BLOCKS, ids=[f"{p}:{n}:{j}" for p, n, j, _ in BLOCKS])
 def test_each_block_equals_the_render_of_the_json_it_names(page, name, path, body):
     assert (ROOT / path).is_file(), f"{page}: block {name} names {path}, which is not committed"
