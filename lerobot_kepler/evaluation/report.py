@@ -119,7 +119,7 @@ def objective_scores_markdown(records: list[dict], labels: dict | None = None, r
     per target where the probe reports it, RankMe)."""
     recs = [r for r in records if r.get("experiment") == "objective"]
     feats = sorted({r["feature"] for r in recs if r["metric"] == "r2" and r["robot"] == robot},
-                   key=lambda f: (_role_rank(f.replace(SHUFFLED, "")), SHUFFLED in f))
+                   key=lambda f: (_role_rank(f.replace(SHUFFLED, "")), SHUFFLED in f, f != "ptvit", f))  # a set: ties by name
     targets = _targets(recs, "objective")
     dcorr = [t for t in targets if find(recs, metric="dcorr", target=t, robot=robot)]
     rows = [[label(f, labels)] + [cell(find(recs, feature=f, robot=robot, metric="r2", target=t)) for t in targets]
