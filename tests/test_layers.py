@@ -19,7 +19,7 @@ LINT = Path(sys.executable).with_name("lint-imports")
 # The floors, top to bottom, as the README's Layout section states them; a contract edited away fails here.
 FLOORS = [
     "lerobot_kepler.closed_loop | kepler_fixtures",
-    "converters.metaworld",
+    "converters.metaworld | converters.robosuite",
     "lerobot_policy_kepler | lerobot_env_kepler",
     "lerobot_kepler.diagnostics",
     "lerobot_kepler.monitor | lerobot_kepler.encode_dataset",
@@ -28,7 +28,8 @@ FLOORS = [
     "lerobot_kepler.latent_step",
     "lerobot_kepler.model | converters.rh20t | converters.contact_sheet",
     "lerobot_kepler.data",
-    "lerobot_kepler.spec | lerobot_kepler.metrics | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting | lerobot_kepler._lazy",
+    "lerobot_kepler.spec | converters.episode_splits | converters.recordings | converters.lossless_video | lerobot_kepler.metrics"
+    " | lerobot_kepler.bootstrap | lerobot_kepler.losses | lerobot_kepler.cli_args | lerobot_kepler.plotting | lerobot_kepler._lazy",
 ]
 ROOTS = {"lerobot_kepler", "converters", "lerobot_policy_kepler", "lerobot_env_kepler", "kepler_fixtures"}
 # Each root package's folder; the two plugins are distributions of their own beside the main one.

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from converters.robosuite.scripts import OPEN, SCRIPTS, follow
-from converters.robosuite.sim import CONTROL_HZ, STEPS_PER_FRAME, TASKS, Camera, Streams, make_env
+from lerobot_env_kepler.robosuite_sim import CONTROL_HZ, STEPS_PER_FRAME, TASKS, Camera, Streams, make_env
 from lerobot_kepler.spec import features as kf
 
 TASK_TEXT = {"Lift": "lift the cube", "Door": "open the door", "Wipe": "wipe the table"}

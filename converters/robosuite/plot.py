@@ -2,7 +2,7 @@
 episode per task, at 100 Hz from the ee window, with the frames in contact shaded.
 
 DIR is a recording's output folder; one panel per dataset DIR/<arm>_<task>/ of `--arm` (default panda). The
-force is |F| of the zeroed F/T (converters/robosuite/wrench.py) of every filled window row, at its own time
+force is |F| of the zeroed F/T (env_plugin/lerobot_env_kepler/robosuite_wrench.py) of every filled window row, at its own time
 (tick time + dt); the shading marks the ticks whose `tool_contact` flag is set.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from converters.robosuite.episode import CONTACT_COLUMN
-from converters.robosuite.sim import TASKS
+from lerobot_env_kepler.robosuite_sim import TASKS
 from lerobot_kepler.cli_args import non_negative_int, run_cli
 from lerobot_kepler.spec import features as kf
 

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from converters import episode_splits, recordings
 from converters.robosuite import PROG
-from converters.robosuite.sim import CONTROL_HZ, FPS, ROBOT_TYPE, ROBOTS, TASKS, Camera
+from lerobot_env_kepler.robosuite_sim import CONTROL_HZ, FPS, ROBOT_TYPE, ROBOTS, TASKS, Camera
 from converters.robosuite.splits import COLUMNS, splits_table
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.spec import features as kf

@@ -1,5 +1,5 @@
 """`converters/` holds converters only: no module in it imports a LeRobot env, a gym env or a simulator.
-The MetaWorld recorder records through the env plugin (lerobot_env_kepler), which owns the env class."""
+The simulator recorders record through the env plugin (lerobot_env_kepler), which owns the env classes."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 CONVERTERS = Path(__file__).resolve().parents[2] / "converters"
 # LeRobot's env classes and configs, gymnasium's Env, and the simulators behind them.
-FORBIDDEN = ("lerobot.envs", "gymnasium", "gym", "metaworld", "mujoco")
+FORBIDDEN = ("lerobot.envs", "gymnasium", "gym", "metaworld", "mujoco", "robosuite")
 
 
 def imported_modules(path: Path) -> set[str]:

@@ -16,7 +16,7 @@ import torch
 
 from converters.robosuite.__main__ import main
 from converters.robosuite.episode import CONTACT_COLUMN, SEED_COLUMN
-from converters.robosuite.sim import ROBOT_TYPE, ROBOTS, STEPS_PER_FRAME, UNLIMITED_JOINT_RAD, Streams, make_env
+from lerobot_env_kepler.robosuite_sim import ROBOT_TYPE, ROBOTS, STEPS_PER_FRAME, UNLIMITED_JOINT_RAD, Streams, make_env
 from converters.robosuite.splits import splits_table
 from lerobot_kepler.data.datasets import load_dataset
 from lerobot_kepler.spec import features as kf
@@ -84,7 +84,7 @@ def test_ee_window_holds_the_ticks_wrist_samples(columns):
 
 
 def test_force_torque_changes_at_contact(recorded, columns):
-    """The zeroed F/T (the tool's static load removed, converters/robosuite/wrench.py) in free motion is the
+    """The zeroed F/T (the tool's static load removed, env_plugin/lerobot_env_kepler/robosuite_wrench.py) in free motion is the
     tool's inertial load m a only; the pose alone could change an unzeroed reading by at most the tool's weight
     m g (the weight vector turning with the wrist). So at contact (the simulator's own flag) the force must
     exceed the largest free-motion reading plus m g: no pose or inertia explains it. And in free motion the

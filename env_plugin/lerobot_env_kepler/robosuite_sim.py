@@ -20,7 +20,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
-from converters.robosuite.wrench import WristSensor
+from lerobot_env_kepler.robosuite_wrench import WristSensor
 from lerobot_kepler.spec import features as kf
 
 CONTROL_HZ = 100  # operational-space control and the wrist samples of the ee window
