@@ -28,7 +28,7 @@ MODEL_TYPE = "kepler_encoder"
 # int fields that are not sizes or counts (every other int field must be >= 1).
 NON_COUNT_FIELDS = ("backbone_seed", "scene_dim")
 # The training data's description (optional; kepler-train fills it): see the fields' comment.
-TRAINED_ON = ("trained_camera_keys", "trained_frame_sizes", "trained_robot_types")
+TRAINED_ON = ("trained_datasets", "trained_camera_keys", "trained_frame_sizes", "trained_robot_types")
 
 
 def _matches(value, hint) -> bool:
@@ -96,10 +96,11 @@ class KeplerEncoderConfig:
     # Scene tokens (the masked modality "s", spec/latents.py): the width S of the scene vector, one token per
     # entry; 0 = no scene (the default: such an encoder computes what it did before the scene existed).
     scene_dim: int = 0
-    # What the encoder was trained on, recorded by kepler-train from its datasets (TRAINED_ON): the camera
-    # (video feature) keys its frames came from, their frame sizes [H, W], the robot types. None: not
-    # recorded (checkpoints made before these fields, encoders built by hand). They change no weight;
-    # kepler-encode-dataset compares a dataset with them.
+    # What the encoder was trained on, recorded by kepler-train from its datasets (TRAINED_ON): the datasets'
+    # names (their folder names; the model card's `datasets`), the camera (video feature) keys its frames came
+    # from, their frame sizes [H, W], the robot types. None: not recorded (checkpoints made before these
+    # fields, encoders built by hand). They change no weight; kepler-encode-dataset compares a dataset with them.
+    trained_datasets: list[str] | None = None
     trained_camera_keys: list[str] | None = None
     trained_frame_sizes: list[list[int]] | None = None
     trained_robot_types: list[str] | None = None
@@ -115,7 +116,7 @@ class KeplerEncoderConfig:
             raise ValueError(f"KeplerEncoderConfig: scene_dim must be >= 0 (0 = no scene), got {self.scene_dim}")
         if self.dim % self.heads:
             raise ValueError(f"KeplerEncoderConfig: dim={self.dim} must be divisible by heads={self.heads}")
-        for name in ("trained_camera_keys", "trained_robot_types"):
+        for name in ("trained_datasets", "trained_camera_keys", "trained_robot_types"):
             value = getattr(self, name)
             if value is not None and not all(isinstance(v, str) and v for v in value):
                 raise ValueError(f"KeplerEncoderConfig: {name} must be a list of names, got {value!r}")

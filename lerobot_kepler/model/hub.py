@@ -1,4 +1,7 @@
-"""Checkpoint files of a Kepler encoder: config.json + model.safetensors + a model card README.md.
+"""Checkpoint files of a Kepler encoder: config.json + model.safetensors + a model card README.md (card.py).
+
+Saving, pushing and the card go through `huggingface_hub.PyTorchModelHubMixin` (KeplerEncoder); this module
+holds what the project adds to it.
 
 Resolution of a name (`local_or_hub`, the one rule shared by the encoder, the policy plugin and the backbone):
 a string that exists on disk is a path; one that looks like a path (starts with `.`, `/` or `~`, or has more
@@ -9,6 +12,7 @@ Loading is strict: missing or unexpected keys and wrong shapes are errors that n
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import torch
@@ -16,7 +20,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from lerobot_kepler.model.configuration_kepler import CONFIG_NAME
+from lerobot_kepler.model.configuration_kepler import CONFIG_NAME, KeplerEncoderConfig
 
 WEIGHTS_NAME = "model.safetensors"
 CARD_NAME = "README.md"
@@ -115,28 +119,26 @@ def load_weights_strict(module: nn.Module, path: Path, skip_prefixes: tuple[str,
         module.load_state_dict(state, strict=False)
 
 
-def write_model_card(folder: Path, config_dict: dict, trainable: int, self_contained: bool) -> Path:
-    lines = [
-        "---",
-        "library_name: lerobot-kepler",
-        "tags: [robotics, lerobot, kepler-encoder, multimodal]",
-        "---",
-        "# Kepler encoder",
-        "",
-        "Multimodal robot encoder (frozen ViT patch tokens + 8x3 motor grid + 13x15 end-effector block, fused by",
-        "M learned queries) from lerobot-kepler. Load it with:",
-        "",
-        "```python",
-        "from lerobot_kepler import KeplerEncoder",
-        "encoder = KeplerEncoder.from_pretrained(\"<this repo or folder>\")",
-        "z_v = encoder.encode_images(images)  # [B, 3, H, W] uint8 or float in [0, 1] -> [B, d]",
-        "```",
-        "",
-        f"- backbone: `{config_dict['backbone']}` (weights {'included' if self_contained else 'from ' + str(config_dict['backbone_weights'])})",
-        f"- d={config_dict['dim']}, M={config_dict['num_queries']} queries, L={config_dict['depth']} blocks, {config_dict['heads']} heads",
-        f"- trainable (fuser) parameters: {trainable:,}",
-        "",
-    ]
-    path = folder / CARD_NAME
-    path.write_text("\n".join(lines))
-    return path
+def check_same_config(given, config) -> None:
+    """`save_pretrained(config=...)`: the mixin's argument may only repeat the encoder's own config (a
+    KeplerEncoderConfig or its dict, as the mixin hands it on to push_to_hub), since config.json is written
+    from the encoder and alone determines the model."""
+    if isinstance(given, dict):
+        given = KeplerEncoderConfig.from_dict(given, source="save_pretrained(config=...)")
+    if given != config:
+        raise ValueError("save_pretrained(config=...): differs from the encoder's own config, which config.json records; "
+                         "build the encoder from that config instead")
+
+
+def renamed_argument(kwargs: dict, old: str, new: str, value, method: str):
+    """`value` of argument `new`, or (for one release) of its former name `old` popped from `kwargs` with a
+    FutureWarning; both given, or neither, is a TypeError naming them."""
+    if old not in kwargs:
+        if value is None:
+            raise TypeError(f"{method}() missing required argument: '{new}'")
+        return value
+    if value is not None:
+        raise TypeError(f"{method}() got both '{new}' and its former name '{old}'")
+    warnings.warn(f"{method}({old}=...) is deprecated and will be removed in the next release; use {new}=...",
+                  FutureWarning, stacklevel=3)
+    return kwargs.pop(old)

@@ -5,6 +5,7 @@
     tokens = encoder.encode_tokens(images)                            # [B, M, d]; tokens.mean(1) == z_v
     z = encoder.encode(packet)                                        # all modalities
     encoder.save_pretrained("out/")                                   # config.json, model.safetensors, README.md
+    encoder.push_to_hub("user/kepler-encoder")                        # the same files, uploaded (huggingface_hub)
 
 A packet (see `lerobot_kepler.spec.packet`) holds `rgb` images or `vision_tokens` [B, N_v, D_v] (precomputed
 patch tokens, e.g. from a feature cache) and optionally motor / motor_mask / ee / ee_mask, and scene /
@@ -14,16 +15,17 @@ invalid tokens.
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
 from collections.abc import Iterable
+from contextlib import contextmanager
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from einops import rearrange
+from huggingface_hub import ModelCard, PyTorchModelHubMixin
 from torch import nn
 
-from lerobot_kepler.model import hub
+from lerobot_kepler.model import card, hub
 from lerobot_kepler.model.backbone import FrozenViTBackbone
 from lerobot_kepler.model.configuration_kepler import KeplerEncoderConfig
 from lerobot_kepler.model.fuser import Context, KeplerFuser
@@ -33,7 +35,7 @@ from lerobot_kepler.spec.latents import HIDDEN, Z_V, variants
 BACKBONE_PREFIX = "backbone."
 
 
-class KeplerEncoder(nn.Module):
+class KeplerEncoder(nn.Module, PyTorchModelHubMixin, **card.MIXIN_CARD):
     def __init__(self, config: KeplerEncoderConfig, load_backbone_weights: bool = True):
         super().__init__()
         self.backbone = FrozenViTBackbone(config, load_weights=load_backbone_weights)
@@ -123,24 +125,92 @@ class KeplerEncoder(nn.Module):
     def num_trainable_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
-    # ---- pretrained-model API -------------------------------------------------------------------
-    def save_pretrained(self, directory: str | Path, include_backbone: bool = True) -> Path:
-        """Write config.json, model.safetensors and README.md. Self-contained by default; with
-        include_backbone=False the file holds only the fuser and loading takes the backbone from
-        `config.backbone_weights` (which must then be set)."""
-        if not include_backbone and not self.config.backbone_weights:
+    # ---- pretrained-model API (huggingface_hub.PyTorchModelHubMixin) -----------------------------------
+    # The mixin gives save_pretrained / push_to_hub / from_pretrained their hub signatures and the model card;
+    # the Kepler parts are `_save_pretrained` (config.json from KeplerEncoderConfig, safetensors with or without
+    # the backbone) and `_from_pretrained` (hub.local_or_hub / HubError resolution, strict config and weights).
+    def save_pretrained(self, save_directory: str | Path | None = None, *, config: dict | KeplerEncoderConfig | None = None,
+                        repo_id: str | None = None, push_to_hub: bool = False, model_card_kwargs: dict | None = None,
+                        include_backbone: bool | None = None, **push_to_hub_kwargs) -> Path | str:
+        """Write config.json, model.safetensors and README.md (the model card) to `save_directory`; returns it,
+        or with push_to_hub=True the commit URL of `repo_id` (default: the folder's name).
+
+        Self-contained by default; with include_backbone=False the file holds only the fuser and loading takes
+        the backbone from `config.backbone_weights` (which must then be set). `config`, if given, must be this
+        encoder's config (it alone determines the model). An existing README.md is replaced: a card left by an
+        earlier save would describe other weights. `directory=` is the deprecated name of `save_directory`."""
+        save_directory = hub.renamed_argument(push_to_hub_kwargs, "directory", "save_directory", save_directory, "save_pretrained")
+        if config is not None:
+            hub.check_same_config(config, self.config)
+        folder = Path(save_directory)
+        with self._backbone_in_file(include_backbone):
+            if push_to_hub:  # the mixin's push saves again, in a temporary folder: it must write the same file
+                push_to_hub_kwargs["include_backbone"] = self._include_backbone
+            (folder / hub.CARD_NAME).unlink(missing_ok=True)
+            pushed = super().save_pretrained(folder, config=config, repo_id=repo_id, push_to_hub=push_to_hub,
+                                             model_card_kwargs=model_card_kwargs, **push_to_hub_kwargs)
+        return pushed if push_to_hub else folder
+
+    def push_to_hub(self, repo_id: str, *, include_backbone: bool | None = None, **kwargs) -> str:
+        """Save to a temporary folder and upload it as `repo_id` (created if missing); returns the commit URL.
+        The keywords are `PyTorchModelHubMixin.push_to_hub`'s (commit_message, private, token, branch,
+        create_pr, allow/ignore/delete_patterns, model_card_kwargs) plus `include_backbone` (save_pretrained's)."""
+        kwargs.setdefault("commit_message", "Upload Kepler encoder")
+        kwargs["model_card_kwargs"] = {"repo_id": repo_id, **(kwargs.get("model_card_kwargs") or {})}  # the card's snippet
+        with self._backbone_in_file(include_backbone):
+            return super().push_to_hub(repo_id, **kwargs)
+
+    @contextmanager
+    def _backbone_in_file(self, include: bool | None):
+        """`include_backbone` for the saves inside (None: the one in effect, default True); the mixin calls
+        `_save_pretrained(folder)` with no options, so the choice travels on the instance."""
+        previous = self.__dict__.get("_include_backbone", True)
+        include = previous if include is None else include
+        if not include and not self.config.backbone_weights:
             raise ValueError("include_backbone=False needs config.backbone_weights: a random backbone must travel with the checkpoint")
-        folder = Path(directory)
-        folder.mkdir(parents=True, exist_ok=True)
-        self.config.save(folder)
-        hub.save_weights(self, folder, skip_prefixes=() if include_backbone else (BACKBONE_PREFIX,))
-        hub.write_model_card(folder, self.config.to_dict(), self.num_trainable_parameters(), include_backbone)
-        return folder
+        self.__dict__["_include_backbone"] = include
+        try:
+            yield
+        finally:
+            self.__dict__["_include_backbone"] = previous
+
+    @property
+    def _include_backbone(self) -> bool:
+        return self.__dict__.get("_include_backbone", True)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        self.config.save(save_directory)
+        hub.save_weights(self, save_directory, skip_prefixes=() if self._include_backbone else (BACKBONE_PREFIX,))
+
+    def generate_model_card(self, *args, **kwargs) -> ModelCard:
+        """The mixin's card (metadata of `card.MIXIN_CARD`) with this encoder's facts; `model_card_kwargs`
+        given to save_pretrained / push_to_hub override the template's fields (e.g. repo_id)."""
+        context = card.card_context(self.config, self.num_trainable_parameters(), self._include_backbone)
+        model_card = super().generate_model_card(*args, **{**context, **kwargs})
+        model_card.data.datasets = self.config.trained_datasets
+        return model_card
 
     @classmethod
-    def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None, map_location: str = "cpu", **hub_kwargs) -> KeplerEncoder:
-        """Load from a local folder or a hub repo id (optionally at `revision`); strict about keys and shapes."""
-        folder = hub.resolve_checkpoint(name_or_path, revision=revision, **hub_kwargs)
+    def from_pretrained(cls, pretrained_model_name_or_path: str | Path | None = None, *, force_download: bool = False,
+                        token: str | bool | None = None, cache_dir: str | Path | None = None, local_files_only: bool = False,
+                        revision: str | None = None, **model_kwargs) -> KeplerEncoder:
+        """Load from a local folder or a hub repo id (optionally at `revision`); strict about keys and shapes.
+        `model_kwargs`: map_location (default "cpu"). `name_or_path=` is the deprecated name of the first argument.
+
+        The mixin's own from_pretrained is not used: it reads config.json leniently (unknown fields dropped,
+        unreadable JSON unnamed) and sends a mistyped local path to the hub; `_from_pretrained` does both here."""
+        name = hub.renamed_argument(model_kwargs, "name_or_path", "pretrained_model_name_or_path",
+                                    pretrained_model_name_or_path, "from_pretrained")
+        return cls._from_pretrained(model_id=name, revision=revision, cache_dir=cache_dir, force_download=force_download,
+                                    local_files_only=local_files_only, token=token, **model_kwargs)
+
+    @classmethod
+    def _from_pretrained(cls, *, model_id: str | Path, revision: str | None, cache_dir: str | Path | None, force_download: bool,
+                         local_files_only: bool, token: str | bool | None, map_location: str = "cpu", strict: bool = True) -> KeplerEncoder:
+        if not strict:
+            raise ValueError("strict=False: a Kepler checkpoint loads only when it matches its config.json exactly")
+        folder = hub.resolve_checkpoint(model_id, revision=revision, cache_dir=cache_dir, force_download=force_download,
+                                        local_files_only=local_files_only, token=token)
         config = KeplerEncoderConfig.load(folder)
         weights = folder / hub.WEIGHTS_NAME
         self_contained = hub.has_prefix(weights, BACKBONE_PREFIX)
@@ -149,16 +219,6 @@ class KeplerEncoder(nn.Module):
         model = cls(config, load_backbone_weights=not self_contained)
         hub.load_weights_strict(model, weights, skip_prefixes=() if self_contained else (BACKBONE_PREFIX,))
         return model.to(map_location).eval()
-
-    def push_to_hub(self, repo_id: str, private: bool | None = None, commit_message: str = "Upload Kepler encoder", **hub_kwargs) -> str:
-        """Save to a temporary folder and upload it as `repo_id`; returns the commit URL."""
-        from huggingface_hub import HfApi
-
-        api = HfApi(**hub_kwargs)
-        api.create_repo(repo_id, private=private, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            self.save_pretrained(tmp)
-            return str(api.upload_folder(repo_id=repo_id, folder_path=tmp, commit_message=commit_message))
 
 
 def pooled_patch_grid(vision: torch.Tensor, grid_size: tuple[int, int], k: int) -> torch.Tensor:

@@ -14,8 +14,8 @@ pinned memory and non-blocking copies on a GPU); the loss terms stay on the devi
 (one host sync) every LOG_EVERY steps, at checkpoints and at epoch ends only (`engine.loop`, the epoch runner
 both trainers share).
 
-Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; its config records the cameras, frame sizes
-and robot types it was trained on (`trained_on`); plus monitor.safetensors/.json, the
+Output folder: pretrained_model/ (KeplerEncoder.from_pretrained; its config records the datasets, cameras,
+frame sizes and robot types it was trained on (`trained_on`); plus monitor.safetensors/.json, the
 predictor heads and EMA target for lerobot_kepler.monitor), train_log.jsonl (one line per
 epoch: every loss term, the held-out latent health of training/health.py (RankMe of backbone
 tokens, z and z_v, ridge R^2 of z_v on motor, spreads of z, z_v and each EMA target), EMA momentum,
@@ -134,12 +134,14 @@ def _train_rows(cfg: TrainConfig, rows: CachedRows) -> np.ndarray:
 
 
 def trained_on(roots: list[Path], rows: CachedRows, train_rows: np.ndarray) -> dict:
-    """The encoder config's TRAINED_ON fields for the datasets of `roots` that give `train_rows`: each one's
-    token camera and its frame size [H, W] (meta/info.json), and the rows' robot types; sorted, distinct."""
+    """The encoder config's TRAINED_ON fields for the datasets of `roots` that give `train_rows`: their names
+    (folder names), each one's token camera and its frame size [H, W] (meta/info.json), and the rows' robot
+    types; sorted, distinct."""
     used = {rows.names[i] for i in np.unique(rows.dataset_id[train_rows])}
     infos = [read_info(root) for root in roots if root.name in used]
     cameras = [token_camera(video_keys(info)) for info in infos]
-    return {"trained_camera_keys": sorted(set(cameras)),
+    return {"trained_datasets": sorted(used),
+            "trained_camera_keys": sorted(set(cameras)),
             "trained_frame_sizes": sorted({tuple(frame_size(info, key)) for info, key in zip(infos, cameras)}),
             "trained_robot_types": sorted({str(r) for r in np.unique(rows.robot_type[train_rows])})}
 

@@ -12,7 +12,8 @@ revisions. The server listens on 127.0.0.1 at a free port for the test session.
         KeplerEncoder.from_pretrained("kepler/tiny")          # downloads through olah
 
 `local_hub` also points `huggingface_hub` (in this process: its import-time constants; in children:
-HF_ENDPOINT) at the server, with a fresh download cache per test.
+HF_ENDPOINT) at the server, with a fresh download cache per test. olah serves downloads only;
+`writable_hub` puts the hub's upload endpoints in front of it (writable_hub.py), for push_to_hub.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from .writable_hub import WritableHub
 
 STARTUP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
@@ -130,17 +133,32 @@ def olah_server(tmp_path_factory):
             process.wait(timeout=STOP_TIMEOUT_S)
 
 
+def _point_huggingface_hub_at(monkeypatch, endpoint: str) -> None:
+    from huggingface_hub import constants
+
+    monkeypatch.setenv("HF_ENDPOINT", endpoint)
+    monkeypatch.setattr(constants, "ENDPOINT", endpoint)
+    monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", endpoint + "/{repo_id}/resolve/{revision}/{filename}")
+
+
 @pytest.fixture
 def local_hub(olah_server, monkeypatch, tmp_path) -> LocalHub:
     """`olah_server`, with huggingface_hub pointed at it and an empty download cache for this test."""
     from huggingface_hub import constants
 
     cache = tmp_path / "hf-cache"
-    monkeypatch.setenv("HF_ENDPOINT", olah_server.endpoint)
+    _point_huggingface_hub_at(monkeypatch, olah_server.endpoint)
     monkeypatch.setenv("HF_HUB_CACHE", str(cache))
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
-    monkeypatch.setattr(constants, "ENDPOINT", olah_server.endpoint)
-    monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", olah_server.endpoint + "/{repo_id}/resolve/{revision}/{filename}")
     monkeypatch.setattr(constants, "HF_HUB_CACHE", str(cache))
     monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
     return olah_server
+
+
+@pytest.fixture
+def writable_hub(local_hub, monkeypatch) -> WritableHub:
+    """`local_hub` that also takes uploads (create_repo, upload_folder, push_to_hub): huggingface_hub is
+    pointed at a `WritableHub` in front of olah, which commits into olah's mirrors and forwards the rest."""
+    with WritableHub(local_hub.endpoint, local_hub.mirrors, _git) as hub:
+        _point_huggingface_hub_at(monkeypatch, hub.endpoint)
+        yield hub
