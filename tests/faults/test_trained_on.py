@@ -8,6 +8,7 @@ import json
 import shutil
 
 import pytest
+from huggingface_hub import ModelCard
 
 from lerobot_kepler.model.configuration_kepler import CONFIG_NAME, KeplerEncoderConfig
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
@@ -50,6 +51,8 @@ def test_kepler_train_records_its_datasets_camera_frame_size_and_robot(cli, conv
     assert config.trained_camera_keys == [PRIMARY]
     assert config.trained_frame_sizes == [_hw(info, PRIMARY)]
     assert config.trained_robot_types == [info["robot_type"]]
+    assert config.trained_datasets == [dataset.name]
+    assert ModelCard.load(out / "pretrained_model" / "README.md").data.datasets == [dataset.name]  # the card's datasets
 
 
 def _encoder(tmp_path, **trained) -> str:
