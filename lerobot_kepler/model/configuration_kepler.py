@@ -99,7 +99,8 @@ class KeplerEncoderConfig:
     # What the encoder was trained on, recorded by kepler-train from its datasets (TRAINED_ON): the datasets'
     # names (their folder names; the model card's `datasets`), the camera (video feature) keys its frames came
     # from, their frame sizes [H, W], the robot types. None: not recorded (checkpoints made before these
-    # fields, encoders built by hand). They change no weight; kepler-encode-dataset compares a dataset with them.
+    # fields, encoders built by hand). They change no weight; kepler-encode-dataset compares a dataset with the
+    # camera, frame-size and robot fields.
     trained_datasets: list[str] | None = None
     trained_camera_keys: list[str] | None = None
     trained_frame_sizes: list[list[int]] | None = None
