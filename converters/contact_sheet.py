@@ -7,19 +7,19 @@ For eyeballing a conversion: the picture and its joints, gripper width and force
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_kepler.plotting import plt
-from lerobot_kepler.spec import features as kf
-from lerobot_kepler.data.datasets import find_datasets
+from lerobot_kepler.cli_args import ArgumentParser, positive_int
+
+# Only light modules above: LeRobot, torch and matplotlib load where a sheet is drawn.
 
 
 def _caption(item: dict, robot_type: str) -> str:
+    from lerobot_kepler.spec import features as kf
+
     state = item[kf.STATE].numpy()
     force = np.linalg.norm(item[kf.FORCE_TORQUE].numpy()[:3])
     joints = " ".join(f"{q:+.2f}" for q in state[:7])
@@ -27,6 +27,12 @@ def _caption(item: dict, robot_type: str) -> str:
 
 
 def contact_sheet(path: Path, out: Path, frames_per_dataset: int = 4) -> Path:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_kepler.data.datasets import find_datasets
+    from lerobot_kepler.plotting import plt
+    from lerobot_kepler.spec import features as kf
+
     folders = find_datasets([path])
     fig, axes = plt.subplots(len(folders), frames_per_dataset, figsize=(3.2 * frames_per_dataset, 3.0 * len(folders)), squeeze=False)
     for row, folder in zip(axes, folders):
@@ -47,10 +53,10 @@ def contact_sheet(path: Path, out: Path, frames_per_dataset: int = 4) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", type=Path, required=True)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--frames", type=int, default=4)
+    parser = ArgumentParser(prog="python -m converters.contact_sheet", description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", type=Path, required=True, help="converted root or one dataset folder")
+    parser.add_argument("--out", type=Path, required=True, help="PNG file")
+    parser.add_argument("--frames", type=positive_int, default=4, help="frames shown per dataset")
     args = parser.parse_args(argv)
     print(contact_sheet(args.dataset, args.out, args.frames))
 

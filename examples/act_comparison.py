@@ -19,23 +19,22 @@ process's read() bytes from /proc, and the stored bytes of the rows a step sampl
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from lerobot.datasets import LeRobotDataset
-from lerobot.datasets.dataset_tools import remove_feature
-from lerobot.policies.act.modeling_act import ACTPolicy
-from lerobot.policies.factory import make_pre_post_processors
 
-from lerobot_kepler.data.datasets import load_dataset
-from lerobot_kepler.encode_dataset import encode_dataset
+from lerobot_kepler.cli_args import ArgumentParser, positive_int
+
+if TYPE_CHECKING:
+    from lerobot.datasets import LeRobotDataset
+
+# Only light modules above: torch and LeRobot load where the comparison runs, so --help answers at once.
 
 ENV = "observation.environment_state"
 LR = 1e-4
@@ -45,11 +44,17 @@ ACT_ARGS = ["--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedfo
 
 
 def _open(root: Path, episodes=None) -> LeRobotDataset:
+    from lerobot.datasets import LeRobotDataset
+
     return LeRobotDataset(f"local/{root.name}", root=root, episodes=episodes, video_backend="pyav")
 
 
 def prepare_inputs(source: Path, encoder: str, out: Path) -> dict[str, Path]:
     """{"images": camera + state + action, "kepler_z_v": z_v + state + action}, written with LeRobot's dataset_tools."""
+    from lerobot.datasets.dataset_tools import remove_feature
+
+    from lerobot_kepler.encode_dataset import encode_dataset
+
     src = _open(source)
     state_like = [k for k, spec in src.features.items()
                   if k.startswith("observation.") and spec["dtype"] != "video" and k != "observation.state"]
@@ -102,22 +107,28 @@ def stored_bytes_per_sample(root: Path) -> float:
     return sum(f.stat().st_size for f in files) / meta.total_frames
 
 
-@torch.no_grad()
 def held_out_l1(checkpoint: str, root: Path, episodes: list[int]) -> tuple[float, np.ndarray]:
     """Mean |first predicted action - recorded action| over the held-out rows; also the recorded actions."""
+    import torch
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
     policy = ACTPolicy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=checkpoint)
     errors, actions = [], []
-    for batch in torch.utils.data.DataLoader(_open(root, episodes), batch_size=32):
-        truth = batch["action"]
-        observation = {k: v for k, v in batch.items() if k.startswith("observation.")}
-        predicted = post(policy.predict_action_chunk(pre(observation))[:, 0])
-        errors.append((predicted - truth).abs().mean(-1))
-        actions.append(truth.numpy())
+    with torch.no_grad():
+        for batch in torch.utils.data.DataLoader(_open(root, episodes), batch_size=32):
+            truth = batch["action"]
+            observation = {k: v for k, v in batch.items() if k.startswith("observation.")}
+            predicted = post(policy.predict_action_chunk(pre(observation))[:, 0])
+            errors.append((predicted - truth).abs().mean(-1))
+            actions.append(truth.numpy())
     return float(torch.cat(errors).mean()), np.concatenate(actions)
 
 
 def compare(source: Path, encoder: str, out: Path, steps: int, batch_size: int) -> dict:
+    from lerobot_kepler.data.datasets import load_dataset
+
     split = load_dataset(source)
     held = sorted({int(e) for e in split.episode_index[split.held_out]})
     train_eps = sorted({int(e) for e in split.episode_index[~split.held_out]})
@@ -148,12 +159,12 @@ def markdown(result: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="python -m examples.act_comparison", description=__doc__.split("\n")[0])
     p.add_argument("--dataset", required=True, type=Path, help="a converted LeRobot dataset (e.g. demo_out/lerobot/rh20t_cfg1)")
     p.add_argument("--encoder", required=True, help="Kepler encoder folder or hub repo id")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--steps", type=int, default=300)
-    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--out", required=True, type=Path, help="output folder (both runs, results.json)")
+    p.add_argument("--steps", type=positive_int, default=300, help="training steps of each ACT policy")
+    p.add_argument("--batch-size", type=positive_int, default=8, help="training batch size")
     args = p.parse_args(argv)
     result = compare(args.dataset, args.encoder, args.out, args.steps, args.batch_size)
     args.out.mkdir(parents=True, exist_ok=True)

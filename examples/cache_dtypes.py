@@ -8,11 +8,12 @@ Writes the three caches under OUT (default demo_out/cache_dtypes/) and prints on
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from pathlib import Path
+
+from lerobot_kepler.cli_args import ArgumentParser
 
 import numpy as np
 
@@ -20,9 +21,9 @@ DTYPES = ("float16", "bfloat16", "int8")
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="python -m examples.cache_dtypes", description=__doc__.split("\n")[0])
     p.add_argument("--demo", type=Path, default=Path("demo_out"), help="make demo's output folder")
-    p.add_argument("--out", type=Path, default=None, help="default DEMO/cache_dtypes")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default DEMO/cache_dtypes)")
     args = p.parse_args(argv)
     if not (args.demo / "backbone" / "pretrain_config.json").is_file():
         p.error(f"--demo {args.demo}: no backbone/pretrain_config.json (run `make demo` first)")

@@ -20,20 +20,14 @@ No pretrained weights can be downloaded here, so the backbone is pretrained on t
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import time
 from pathlib import Path
 
-import torch
+from lerobot_kepler.cli_args import ArgumentParser, positive_int
 
-from converters.contact_sheet import contact_sheet
-from converters.rh20t.convert import convert, summary
-from kepler_fixtures.rh20t_synth import generate_corpus
-from lerobot_kepler import KeplerEncoderConfig, KeplerEncoder
-from lerobot_kepler.spec import features as kf
-from lerobot_kepler.data.datasets import find_datasets
+# Only light modules above: each step imports what it runs (torch, LeRobot), so --help answers at once.
 
 SEED = 0
 # 14 robot scenes per configuration, each its own (cfg, task, user) group: with seed 0 the split gives each
@@ -49,6 +43,8 @@ def _step(title: str):
 
 
 def summary_table(report: dict) -> str:
+    from converters.rh20t.convert import summary
+
     rows = ["| cfg | scenes | converted | episodes | frames | skipped (reason: n) |", "|---|---|---|---|---|---|"]
     for cfg, row in summary(report).items():
         skipped = ", ".join(f"{reason}: {n}" for reason, n in row["skipped"].items()) or "-"
@@ -57,7 +53,12 @@ def summary_table(report: dict) -> str:
 
 
 def encoder_round_trip(lerobot_root: Path, folder: Path) -> None:
+    import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_kepler import KeplerEncoder, KeplerEncoderConfig
+    from lerobot_kepler.data.datasets import find_datasets
+    from lerobot_kepler.spec import features as kf
 
     encoder = KeplerEncoder(KeplerEncoderConfig.tiny(dim=256)).eval()
     encoder.save_pretrained(folder)
@@ -103,16 +104,21 @@ def train_demo_encoder(lerobot_root: Path, run_dir: Path, epochs: int, backbone:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("demo_out"))
-    parser.add_argument("--scenes-per-config", type=int, default=SCENES_PER_CONFIG,
+    parser = ArgumentParser(prog="python -m examples.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder of every step")
+    parser.add_argument("--scenes-per-config", type=positive_int, default=SCENES_PER_CONFIG,
                         help="robot scenes per configuration, each its own (cfg, task, user) group")
-    parser.add_argument("--frames", type=int, default=FRAMES)
-    parser.add_argument("--pretrain-epochs", type=int, default=4)
-    parser.add_argument("--pretrain-frames", type=int, default=1024, help="train frames the backbone pretrains on")
+    parser.add_argument("--frames", type=positive_int, default=FRAMES, help="camera ticks per camera and scene")
+    parser.add_argument("--pretrain-epochs", type=positive_int, default=4, help="kepler-pretrain-backbone epochs")
+    parser.add_argument("--pretrain-frames", type=positive_int, default=1024, help="train frames the backbone pretrains on")
     # 20 epochs (540 steps): z_v's held-out RankMe passes 25% of d after about 13 (docs/training.md, "Objectives").
-    parser.add_argument("--epochs", type=int, default=20, help="Kepler encoder training epochs")
+    parser.add_argument("--epochs", type=positive_int, default=20, help="Kepler encoder training epochs")
     args = parser.parse_args(argv)
+    from converters.contact_sheet import contact_sheet
+    from converters.rh20t.convert import convert
+    from kepler_fixtures.rh20t_synth import generate_corpus
+    from lerobot_kepler import KeplerEncoderConfig
+
     out = args.out
     started = time.time()
 

@@ -11,11 +11,12 @@ is set beside the probe's cluster-bootstrap SE.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
 from pathlib import Path
+
+from lerobot_kepler.cli_args import ArgumentParser, positive_int
 
 PRECISIONS = ("fp32", "int8")
 TARGETS = ("motor", "ee")
@@ -30,11 +31,11 @@ def copy_at(encoder: Path, folder: Path, precision: str) -> Path:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--encoder", type=Path, default=Path("demo_out/train/pretrained_model"))
-    p.add_argument("--dataset", type=Path, default=Path("demo_out/lerobot"))
-    p.add_argument("--out", type=Path, default=Path("demo_out/int8_probe"))
-    p.add_argument("--n-boot", type=int, default=1000)
+    p = ArgumentParser(prog="python -m examples.int8_probe", description=__doc__.split("\n")[0])
+    p.add_argument("--encoder", type=Path, default=Path("demo_out/train/pretrained_model"), help="Kepler encoder folder")
+    p.add_argument("--dataset", type=Path, default=Path("demo_out/lerobot"), help="converted dataset folder(s) to probe on")
+    p.add_argument("--out", type=Path, default=Path("demo_out/int8_probe"), help="output folder (the two copies and the probe)")
+    p.add_argument("--n-boot", type=positive_int, default=1000, help="cluster-bootstrap replicates")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run's copies and probe in --out")
     args = p.parse_args(argv)
     taken = [args.out / name for name in (*PRECISIONS, "probe") if (args.out / name).exists()]

@@ -22,10 +22,10 @@ the objective applies to vision alone (h_v from an empty context, SIGReg on u_v,
 export_terms, z_v, with the same batch-standardised v target).
 
     python examples/objective_comparison.py                      # after `make demo` (its corpus and backbone)
-    python examples/objective_comparison.py --seeds 3 --roles kepler,export,vo,vov
+    python examples/objective_comparison.py --seeds 3 --roles kepler export vo vov
     python examples/objective_comparison.py --random-backbone     # the default objective on a random-init ViT
-    python examples/objective_comparison.py --roles vo,vov --train-only &   # parallel workers, then one probe run
-    python examples/objective_comparison.py --dataset DIR --backbone-weights BB --out OUT --roles kepler,export,vo,vo_export \
+    python examples/objective_comparison.py --roles vo vov --train-only &   # parallel workers, then one probe run
+    python examples/objective_comparison.py --dataset DIR --backbone-weights BB --out OUT --roles kepler export vo vo_export \
         --probe-dataset DIR2 --score-on test   # another corpus: train on DIR's train groups, score on DIR2's test groups
 
 The frozen baselines of the same backbone (--baselines, default PT-ViT and its PCA-64) are probed beside
@@ -40,10 +40,11 @@ the README table.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
+
+from lerobot_kepler.cli_args import ArgumentParser, add_list, positive_int
 
 # role -> (objective name, variant, ObjectiveConfig overrides)
 ROLES = {"kepler": ("paper", "fused", {}), "export": ("export_terms", "fused", {}), "subsets": ("subsets", "fused", {}),
@@ -91,35 +92,36 @@ def check_pairs(out: Path, roles: list[str]) -> None:
                     raise SystemExit(f"{a} vs {b} ({seed_dir.name}): the runs differ in more than {factor!r}: {describe(diffs)}")
 
 
-def features(out: Path, roles: list[str], shuffled: bool = True, baselines: str = "") -> str:
-    """kepler-probe's --features: each role's encoders, their weight-shuffled copies (when `shuffled`),
-    then `baselines` (e.g. "ptvit,pca64": frozen features of the first encoder's backbone)."""
+def features(out: Path, roles: list[str], shuffled: bool = True, baselines: tuple[str, ...] = ()) -> str:
+    """kepler-probe's features (probe()'s one-string form): each role's encoders, their weight-shuffled copies
+    (when `shuffled`), then `baselines` (e.g. ("ptvit", "pca64"): frozen features of the first encoder's backbone)."""
     specs = [f"{role}=kepler:{out / 'encoders' / role}" for role in roles]
     if shuffled:
         specs += [f"{role}_shuffled=shuffled:{out / 'encoders' / role}" for role in roles if role in SHUFFLED_ROLES]
-    specs += [b.strip() for b in baselines.split(",") if b.strip()]
+    specs += [b.strip() for b in baselines if b.strip()]
     return ",".join(specs)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="python -m examples.objective_comparison", description=__doc__.split("\n")[0])
     p.add_argument("--dataset", type=Path, default=Path("demo_out/lerobot"), help="converted corpus (make demo writes it)")
     p.add_argument("--backbone-weights", type=Path, default=Path("demo_out/backbone"), help="the demo's pretrained backbone")
     p.add_argument("--random-backbone", action="store_true", help="use the same ViT at random init (no weights) instead")
-    p.add_argument("--out", type=Path, default=None, help="default demo_out/objective (or demo_out/objective_random)")
-    p.add_argument("--roles", default="kepler,export,subsets,vo,vo_export,vov,nojsig")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--epochs", type=int, default=EPOCHS)
-    p.add_argument("--n-boot", type=int, default=1000)
+    p.add_argument("--out", type=Path, default=None, help="output folder (default demo_out/objective, or demo_out/objective_random)")
+    add_list(p, "--roles", commas=True, default=list(ROLES), metavar="ROLE", help="roles to train and compare")
+    p.add_argument("--seeds", type=positive_int, default=3, help="training seeds per role")
+    p.add_argument("--epochs", type=positive_int, default=EPOCHS, help="kepler-train epochs per run")
+    p.add_argument("--n-boot", type=positive_int, default=1000, help="cluster-bootstrap replicates")
     p.add_argument("--train-only", action="store_true", help="train the missing runs, skip the probe (parallel workers)")
     p.add_argument("--probe-dataset", type=Path, default=None,
                    help="corpus to probe (default --dataset); its splits.csv must give the training corpus's groups the same split")
     p.add_argument("--score-on", choices=("test", "val"), default="test",
                    help="val while choosing a setting (the test groups are not read), test once for the reported table")
-    p.add_argument("--baselines", default="ptvit,pca64", help="frozen features probed beside the encoders ('' for none)")
+    add_list(p, "--baselines", nargs="*", commas=True, default=["ptvit", "pca64"], metavar="FEATURE",
+             help="frozen features probed beside the encoders (none given: none)")
     p.add_argument("--no-shuffled", action="store_true", help="skip the weight-shuffled copies of the fused roles")
     args = p.parse_args(argv)
-    roles = [r.strip() for r in args.roles.split(",") if r.strip()]
+    roles = args.roles
     if unknown := sorted(set(roles) - set(ROLES)):
         p.error(f"--roles: unknown {unknown}; choose from {sorted(ROLES)}")
     if not (args.dataset / "splits.csv").is_file():

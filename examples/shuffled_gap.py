@@ -25,10 +25,11 @@ OUT/results.json + results.md (one row per cell: z_v, shuffled, pixels, the pair
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
+
+from lerobot_kepler.cli_args import ArgumentParser, add_list, non_negative_int, positive_int
 
 # The study's encoder recipe (lerobot_kepler/closed_loop/stages.encoder): the 64 px patch-8 4-block ViT.
 BACKBONE = dict(backbone="vit_tiny_patch16_224", backbone_kwargs={"depth": 4, "patch_size": 8}, image_size=64)
@@ -100,16 +101,16 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--dataset", action="append", required=True, help="LeRobot dataset folder (repeatable)")
+    p = ArgumentParser(prog="python -m examples.shuffled_gap", description=__doc__.split("\n")[0])
+    add_list(p, "--dataset", required=True, metavar="PATH", help="LeRobot dataset folder(s)")
     p.add_argument("--backbone-weights", type=Path, default=None, help="a kepler-pretrain-backbone folder")
     p.add_argument("--random-backbone", action="store_true", help="the same ViT at random init")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--cells", default=",".join(CELLS))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-boot", type=int, default=1000)
+    p.add_argument("--out", type=Path, required=True, help="output folder (results.json, results.md, one folder per cell)")
+    add_list(p, "--cells", commas=True, default=list(CELLS), metavar="CELL", help="cells of the sweep to run")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="training seed of every cell")
+    p.add_argument("--n-boot", type=positive_int, default=1000, help="cluster-bootstrap replicates")
     args = p.parse_args(argv)
-    cells = [c.strip() for c in args.cells.split(",") if c.strip()]
+    cells = args.cells
     if unknown := sorted(set(cells) - set(CELLS)):
         p.error(f"--cells: unknown {unknown}; choose from {list(CELLS)}")
     if args.random_backbone == (args.backbone_weights is not None):

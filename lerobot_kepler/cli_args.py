@@ -194,3 +194,166 @@ def backbone_fields(backbone: str | None, arch: str, weights: str | None) -> dic
             raise ValueError("give weights either as --backbone or as --backbone-weights, not both")
         return {"backbone": arch, "backbone_weights": backbone}
     return {"backbone": backbone, "backbone_weights": weights}
+
+
+# --- One parser for every tool: help that shows defaults and choices, one list form, old spellings aliased ---
+
+
+def _shown(value) -> str:
+    """A default as a user types it: a list space-separated, a tuple of sizes as WxH."""
+    if isinstance(value, (list, tuple)):
+        return " ".join(map(str, value)) if value else "none"
+    return str(value)
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """ArgumentDefaultsHelpFormatter's rule on a raw description: each option's help ends with its default
+    (unless None or False, or the help already names it) and with its choices where a metavar hides them."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if text is argparse.SUPPRESS:
+            return text
+        if action.choices is not None and action.metavar is not None and "choices" not in text:
+            text += f" (choices: {', '.join(map(str, action.choices))})"
+        default = action.default
+        if default not in (None, False, argparse.SUPPRESS) and not isinstance(action, argparse._HelpAction) \
+                and "%(default)" not in text and "default" not in text:
+            text += f" (default: {_shown(default)})".replace("%", "%%")
+        return text
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse.ArgumentParser with `HelpFormatter` and `deprecate` (an old spelling that still works for
+    one release and warns naming the new one). Subcommands' parsers are of this class too."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+        self._required_by_alias: list[tuple[argparse.Action, str]] = []
+
+    def deprecate(self, old: str, new: str) -> argparse.Action:
+        """Accept `old` as a deprecated spelling of the option `new` (already added): the same values and dest,
+        and one warning line `prog: warning: OLD is deprecated, use NEW` on stderr."""
+        target = next(a for a in self._actions if new in a.option_strings)
+        if target.required:  # either spelling satisfies it: checked after parsing
+            target.required = False
+            self._required_by_alias.append((target, old))
+        return self.add_argument(old, action=_Renamed, target=target, dest=target.dest, nargs=target.nargs, choices=target.choices,
+                                 default=argparse.SUPPRESS, metavar=target.metavar, help=f"deprecated spelling of {new}")
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        missing = [t.option_strings[0] for t, _ in self._required_by_alias if getattr(namespace, t.dest, None) is None]
+        if missing:
+            self.error(f"the following arguments are required: {', '.join(missing)}")
+        return namespace, extras
+
+
+def warn_deprecated(prog: str, message: str) -> None:
+    print(f"{prog}: warning: {message}", file=sys.stderr)
+
+
+class _Renamed(argparse.Action):
+    """An old spelling: warns, then does what the new option's action does."""
+
+    def __init__(self, option_strings, dest, target: argparse.Action, **kwargs):
+        super().__init__(option_strings, dest, **kwargs)
+        self.target = target
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        warn_deprecated(parser.prog, f"{option_string} is deprecated, use {self.target.option_strings[0]}")
+        if self.target.type is not None and not isinstance(self.target, ListAction):
+            convert = self.target.type
+            try:
+                values = [convert(v) for v in values] if isinstance(values, list) else convert(values)
+            except (argparse.ArgumentTypeError, TypeError, ValueError) as err:
+                raise argparse.ArgumentError(self, str(err)) from None
+        self.target(parser, namespace, values, self.target.option_strings[0])
+
+
+class ListAction(argparse.Action):
+    """A list option, its values space-separated (nargs "+" or "*"). `item_type` converts each value (after
+    the split below). Older forms keep working for one release, with a warning: a comma-separated value
+    (only where `commas=True`: values that may hold a comma, e.g. NAME=FEATURE:i,j, are never split), and
+    the option repeated (its values are joined)."""
+
+    def __init__(self, option_strings, dest, item_type: Callable | None = None, commas: bool = False, nargs="+", **kwargs):
+        super().__init__(option_strings, dest, nargs=nargs, **kwargs)
+        self.item_type, self.commas = item_type, commas
+        self._made: list | None = None  # the list this action last stored: its identity tells a repeat apart
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        flag = option_string or self.option_strings[0]
+        if self.commas and any("," in v for v in values):
+            given, values = " ".join(values), _split(values)
+            if not values:
+                raise argparse.ArgumentError(self, f"names no value, got {given!r}")
+            warn_deprecated(parser.prog, f"comma-separated {self.option_strings[0]} is deprecated, give the values "
+                                         f"space-separated: {self.option_strings[0]} {' '.join(values)}")
+        if self.item_type is not None:
+            try:
+                values = [self.item_type(v) for v in values]
+            except (argparse.ArgumentTypeError, TypeError, ValueError) as err:
+                raise argparse.ArgumentError(self, str(err)) from None
+        current = getattr(namespace, self.dest, None)
+        if current is not None and current is self._made:
+            warn_deprecated(parser.prog, f"repeating {flag} is deprecated, give every value after one {self.option_strings[0]}")
+            values = [*current, *values]
+        self._made = list(values)
+        setattr(namespace, self.dest, self._made)
+
+
+def _split(values: list[str]) -> list[str]:
+    return [part.strip() for v in values for part in v.split(",") if part.strip()]
+
+
+def add_list(parser: argparse.ArgumentParser, *flags: str, item_type: Callable | None = None, commas: bool = False,
+             **kwargs) -> argparse.Action:
+    """A list option (`ListAction`): `parser.add_argument(*flags, action=ListAction, ...)`."""
+    return parser.add_argument(*flags, action=ListAction, item_type=item_type, commas=commas, **kwargs)
+
+
+# --- The options several tools take, defined once: one spelling, one meaning (tests/docs/test_parsers.py) ---
+
+PRECISIONS = ("auto", "bf16", "fp32")  # configuration_pretrain.PRECISIONS and kepler-train's step precision
+BACKBONE_PRECISIONS = ("auto", "bf16", "fp32", "int8")  # backbone.resolve_backbone_precision's names
+EXECUTORS = ("local", "slurm", "ray")  # the datatrove executors lerobot_kepler.data.executors builds
+
+
+def add_executor_args(parser: argparse.ArgumentParser, shards_help: str, cluster_example: str, executor_help: str) -> None:
+    """--executor / --shards / --cluster of the tools that run shards as datatrove tasks (kepler-cache, the
+    RH20T converter); --tasks is the old spelling of --shards."""
+    parser.add_argument("--executor", choices=EXECUTORS, help=executor_help)
+    add_shards(parser, shards_help)
+    add_cluster(parser, cluster_example)
+
+
+def add_device(parser: argparse.ArgumentParser, default: str = "cpu", what: str = "the model") -> argparse.Action:
+    return parser.add_argument("--device", default=default, metavar="DEVICE",
+                               help=f"torch device {what} runs on: cpu, cuda, cuda:N, mps")
+
+
+def add_precision(parser: argparse.ArgumentParser, what: str = "training step precision") -> argparse.Action:
+    return parser.add_argument("--precision", choices=PRECISIONS, default="auto",
+                               help=f"{what}: auto = bf16 autocast where the hardware multiplies bf16 natively, else fp32")
+
+
+def add_backbone_precision(parser: argparse.ArgumentParser) -> argparse.Action:
+    """KeplerEncoderConfig.backbone_precision of the backbone a tool builds (None: the config's own, "auto")."""
+    return parser.add_argument("--backbone-precision", choices=BACKBONE_PRECISIONS, default=None,
+                               help="frozen backbone precision: auto (the config default: bf16 where native, else fp32), "
+                                    "bf16, fp32, or int8 (dynamic int8 linears, for CPUs without native bf16)")
+
+
+def add_shards(parser: argparse.ArgumentParser, help: str, **kwargs) -> argparse.Action:
+    """--shards: how many datatrove tasks (shards) the work is cut into; --tasks is its old spelling."""
+    action = parser.add_argument("--shards", type=positive_int, help=help, **kwargs)
+    parser.deprecate("--tasks", "--shards")
+    return action
+
+
+def add_cluster(parser: argparse.ArgumentParser, example: str) -> argparse.Action:
+    return parser.add_argument("--cluster", type=json_object, metavar="JSON",
+                               help=f"executor settings as JSON, e.g. {example} or {{\"address\": \"auto\"}} (keys: partition, "
+                                    "time, cpus_per_task, gpus_per_task, mem_per_cpu_gb, address, ...)")

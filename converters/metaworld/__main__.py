@@ -1,4 +1,4 @@
-"""`kepler-record-metaworld --task reach-v3 [--task ...] --episodes N --seed S --out DIR`.
+"""`kepler-record-metaworld --task reach-v3 [TASK ...] --episodes N --seed S --out DIR`.
 
 Records scripted-expert demonstrations through the `kepler_metaworld` env and writes one LeRobotDataset
 v3 per task under DIR/<task>/, DIR/splits.csv and DIR/record_report.json (expert success rate per task).
@@ -12,16 +12,15 @@ import argparse
 import sys
 
 from converters.metaworld import PROG
-from lerobot_kepler.cli_args import fail, int_at_least, non_negative_int, positive_int, run_cli
+from lerobot_kepler.cli_args import ArgumentParser, add_list, fail, int_at_least, non_negative_int, positive_int, run_cli
 
 # Only light modules above: the recorder (MetaWorld, MuJoCo, LeRobot) is imported once the arguments parse.
 RESUME = "(finished tasks are kept; the unfinished one is recorded again)"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", action="append", required=True, help="MT1 task name (repeatable), e.g. reach-v3")
+    parser = ArgumentParser(prog=PROG, description=__doc__)
+    add_list(parser, "--task", required=True, metavar="TASK", help="MetaWorld MT1 task(s), e.g. reach-v3")
     parser.add_argument("--episodes", type=positive_int, required=True, help="successful demonstrations kept per task")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="first env seed tried")
     parser.add_argument("--out", required=True, help="output folder")
@@ -29,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-steps", type=positive_int, default=500, help="steps before an expert attempt counts as failed")
     parser.add_argument("--max-attempts", type=positive_int, default=None, help="seeds tried per task (default 3 * episodes + 10)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing task datasets")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 

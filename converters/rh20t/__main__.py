@@ -1,5 +1,5 @@
-"""CLI: kepler-convert-rh20t (or python -m converters.rh20t) --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1,3] [--fps 10] [--workers N] [--overwrite]
-       [--executor local|slurm|ray [--tasks N] [--cluster JSON]]
+"""CLI: kepler-convert-rh20t (or python -m converters.rh20t) --src <RH20T root | RH20T_cfgN> --out <dir> [--configs 1 3] [--fps 10] [--workers N] [--overwrite]
+       [--video-codec fast|baseline|av1] [--executor local|slurm|ray [--shards N] [--cluster JSON]]
 
 With --executor the shards run as datatrove tasks (converters/rh20t/pipeline.py: N shards per
 configuration, default --workers; --workers of them at once with the local executor, as many as the cluster
@@ -20,12 +20,11 @@ import logging
 import sys
 
 from converters.rh20t import PROG
-from converters.rh20t.guards import parse_configs
-from converters.rh20t.video import ENCODERS, quiet_ffmpeg
-from lerobot_kepler.cli_args import fail, json_object, positive_int, run_cli
-from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
+from converters.rh20t.flags import add_configs, add_video_codec, configs_of
+from lerobot_kepler.cli_args import ArgumentParser, add_executor_args, fail, positive_int, run_cli
+from lerobot_kepler.data.executors import check_executor_args
 
-# The conversion itself (pandas, LeRobot) is imported once the arguments parse: a typo costs no more than av.
+# The conversion itself (av, pandas, LeRobot) is imported once the arguments parse.
 
 
 def print_skipped(report: dict, cfgs) -> int:
@@ -41,23 +40,30 @@ def print_skipped(report: dict, cfgs) -> int:
     return converted
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser() -> argparse.ArgumentParser:
+    parser = ArgumentParser(prog=PROG, description=__doc__)
     parser.add_argument("--src", required=True, help="RH20T root (holding RH20T_cfgN/) or one RH20T_cfgN folder")
     parser.add_argument("--out", required=True, help="output folder: rh20t_cfgN/, splits.csv, conversion_report.json")
-    parser.add_argument("--configs", type=parse_configs, default=None, help="e.g. 1,3 (default: all found)")
-    parser.add_argument("--fps", type=positive_int, default=10, help="dataset fps written to info.json (default 10)")
+    add_configs(parser, "configurations to convert, e.g. 1 3 (default: all found)")
+    parser.add_argument("--fps", type=positive_int, default=10, help="dataset fps written to info.json")
     parser.add_argument("--workers", type=positive_int, default=1, help="parallel shard writers per configuration")
-    parser.add_argument("--encoder", choices=ENCODERS, default="fast", help="video encoder setting (default fast)")
+    add_video_codec(parser)
     parser.add_argument("--overwrite", action="store_true",
                         help="replace a finished rh20t_cfgN of --out that was made from other inputs")
-    parser.add_argument("--executor", choices=EXECUTORS, help="run the shards as datatrove tasks on this executor")
-    parser.add_argument("--tasks", type=positive_int, help="shards (datatrove tasks) per configuration, with --executor (default --workers)")
-    parser.add_argument("--cluster", type=json_object, help='executor settings as JSON, e.g. {"partition": "cpu", "cpus_per_task": 4} '
-                        'or {"address": "auto"}')
+    add_executor_args(parser, shards_help="shards (datatrove tasks) per configuration, with --executor (default --workers)",
+                      cluster_example='{"partition": "cpu", "cpus_per_task": 4}',
+                      executor_help="run the shards as datatrove tasks on this executor")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
-    check_executor_args(parser, args.executor, args.tasks, args.cluster)
+    args.configs = configs_of(args)
+    check_executor_args(parser, args.executor, args.shards, args.cluster)
     logging.basicConfig(level=logging.WARNING)
+    from converters.rh20t.video import quiet_ffmpeg
+
     quiet_ffmpeg()
 
     def work() -> int:
@@ -67,13 +73,13 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.executor is None:
             report = convert(args.src, args.out, configs=args.configs, fps=args.fps, workers=args.workers,
-                             encoder=args.encoder, overwrite=args.overwrite)
+                             encoder=args.video_codec, overwrite=args.overwrite)
         else:
             from converters.rh20t.pipeline import run_pipeline
 
-            report = run_pipeline(args.src, args.out, args.tasks or args.workers, configs=args.configs, fps=args.fps,
+            report = run_pipeline(args.src, args.out, args.shards or args.workers, configs=args.configs, fps=args.fps,
                                   executor=args.executor, workers=args.workers if args.executor == "local" else -1,
-                                  encoder=args.encoder,
+                                  encoder=args.video_codec,
                                   overwrite=args.overwrite, **(args.cluster or {}))
             if report is None:  # Slurm: the jobs are queued; their output is not there yet
                 print(f"{PROG}: Slurm jobs submitted (logs in {args.out}/.datatrove_logs/); once they have run, rerun "

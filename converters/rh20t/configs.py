@@ -8,6 +8,7 @@ robot itself is (DOF, joint velocities, whether a F/T sensor exists) comes from 
 
 from __future__ import annotations
 
+import argparse
 import re
 from dataclasses import dataclass
 
@@ -84,3 +85,14 @@ def parse_scene_name(name: str) -> dict:
     if int(cfg) not in CONFIGS:
         raise ValueError(f"{name}: unknown RH20T configuration {int(cfg)}")
     return {"task": int(task), "user": int(user), "scene": int(scene), "cfg": int(cfg), "human": human is not None}
+
+
+def config_number(text: str) -> int:
+    """argparse item type of --configs (space-separated numbers 1..7)."""
+    try:
+        cfg = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"wants numbers 1..7, got {text!r}") from None
+    if not 1 <= cfg <= 7:
+        raise argparse.ArgumentTypeError(f"wants numbers 1..7, got {text!r}")
+    return cfg

@@ -5,14 +5,12 @@
 - `check_configs`: the source holds scenes, and every asked-for configuration among them.
 - `refuse_replacing`: a finished `<out>/rh20t_cfgN` made from other inputs (another source, other
   files, another --fps or --encoder) is replaced only with `overwrite=True` (`--overwrite`).
-- `parse_configs`: the argparse type of --configs (numbers 1..7).
 - `recorded_configs`: the configurations whose records are in `<out>` (finished datasets and
   empty-conversion records), so the report of a `--configs 2` run still lists cfg1's scenes.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import tempfile
@@ -57,7 +55,7 @@ def check_configs(src: Path, wanted: list[int] | None) -> None:
     found = sorted({parse_scene_name(p.name)["cfg"] for p in scenes})
     missing = sorted(set(wanted or ()) - set(found))
     if missing:
-        raise ValueError(f"--configs {','.join(map(str, missing))}: no scenes of these configurations in {src} "
+        raise ValueError(f"--configs {' '.join(map(str, missing))}: no scenes of these configurations in {src} "
                          f"(it has configurations {','.join(map(str, found))})")
 
 
@@ -101,16 +99,3 @@ def recorded_configs(out: Path) -> list[int]:
             found.add(int(match.group(1) or match.group(2)))
     return sorted(found)
 
-
-def parse_configs(text: str | None) -> list[int] | None:
-    if text is None:
-        return None
-    try:
-        cfgs = sorted({int(part) for part in text.split(",") if part.strip()})
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"wants comma-separated numbers 1..7, got {text!r}") from err
-    if not cfgs:
-        raise argparse.ArgumentTypeError(f"names no configuration, got {text!r} (e.g. --configs 1,3)")
-    if any(not 1 <= c <= 7 for c in cfgs):
-        raise argparse.ArgumentTypeError(f"wants numbers 1..7, got {text!r}")
-    return cfgs

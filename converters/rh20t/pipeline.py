@@ -2,8 +2,8 @@
 one task per shard writes its own LeRobotDataset, then one task merges them with
 `aggregate_datasets` and renames the result into place.
 
-    python -m converters.rh20t.pipeline --src <RH20T> --out <dir> --tasks 64 \
-        [--executor local|slurm|ray] [--workers 8] [--configs 1,3] [--partition cpu] [--cluster JSON]
+    python -m converters.rh20t.pipeline --src <RH20T> --out <dir> --shards 64 \
+        [--executor local|slurm|ray] [--workers 8] [--configs 1 3] [--partition cpu] [--cluster JSON]
 
 `--cluster` holds the executor's settings (`lerobot_kepler.data.executors`: partition, time, cpus per
 task, Ray address, ...); task `rank` converts the shards `data.shards.owned_shards` gives it.
@@ -22,13 +22,13 @@ from pathlib import Path
 
 from datatrove.pipeline.base import PipelineStep
 
-from converters.rh20t.guards import parse_configs
-from converters.rh20t.convert import checked_plans, finish_config, load_job, prepare_config, run_shard, write_report
-from converters.rh20t.video import ENCODERS, quiet_ffmpeg
-from lerobot_kepler.cli_args import json_object, run_cli
+from converters.rh20t.flags import add_configs, add_video_codec, configs_of
+from lerobot_kepler.cli_args import EXECUTORS, ArgumentParser, add_shards, json_object, run_cli
 from lerobot_kepler.data.executors import check_launch, make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.data.shards import owned_shards
+
+# The conversion steps (av, pandas, LeRobot) are imported where they run: `--help` reads only the parser.
 
 
 class ConvertShard(PipelineStep):
@@ -42,6 +42,8 @@ class ConvertShard(PipelineStep):
         self.partial = str(partial)
 
     def run(self, data=None, rank: int = 0, world_size: int = 1):
+        from converters.rh20t.convert import load_job, run_shard
+
         job = load_job(Path(self.partial))
         for shard in owned_shards(len(job.shards), rank, world_size):
             result = run_shard(job, shard)
@@ -61,6 +63,8 @@ class MergeShards(PipelineStep):
         self.partial = str(partial)
 
     def run(self, data=None, rank: int = 0, world_size: int = 1):
+        from converters.rh20t.convert import finish_config, load_job
+
         finish_config(load_job(Path(self.partial)))
         yield from ()
 
@@ -70,6 +74,8 @@ def run_pipeline(src, out, tasks: int, configs=None, fps: int = 10, executor: st
     """Convert with datatrove; returns the conversion report (as `convert`, with its refusals and its writer
     lock). A Slurm launch returns once its jobs are submitted, holding the lock only until then, and returns
     None: no report can be written before the jobs have run (rerun the command after them to write it)."""
+    from converters.rh20t.convert import checked_plans, write_report
+
     src, out = Path(src), Path(out)
     check_launch(executor, cluster)  # before the plans and partial folders are written
     plans_by_cfg = checked_plans(src, out, configs, fps, tasks, encoder, overwrite)
@@ -83,6 +89,8 @@ def run_pipeline(src, out, tasks: int, configs=None, fps: int = 10, executor: st
 
 def _run_configs(plans_by_cfg: dict, out: Path, tasks: int, fps: int, executor: str, workers: int, encoder: str,
                  logs_dir: Path, cluster: dict) -> None:
+    from converters.rh20t.convert import prepare_config
+
     for cfg, plans in plans_by_cfg.items():
         job = prepare_config(plans, out, cfg, fps, tasks, encoder)
         if job is None:
@@ -95,23 +103,30 @@ def _run_configs(plans_by_cfg: dict, out: Path, tasks: int, fps: int, executor: 
         merge.run()
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m converters.rh20t.pipeline", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--src", required=True)
-    parser.add_argument("--out", required=True)
-    parser.add_argument("--tasks", type=int, required=True, help="shards per configuration (one datatrove task each)")
-    parser.add_argument("--executor", choices=("local", "slurm", "ray"), default="local")
+def build_parser() -> argparse.ArgumentParser:
+    parser = ArgumentParser(prog="python -m converters.rh20t.pipeline", description=__doc__)
+    parser.add_argument("--src", required=True, help="RH20T root (holding RH20T_cfgN/) or one RH20T_cfgN folder")
+    parser.add_argument("--out", required=True, help="output folder, on a filesystem every node shares")
+    add_shards(parser, "shards per configuration, one datatrove task each (required)", required=True)
+    parser.add_argument("--executor", choices=EXECUTORS, default="local", help="datatrove executor the tasks run on")
     parser.add_argument("--workers", type=int, default=-1, help="tasks running at once (-1: all)")
-    parser.add_argument("--configs", type=parse_configs, default=None)
-    parser.add_argument("--fps", type=int, default=10)
-    parser.add_argument("--encoder", choices=ENCODERS, default="fast")
-    parser.add_argument("--logs-dir", default=None)
+    add_configs(parser, "configurations to convert, e.g. 1 3 (default: all found)")
+    parser.add_argument("--fps", type=int, default=10, help="dataset fps written to info.json")
+    add_video_codec(parser)
+    parser.add_argument("--logs-dir", default=None, help="datatrove's logs (default OUT/.datatrove_logs)")
     parser.add_argument("--partition", default=None, help="slurm partition")
     parser.add_argument("--cpus-per-task", type=int, default=None,
                         help="CPUs per task (default: Slurm 4; Ray min(4, the largest node's CPUs))")
-    parser.add_argument("--cluster", type=json_object, default={}, help="executor settings as JSON (overrides the two above)")
+    parser.add_argument("--cluster", type=json_object, metavar="JSON",
+                        help="executor settings as JSON (overrides the two above)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
+    args.configs = configs_of(args)
+    args.cluster = args.cluster or {}
     if args.executor == "slurm" and not (args.partition or args.cluster.get("partition")):
         parser.error("--executor slurm needs --partition")
     cluster = {"cpus_per_task": args.cpus_per_task} if args.executor != "local" and args.cpus_per_task else {}
@@ -122,10 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         check_launch(args.executor, cluster)
     except ValueError as err:
         parser.error(str(err))
+    from converters.rh20t.video import quiet_ffmpeg
+
     quiet_ffmpeg()
     # an input error found once the cluster is up (a request no node can meet) is one line, as the parser's are
-    return run_cli(parser.prog, lambda: run_pipeline(args.src, args.out, args.tasks, configs=args.configs, fps=args.fps,
-                                                     executor=args.executor, workers=args.workers, encoder=args.encoder,
+    return run_cli(parser.prog, lambda: run_pipeline(args.src, args.out, args.shards, configs=args.configs, fps=args.fps,
+                                                     executor=args.executor, workers=args.workers, encoder=args.video_codec,
                                                      logs_dir=args.logs_dir, **cluster) and 0)
 
 

@@ -21,7 +21,6 @@ the cost of holding up to one episode's frames twice in memory.
 
 from __future__ import annotations
 
-import av.logging
 import numpy as np
 
 ENCODER_SETTINGS = {  # name: what it does (bench/converter.py records it beside its figures)
@@ -67,4 +66,6 @@ def quiet_ffmpeg() -> None:
     """Keep FFmpeg to errors: LeRobot re-installs FFmpeg's default log callback after each episode,
     which otherwise prints libx264's statistics for every episode; FFmpeg's own level (PyAV's
     `set_libav_level`, AV_LOG_ERROR) keeps that callback to errors."""
+    import av.logging  # here, not at the top: the CLIs read ENCODERS before parsing, and --help loads no codec
+
     av.logging.set_libav_level(av.logging.ERROR)

@@ -14,17 +14,16 @@ import argparse
 import sys
 
 from converters.robosuite import PROG
-from lerobot_kepler.cli_args import non_negative_int, run_cli
+from lerobot_kepler.cli_args import ArgumentParser, add_list, non_negative_int, run_cli
 
 # Only light modules above: robosuite, MuJoCo and LeRobot are imported once the arguments are checked.
 RESUME = "(recorded episodes are kept; the checkpoint under way is recorded again)"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robot", nargs="+", required=True, help="arms: Panda UR5e IIWA Kinova3")
-    parser.add_argument("--task", nargs="+", required=True, help="tasks: Lift Door Wipe")
+    parser = ArgumentParser(prog=PROG, description=__doc__)
+    add_list(parser, "--robot", required=True, metavar="ARM", help="arms: Panda UR5e IIWA Kinova3")
+    add_list(parser, "--task", required=True, metavar="TASK", help="robosuite tasks: Lift Door Wipe")
     # counts are checked by RecordConfig, so a bad value is one line `prog: error: ...` like a bad name
     parser.add_argument("--episodes", required=True, help="episodes (scenes, seeds S .. S+N-1) per arm and task")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="first scene seed")
@@ -33,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--overwrite", action="store_true", help="replace datasets already recorded (without it: keep or extend them)")
     parser.add_argument("--minutes", help="start no checkpoint (2 episodes of one dataset) after this many minutes; "
                                            "a rerun extends the datasets")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 

@@ -8,16 +8,14 @@ force is |F| of the zeroed F/T (env_plugin/lerobot_env_kepler/robosuite_wrench.p
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from converters.robosuite.episode import CONTACT_COLUMN
-from lerobot_env_kepler.robosuite_sim import TASKS
-from lerobot_kepler.cli_args import non_negative_int, run_cli
-from lerobot_kepler.spec import features as kf
+from lerobot_kepler.cli_args import ArgumentParser, non_negative_int, run_cli
+
+# Only light modules above: LeRobot, robosuite's task list and matplotlib load where a figure is drawn.
 
 PROG = "python -m converters.robosuite.plot"
 
@@ -25,6 +23,9 @@ PROG = "python -m converters.robosuite.plot"
 def episode_force(root: Path, episode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(sample times s [n], |F| N [n], tick times s [m], contact [m] bool) of one episode of a dataset."""
     from lerobot.datasets import LeRobotDataset
+
+    from converters.robosuite.episode import CONTACT_COLUMN
+    from lerobot_kepler.spec import features as kf
 
     table = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav").hf_dataset.with_format("numpy")
     rows = table.filter(lambda e: e == episode, input_columns="episode_index")[:]
@@ -38,6 +39,7 @@ def episode_force(root: Path, episode: int) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def plot(out_dir: Path, arm: str, episode: int, path: Path) -> Path:
+    from lerobot_env_kepler.robosuite_sim import TASKS
     from lerobot_kepler.plotting import plt
 
     roots = [out_dir / f"{arm}_{t.lower()}" for t in TASKS if (out_dir / f"{arm}_{t.lower()}").is_dir()]
@@ -60,10 +62,10 @@ def plot(out_dir: Path, arm: str, episode: int, path: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog=PROG, description=__doc__)
     parser.add_argument("out_dir", help="a recording's output folder")
     parser.add_argument("--arm", default="panda", help="arm folder prefix: panda, ur5e, iiwa, kinova3")
-    parser.add_argument("--episode", type=non_negative_int, default=0)
+    parser.add_argument("--episode", type=non_negative_int, default=0, help="episode index plotted in each dataset")
     parser.add_argument("--out", default="ft_at_contact.png", help="PNG file")
     args = parser.parse_args(argv)
     return run_cli(PROG, lambda: print(plot(Path(args.out_dir), args.arm, args.episode, Path(args.out))))

@@ -7,9 +7,10 @@ machine's 1-minute load when it finished), and the zeroed wrist force |F| (N) at
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
+
+from lerobot_kepler.cli_args import ArgumentParser
 
 
 def _n(value, digits: int = 1) -> str:
@@ -32,7 +33,7 @@ def tables(report: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m converters.robosuite.report_table", description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="python -m converters.robosuite.report_table", description=__doc__.split("\n\n")[0])
     parser.add_argument("report", type=Path, help="DIR/record_report.json of a recording")
     args = parser.parse_args(argv)
     if not args.report.is_file():

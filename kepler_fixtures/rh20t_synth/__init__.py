@@ -1,7 +1,7 @@
 """Synthetic RH20T scenes in the official on-disk layout, with every known trap of the real data.
 
-    kepler-synth-rh20t --out DIR --seed S [--configs 1,3] [--scenes-per-config N]
-        [--frames N] [--traps default|none|name,name] [--image-size 128x96]
+    kepler-synth-rh20t --out DIR --seed S [--configs 1 3] [--scenes-per-config N]
+        [--frames N] [--traps default|none|NAME ...] [--image-size 128x96]
     (or python -m kepler_fixtures.rh20t_synth ...)
 
 A test and demo fixture, not product code: it gives the tests, `make demo` and the benches RH20T input
@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from converters.rh20t.configs import CONFIGS
+from converters.rh20t.configs import CONFIGS, config_number
+from lerobot_kepler.cli_args import ArgumentParser, add_list, non_negative_int, positive_int
 from kepler_fixtures.rh20t_synth.physics import forward_kinematics, matrix_to_quat, pose_matrix
 from kepler_fixtures.rh20t_synth.render import FIXED_CAMERA_GRIPPER_SCALE, in_hand_view, render_frame
 from kepler_fixtures.rh20t_synth.scene import EXTERNAL_SERIALS, SceneData, SceneSpec, calibration, simulate
@@ -189,22 +190,29 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    parser = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="corpus root (RH20T_cfgN/ folders go here)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--configs", default=",".join(str(c) for c in CONFIGS), help="comma-separated, e.g. 1,3")
-    parser.add_argument("--scenes-per-config", type=int, default=2)
-    parser.add_argument("--frames", type=int, default=30, help="camera ticks per camera and scene")
-    parser.add_argument("--traps", default="default", help=f"default | none | comma-separated of {', '.join(TRAPS)}")
-    parser.add_argument("--image-size", type=_parse_size, default=(128, 96), help="WxH, both even")
-    parser.add_argument("--humans-per-config", type=int, default=1)
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of every scene's motion and noise")
+    add_list(parser, "--configs", item_type=config_number, commas=True, default=list(CONFIGS), metavar="N",
+             help="configurations to generate, e.g. 1 3")
+    parser.add_argument("--scenes-per-config", type=positive_int, default=2, help="scenes per configuration")
+    parser.add_argument("--frames", type=positive_int, default=30, help="camera ticks per camera and scene")
+    add_list(parser, "--traps", commas=True, default=["default"], metavar="TRAP",
+             help=f"default, none, or trap names of {' '.join(TRAPS)}")
+    parser.add_argument("--image-size", type=_parse_size, default=(128, 96), metavar="WxH", help="frame size WxH, both even")
+    parser.add_argument("--humans-per-config", type=non_negative_int, default=1, help="first scenes per configuration that get a `_human` twin")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
-    traps = args.traps if args.traps in ("default", "none") else [t for t in args.traps.split(",") if t]
+    traps = args.traps[0] if args.traps in (["default"], ["none"]) else args.traps
     start = time.perf_counter()
     try:
         folders = generate_corpus(
-            args.out, args.seed, configs=[int(c) for c in args.configs.split(",") if c],
+            args.out, args.seed, configs=sorted(set(args.configs)),
             scenes_per_config=args.scenes_per_config, frames_per_scene=args.frames, traps=traps,
             image_size=args.image_size, human_per_config=args.humans_per_config,
         )

@@ -1,7 +1,7 @@
 """`kepler-closed-loop`: policies on the frozen Kepler encoder, trained by lerobot-train and scored by task
 success in MetaWorld.
 
-    kepler-closed-loop --task T [--task T2 ...] --demos N [N2 ...] --train-steps K --eval-episodes E --out DIR
+    kepler-closed-loop --task T [T2 ...] --demos N [N2 ...] --train-steps K --eval-episodes E --out DIR
         [--train-seeds 3] [--recipes recipes.json] [--wall-clock-budget S] [--device cuda]
     kepler-closed-loop --search --task T ... --demos N --eval-episodes E --out DIR [--search-lr ...] [--search-steps ...]
     kepler-closed-loop --expert-check --task T ... --eval-episodes 20 --episode-length 500 --out DIR
@@ -25,7 +25,8 @@ import shlex
 import sys
 from pathlib import Path
 
-from lerobot_kepler.cli_args import check_device, int_at_least, non_negative_int, positive_float, positive_int, run_cli
+from lerobot_kepler.cli_args import (ArgumentParser, add_device, add_list, check_device, int_at_least, non_negative_int,
+                                     positive_float, positive_int, run_cli)
 from lerobot_kepler.closed_loop.config import OBJECT_TASKS, POLICIES, VALIDATION_SEED, StudyConfig
 
 # Only light modules above: the study (MetaWorld, MuJoCo, LeRobot, torch) is imported once the arguments parse.
@@ -36,13 +37,13 @@ EXPERT_CHECK_FILE = "expert_check.json"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", action="append", required=True, help="MetaWorld MT1 task (repeatable)")
+    p = ArgumentParser(prog=PROG, description=__doc__)
+    add_list(p, "--task", required=True, metavar="TASK", help="MetaWorld MT1 task(s), e.g. reach-v3")
     p.add_argument("--demos", type=int_at_least(2), nargs="+", help="expert demonstrations per task (several: the sweep)")
     p.add_argument("--train-steps", type=positive_int, help="lerobot-train steps of every row (default: each recipe's)")
     p.add_argument("--eval-episodes", type=positive_int, required=True, help="lerobot-eval episodes per task and policy")
-    p.add_argument("--out", required=True)
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--out", required=True, help="output folder (results.json, results.md, figures, every stage's folder)")
+    add_device(p, what="every stage (training, encoding, evaluation)")
     p.add_argument("--size", type=int_at_least(16), default=64, help="camera frame size")
     p.add_argument("--episode-length", type=positive_int, default=200, help="eval steps before an episode fails")
     p.add_argument("--batch-size", type=positive_int, default=16, help="lerobot-train batch size")
@@ -54,8 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wall-clock-budget", type=positive_float, default=None,
                    help="also train every row for the steps its measured samples/s buys in this many seconds")
     p.add_argument("--sweep-tasks", nargs="+", default=None, help="tasks of the --demos sweep (default: every --task)")
-    p.add_argument("--backbone-epochs", type=positive_int, default=10)
-    p.add_argument("--encoder-epochs", type=positive_int, default=10)
+    p.add_argument("--backbone-epochs", type=positive_int, default=10, help="kepler-pretrain-backbone epochs per task")
+    p.add_argument("--encoder-epochs", type=positive_int, default=10, help="kepler-train epochs per task")
     p.add_argument("--kepler-train-args", default="", help="extra kepler-train options, e.g. \"--backbone vit_small_patch16_224\"")
     p.add_argument("--eval-seed", type=non_negative_int, default=None, help="first evaluation seed (default 100000)")
     p.add_argument("--search", action="store_true", help="choose each policy type's learning rate and steps; write recipes.json")
@@ -68,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tap-latents", action="store_true", help="record act_z_v's live latent during lerobot-eval")
     p.add_argument("--resume-anyway", action="store_true",
                    help="reuse finished stages even where they were made with other settings (refused by default)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 

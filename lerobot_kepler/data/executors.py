@@ -1,4 +1,4 @@
-"""datatrove executors for shard tasks: one place that turns `--executor local|slurm|ray --tasks N --cluster JSON`
+"""datatrove executors for shard tasks: one place that turns `--executor local|slurm|ray --shards N --cluster JSON`
 into a LocalPipelineExecutor, SlurmPipelineExecutor or RayPipelineExecutor (the RH20T converter's pipeline
 and the feature cache's both run through it).
 
@@ -22,8 +22,8 @@ from pathlib import Path
 
 from numbers import Real
 
+from lerobot_kepler.cli_args import EXECUTORS  # defined with the CLI flags that name them
 
-EXECUTORS = ("local", "slurm", "ray")
 CLUSTER_KEYS = {
     "local": set(),
     "slurm": {"partition", "time", "cpus_per_task", "mem_per_cpu_gb", "gpus_per_task", "qos"},
@@ -80,10 +80,10 @@ def check_launch(kind: str, cluster: dict) -> dict:
 
 
 def check_executor_args(parser, executor: str | None, tasks: int | None, cluster: dict | None) -> None:
-    """argparse's one-line error for `--tasks` / `--cluster` without `--executor`, a bad `--cluster`, or a
+    """argparse's one-line error for `--shards` / `--cluster` without `--executor`, a bad `--cluster`, or a
     Slurm launch without sbatch (the converter's and kepler-cache's CLIs share these flags)."""
     if executor is None and (tasks or cluster):
-        parser.error("--tasks and --cluster go with --executor local|slurm|ray")
+        parser.error("--shards and --cluster go with --executor local|slurm|ray")
     if executor is not None:
         try:
             check_launch(executor, cluster or {})

@@ -11,23 +11,23 @@ from __future__ import annotations
 import argparse
 import json
 
-from lerobot_kepler.cli_args import existing_path, positive_int, run_cli
+from lerobot_kepler.cli_args import ArgumentParser, add_list, existing_path, positive_int, run_cli
 
 # Only light modules above: the diagnostics (torch, matplotlib, LeRobot) are imported once the arguments parse.
 PROG = "kepler-diagnose"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--encoder", required=True, type=existing_path)
+    p = ArgumentParser(prog=PROG, description=__doc__)
+    p.add_argument("--encoder", required=True, type=existing_path, help="kepler-train output folder or its pretrained_model/")
     p.add_argument("--dataset", required=True, type=existing_path, help="one LeRobot dataset folder")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="output folder for the PNGs and diagnostics.json")
     p.add_argument("--frames", type=positive_int, default=4, help="frames shown in the attention and patch-PCA figures")
     p.add_argument("--linear-head", type=existing_path, help="linear-head baseline weights (safetensors {weight, bias}) for the patch PCA")
-    p.add_argument("--decoder-epochs", type=positive_int, default=80)
-    p.add_argument("--train-logs", nargs="+", metavar="LABEL=PATH",
+    p.add_argument("--decoder-epochs", type=positive_int, default=80, help="epochs of the latent decoder's training")
+    add_list(p, "--train-logs", metavar="LABEL=PATH",
                    help="train_log.jsonl files for the training-loss figure (default: the encoder folder's own)")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace the diagnostics already in --out")
     return p
 
 

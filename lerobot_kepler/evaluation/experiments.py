@@ -55,7 +55,7 @@ MAIN_ENCODER, CONTROL = "kepler.z_v", "vo.z_v"
 # against them is exact; against a trained encoder with one seed no seed test is possible.
 DETERMINISTIC = ("ptvit", PCA_ROLE, "pixels")  # roles (extractors.pca.role): every pca<d> is "pca"
 # `objective`: encoders trained with different objectives, compared on z_v (kepler-probe --experiments
-# objective --features kepler:A,export:B,vo:C,vov:D); each role's z_v is scored like the main feature.
+# objective --features kepler:A export:B vo:C vov:D); each role's z_v is scored like the main feature.
 OBJECTIVE_ROLES = ("kepler", "export", "subsets", "vo", "vo_export", "vov")
 SHUFFLED = "_shuffled"  # `<role>_shuffled=shuffled:DIR`: that role's weight-shuffled control (extractors.shuffle_weights)
 # `objective`'s paired differences: (a, b, the one factor the two runs differ in). kepler = paper objective,

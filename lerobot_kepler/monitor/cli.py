@@ -2,7 +2,7 @@
 
     kepler-monitor calibrate --encoder runs/kev01 --dataset out/rh20t --out calib.json --false-alarm-rate 0.01
     kepler-monitor score --encoder runs/kev01 --dataset out/rh20t/rh20t_cfg3 --out scores.csv --calibration calib.json
-    kepler-monitor score ... --episodes 3 7 --stream            # some episodes, one frame at a time
+    kepler-monitor score ... --episode-index 3 7 --stream            # some episodes, one frame at a time
     kepler-monitor evaluate --encoder runs/kev01 --dataset out/rh20t --out monitor_eval
 
 --encoder is a kepler-train output folder or its pretrained_model/ (it must hold monitor.safetensors).
@@ -19,31 +19,35 @@ import json
 import logging
 from pathlib import Path
 
-from lerobot_kepler.cli_args import check_device, episode_index, existing_path, positive_int, run_cli, unit_interval
+from lerobot_kepler.cli_args import (ArgumentParser, add_device, add_list, check_device, episode_index, existing_path,
+                                     non_negative_int, positive_int, run_cli, unit_interval)
 
 # Only light modules above: the monitor (torch, LeRobot, sklearn) is imported once the arguments parse.
 PROG = "kepler-monitor"
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="kepler-monitor", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser() -> argparse.ArgumentParser:
+    p = ArgumentParser(prog="kepler-monitor", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
-    for name in ("calibrate", "score", "evaluate"):
-        s = sub.add_parser(name)
+    outputs = {"calibrate": "calibration JSON file", "score": "scores CSV file", "evaluate": "output folder"}
+    for name, what in {"calibrate": "per-robot thresholds at a false-alarm rate, from held-out frames",
+                       "score": "each frame's surprise scores", "evaluate": "AUROC against corrupted frames"}.items():
+        s = sub.add_parser(name, help=what, description=f"kepler-monitor {name}: {what}.")
         s.add_argument("--encoder", required=True, help="kepler-train output folder or its pretrained_model/")
-        s.add_argument("--dataset", nargs="+", required=True, metavar="PATH")
-        s.add_argument("--out", required=True)
+        add_list(s, "--dataset", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
+        s.add_argument("--out", required=True, help=outputs[name])
         s.add_argument("--overwrite", action="store_true", help="replace an existing output")
-        s.add_argument("--device", default="cpu")
+        add_device(s, what="the encoder")
     sub.choices["calibrate"].add_argument("--false-alarm-rate", type=unit_interval,
-                                          help="target false-alarm rate in (0, 1) (default api.DEFAULT_FALSE_ALARM_RATE)")
+                                          help="target false-alarm rate in (0, 1) (default 0.01)")
     score = sub.choices["score"]
     score.add_argument("--calibration", type=existing_path, help="calibrate's JSON: adds a `flagged` column")
-    score.add_argument("--episodes", type=episode_index, nargs="+", help="score these episode indices only")
+    add_list(score, "--episode-index", item_type=episode_index, metavar="INDEX", help="score these episode indices only")
+    score.deprecate("--episodes", "--episode-index")
     score.add_argument("--stream", action="store_true", help="score one frame at a time (constant memory)")
     ev = sub.choices["evaluate"]
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--n-boot", type=positive_int, default=500)
+    ev.add_argument("--seed", type=non_negative_int, default=0, help="seed of the corruptions and the bootstrap")
+    ev.add_argument("--n-boot", type=positive_int, default=500, help="cluster-bootstrap replicates")
     ev.add_argument("--no-control", action="store_true", help="skip the untrained-encoder control")
     return p
 
@@ -54,12 +58,12 @@ def _check_out(path: Path, overwrite: bool) -> None:
 
 
 def _check_episodes(datasets: list[Path], episodes: list[int] | None) -> None:
-    """--episodes against each dataset's episode count (meta/info.json), before any dataset loads."""
+    """--episode-index against each dataset's episode count (meta/info.json), before any dataset loads."""
     for root in datasets if episodes else ():
         total = int(json.loads((root / "meta" / "info.json").read_text()).get("total_episodes", 0))
         beyond = sorted({e for e in episodes if e >= total})
         if beyond:
-            raise ValueError(f"--episodes {' '.join(map(str, beyond))}: {root} has {total} episodes (indices 0..{total - 1})")
+            raise ValueError(f"--episode-index {' '.join(map(str, beyond))}: {root} has {total} episodes (indices 0..{total - 1})")
 
 
 def check_args(args) -> Path:
@@ -81,7 +85,7 @@ def check_args(args) -> Path:
     check_device("--device", args.device)
     datasets = find_datasets(args.dataset)
     refuse_inside(args.out, "--out", {"--dataset": args.dataset, "--encoder": [args.encoder]})
-    _check_episodes(datasets, getattr(args, "episodes", None))
+    _check_episodes(datasets, getattr(args, "episode_index", None))
     return folder
 
 
@@ -107,7 +111,7 @@ def _stream_scores(monitor, data, episodes):
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     return run_cli(PROG, lambda: _run(args))
 
@@ -136,7 +140,7 @@ def _run(args) -> None:
     calibration = json.loads(Path(args.calibration).read_text()) if args.calibration else None
     tables = []
     for data in datasets:
-        table = _stream_scores(monitor, data, args.episodes) if args.stream else score_dataset(monitor, data, args.episodes, calibration)
+        table = _stream_scores(monitor, data, args.episode_index) if args.stream else score_dataset(monitor, data, args.episode_index, calibration)
         if args.stream and calibration is not None:
             table["flagged"] = table["score_combined"] > calibration["robots"][data.robot.name]["combined"]["threshold"]
         tables.append(table.assign(dataset=data.name))

@@ -19,7 +19,8 @@ from dataclasses import fields
 
 from typing import TYPE_CHECKING
 
-from lerobot_kepler.cli_args import add_backbone_args, existing_path, json_object, positive_float, positive_int, run_cli
+from lerobot_kepler.cli_args import (ArgumentParser, add_backbone_args, add_list, add_precision, existing_path,
+                                     non_negative_int, positive_float, positive_int, run_cli)
 
 if TYPE_CHECKING:
     from lerobot_kepler.pretraining.configuration_pretrain import PretrainConfig
@@ -30,39 +31,36 @@ PROG = "kepler-pretrain-backbone"
 logger = logging.getLogger(PROG)
 
 
-def _non_negative_int(text: str) -> int:
-    return 0 if text.strip() == "0" else positive_int(text)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", type=existing_path,
-                   help="LeRobot dataset folder(s) or folder(s) of them")
+    p = ArgumentParser(prog=PROG, description=__doc__)
+    add_list(p, "--dataset", required=True, metavar="PATH", item_type=existing_path,
+             help="LeRobot dataset folder(s) or folder(s) of them")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (a timm hub folder when done)")
-    add_backbone_args(p, ("--backbone", "--backbone-weights"), backbone_help="timm ViT name, tags included (default vit_base_patch16_224)")
-    p.add_argument("--model-kwargs", type=json_object, help='timm create_model overrides, e.g. \'{"depth": 4}\'')
+    add_backbone_args(p, ("--backbone", "--backbone-weights", "--backbone-kwargs"),
+                      backbone_help="timm ViT name, tags included (default vit_base_patch16_224)")
+    p.deprecate("--model-kwargs", "--backbone-kwargs")
     p.add_argument("--tiny", action="store_true", help="PretrainConfig.tiny(): a 4-block vit_tiny at 64 px")
-    p.add_argument("--epochs", type=_non_negative_int)
+    p.add_argument("--epochs", type=non_negative_int, help="passes over the train frames (default 100; --tiny 10)")
     p.add_argument("--batch-size", type=positive_int, help="global batch size")
     p.add_argument("--image-size", type=positive_int, help="global view size; the encoder's image_size must match")
     p.add_argument("--local-size", type=positive_int, help="local view size (default 96/224 of --image-size)")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=non_negative_int, help="seed of the init, the views and the frame order")
     p.add_argument("--lr", type=positive_float, help="peak AdamW lr (default 2e-3 * batch / 256)")
-    p.add_argument("--weight-decay", type=float)
-    p.add_argument("--warmup-epochs", type=float)
-    p.add_argument("--global-views", type=positive_int, dest="num_global")
-    p.add_argument("--local-views", type=_non_negative_int, dest="num_local")
+    p.add_argument("--weight-decay", type=float, help="AdamW weight decay")
+    p.add_argument("--warmup-epochs", type=float, help="epochs of linear learning-rate warmup")
+    p.add_argument("--global-views", type=positive_int, dest="num_global", help="global views per frame")
+    p.add_argument("--local-views", type=non_negative_int, dest="num_local", help="local views per frame")
     p.add_argument("--lam", type=float, help="LeJEPA's lambda (weight of SIGReg)")
-    p.add_argument("--proj-dim", type=positive_int)
-    p.add_argument("--proj-hidden", type=positive_int)
-    p.add_argument("--video-keys", nargs="+", metavar="KEY", help="cameras to read (default: all)")
+    p.add_argument("--proj-dim", type=positive_int, help="projector output width")
+    p.add_argument("--proj-hidden", type=positive_int, help="projector hidden width")
+    add_list(p, "--video-keys", metavar="KEY", help="cameras to read (default: all)")
     p.add_argument("--max-frames", type=positive_int, help="evenly spaced subset of the train frames")
     p.add_argument("--rankme-frames", type=positive_int, help="held-out frames embedded for the per-epoch RankMe")
-    p.add_argument("--precision", help="auto (default), bf16 or fp32 (configuration_pretrain.PRECISIONS, checked there)")
+    add_precision(p)
     p.add_argument("--checkpoint-every", type=positive_int, help="steps between checkpoints (always at each epoch end)")
     p.add_argument("--no-resume", action="store_true", help="ignore an existing OUT/checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace a finished backbone in OUT")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -72,6 +70,8 @@ def parse_args(argv=None) -> PretrainConfig:
 
     given = {f.name: getattr(a, f.name) for f in fields(PretrainConfig) if getattr(a, f.name, None) is not None}
     given.pop("backbone_weights", None)
+    if a.backbone_kwargs is not None:
+        given["model_kwargs"] = a.backbone_kwargs
     given.update(datasets=a.dataset, out=a.out, backbone_weights=a.backbone_weights, resume=not a.no_resume,
                  overwrite=a.overwrite, progress=not a.no_progress)
     return PretrainConfig.tiny(**given) if a.tiny else PretrainConfig(**given)

@@ -14,9 +14,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_kepler.cli_args import PRECISIONS  # one list with the --precision flag of kepler-train and here
 from lerobot_kepler.losses.lejepa import GLOBAL_SCALE, GLOBAL_VIEWS, LEJEPA_LAMBDA, LOCAL_SCALE, LOCAL_VIEWS
 
-PRECISIONS = ("auto", "bf16", "fp32")
 # Local crops are rendered at 96/224 of the global size, the multi-crop ratio of DINO and LeJEPA.
 LOCAL_SIZE_RATIO = 96 / 224
 

@@ -1,4 +1,5 @@
-"""`kepler-train`: train a Kepler encoder on converted datasets (see `trainer.py` for what it writes).
+"""`kepler-train`: train a Kepler encoder on converted datasets; OUT/pretrained_model/ gets the encoder
+(model.safetensors, config.json, the predictor heads), OUT/train_log.jsonl its per-step losses.
 
     kepler-train --dataset out/rh20t --out runs/kev01                       # the paper's settings
     kepler-train --dataset out/rh20t/rh20t_cfg3 --out runs/ur5 --robots ur5  # a specialist
@@ -21,7 +22,8 @@ import argparse
 import logging
 from typing import TYPE_CHECKING
 
-from lerobot_kepler.cli_args import add_backbone_args, backbone_fields, positive_float, positive_int, run_cli
+from lerobot_kepler.cli_args import (ArgumentParser, add_backbone_args, add_backbone_precision, add_list, add_precision,
+                                     backbone_fields, non_negative_int, positive_float, positive_int, run_cli)
 
 if TYPE_CHECKING:
     from lerobot_kepler.training.trainer import TrainConfig
@@ -32,19 +34,19 @@ logger = logging.getLogger(PROG)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
+    p = ArgumentParser(prog=PROG, description=__doc__)
+    add_list(p, "--dataset", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
     p.add_argument("--out", required=True, help="output folder; the encoder lands in OUT/pretrained_model/")
     p.add_argument("--cache", help="feature cache folder (default OUT/feature_cache)")
-    p.add_argument("--epochs", type=positive_int, default=40)
+    p.add_argument("--epochs", type=positive_int, default=40, help="passes over the train rows")
     p.add_argument("--batch-size", type=positive_int, default=256, help="global batch size")
-    p.add_argument("--lr", type=positive_float, default=1e-3)
-    p.add_argument("--weight-decay", type=float, default=1e-4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--variant", default="fused", help="fused (default), or a control: vision_only, vision_only_views (trainer.VARIANTS)")
-    p.add_argument("--robots", nargs="+", help="specialist: train on these robot types only (e.g. ur5)")
+    p.add_argument("--lr", type=positive_float, default=1e-3, help="peak AdamW learning rate")
+    p.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the split shuffle, the init and the masks")
+    p.add_argument("--variant", default="fused", help="fused, or a control: vision_only (z_v alone), vision_only_views (z_v of every camera)")
+    add_list(p, "--robots", metavar="ROBOT", help="specialist: train on these robot types only (e.g. ur5)")
     p.add_argument("--budget-frames", type=positive_int, help="data-budget control: random subset of N train rows")
-    p.add_argument("--budget-like", nargs="+", metavar="ROBOT", help="data-budget control sized like these robots' train rows")
+    add_list(p, "--budget-like", metavar="ROBOT", help="data-budget control sized like these robots' train rows")
     add_backbone_args(p)
     p.add_argument("--backbone-seed", type=int, help="seed of a randomly initialised backbone")
     p.add_argument("--image-size", type=positive_int, help="frame size the backbone sees (default 224; the demo's backbone: 64)")
@@ -60,16 +62,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-joint-sigreg", action="store_true",
                    help="the paper's no-joint-SIGReg ablation: leave SIGReg(z) out of the loss (still logged)")
     p.add_argument("--objective", default=None,
-                   help="named objective (training/objective.py OBJECTIVES; default its DEFAULT_OBJECTIVE): paper = eq. (2) as written")
+                   help="named objective, checked once the arguments parse (default: the trainer's default objective); "
+                        "paper (eq. (2) as written), export_terms, subsets")
     p.add_argument("--target", choices=("encoder", "projection"), default=None,
                    help="EMA target: eq. (2)'s EMA encoder with only k visible, or the figure caption's EMA projection "
                         "(default: the named objective's)")
-    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
-                   help="training step precision: auto = bf16 autocast where the hardware multiplies bf16 natively (fp32 for --tiny, where it is slower)")
+    add_precision(p, "training step precision (fp32 under auto for --tiny, where bf16 is slower)")
+    add_backbone_precision(p)
     p.add_argument("--checkpoint-every", type=positive_int, help="steps between checkpoints (always at each epoch end)")
     p.add_argument("--no-resume", action="store_true", help="start over: ignore (and replace) an existing OUT/checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace a finished OUT/pretrained_model of another run")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -84,7 +87,7 @@ def parse_args(argv=None) -> TrainConfig:
             p.error(f"argument {flag}: invalid choice: {value!r} (choose from {', '.join(names)})")
     a.objective = a.objective or DEFAULT_OBJECTIVE
     encoder = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
-    for name, value in (("backbone_kwargs", a.backbone_kwargs), ("backbone_seed", a.backbone_seed), ("image_size", a.image_size), ("dim", a.dim),
+    for name, value in (("backbone_kwargs", a.backbone_kwargs), ("backbone_precision", a.backbone_precision), ("backbone_seed", a.backbone_seed), ("image_size", a.image_size), ("dim", a.dim),
                         ("num_queries", a.queries), ("depth", a.depth), ("heads", a.heads)):
         if value is not None:
             encoder[name] = value

@@ -74,7 +74,7 @@ def ray_cluster():
 
 def test_converter_on_ray_with_the_default_request_equals_the_single_worker_conversion(ray_cluster, rh20t_root, converted_root,
                                                                                       same_dataset, tmp_path):
-    """No cluster settings, as `--executor ray --tasks 2` on a laptop: the request is sized to the 2-CPU node."""
+    """No cluster settings, as `--executor ray --shards 2` on a laptop: the request is sized to the 2-CPU node."""
     run_pipeline(rh20t_root, tmp_path / "out", tasks=2, configs=[4], executor="ray", workers=2)
     same_dataset(tmp_path / "out" / "rh20t_cfg4", converted_root / "rh20t_cfg4")
 

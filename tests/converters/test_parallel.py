@@ -53,13 +53,13 @@ def test_cli_executor_flag_runs_the_datatrove_pipeline(rh20t_root, converted_roo
     from converters.rh20t.__main__ import main
 
     out = tmp_path / "out"
-    assert main(["--src", str(rh20t_root), "--out", str(out), "--configs", "4", "--executor", "local", "--tasks", "2", "--workers", "2"]) == 0
+    assert main(["--src", str(rh20t_root), "--out", str(out), "--configs", "4", "--executor", "local", "--shards", "2", "--workers", "2"]) == 0
     same_dataset(out / "rh20t_cfg4", converted_root / "rh20t_cfg4")
     assert len(list((out / ".datatrove_logs").glob("rh20t_cfg4_*_shards/completions/*"))) == 2
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--tasks", "2"], "--tasks and --cluster go with --executor local|slurm|ray"),
+    (["--shards", "2"], "--shards and --cluster go with --executor local|slurm|ray"),
     (["--executor", "slurm", "--cluster", '{"cpus_per_task": 4}'], "--cluster: the slurm executor needs a partition"),
     (["--executor", "local", "--cluster", '{"address": "auto"}'], "--cluster: ['address'] are no settings of the local executor"),
 ])

@@ -33,7 +33,7 @@ def test_killed_run_resumes_to_the_clean_result(rh20t_root, converted_root, same
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     cmd = [sys.executable, "-m", "converters.rh20t", "--src", str(rh20t_root), "--out", str(out),
-           "--configs", ",".join(map(str, CONFIGS))]
+           "--configs", *map(str, CONFIGS)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         # Kill as soon as the first shard has started writing (its dataset folder exists, no marker).

@@ -81,8 +81,8 @@ def test_command_lines_join_continuations_and_drop_comments():
 
 
 def test_each_kind_of_command_line_names_its_tool_and_options():
-    assert tool_of("kepler-monitor score --encoder E --dataset D [--episodes 3 7] [--stream]") == (
-        "script", "kepler-monitor", ["score"], ["--encoder", "--dataset", "--episodes", "--stream"])
+    assert tool_of("kepler-monitor score --encoder E --dataset D [--episode-index 3 7] [--stream]") == (
+        "script", "kepler-monitor", ["score"], ["--encoder", "--dataset", "--episode-index", "--stream"])
     assert tool_of(".venv/bin/python -m converters.rh20t --src S --out O  # note") == ("module", "converters.rh20t", [], ["--src", "--out"])
     assert tool_of("python examples/objective_comparison.py") == ("path", "examples/objective_comparison.py", [], [])
     assert tool_of("torchrun --nproc_per_node N $(which kepler-cache) --dataset D --cache C") == ("script", "kepler-cache", [], ["--dataset", "--cache"])

@@ -30,9 +30,9 @@ def untrained_encoder(tmp_path_factory):
 @pytest.mark.slow
 def test_cli_report_numbers_are_results_json_numbers(tiny_converted_root, untrained_encoder, tmp_path):
     out = tmp_path / "probe"
-    code = cli_main(["--dataset", str(tiny_converted_root), "--features", f"kepler:{untrained_encoder},ptvit,pca64",
+    code = cli_main(["--dataset", str(tiny_converted_root), "--features", f"kepler:{untrained_encoder}", "ptvit", "pca64",
                      "--out", str(out), "--n-boot", "30", "--mlp-epochs", "3",
-                     "--experiments", "main,geometry,storage,probe_transfer,force"])
+                     "--experiments", "main", "geometry", "storage", "probe_transfer", "force"])
     assert code == 0
     records = json.loads((out / "results.json").read_text())
     assert {"main", "geometry", "storage", "probe_transfer", "force"} <= {r["experiment"] for r in records}

@@ -32,7 +32,7 @@ def test_matched_pairs_pass_and_a_pair_trained_for_other_epochs_is_refused(tmp_p
 
 def test_probe_features_put_the_frozen_baselines_after_the_encoders_and_drop_the_shuffled_copies_on_request(tmp_path):
     enc = tmp_path / "encoders"
-    assert objective_comparison.features(tmp_path, ["kepler", "vo"], shuffled=False, baselines="ptvit, pca64") == (
+    assert objective_comparison.features(tmp_path, ["kepler", "vo"], shuffled=False, baselines=("ptvit", "pca64")) == (
         f"kepler=kepler:{enc / 'kepler'},vo=kepler:{enc / 'vo'},ptvit,pca64")
     assert objective_comparison.features(tmp_path, ["export", "vo_export"]) == (
         f"export=kepler:{enc / 'export'},vo_export=kepler:{enc / 'vo_export'},export_shuffled=shuffled:{enc / 'export'}")

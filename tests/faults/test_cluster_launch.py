@@ -73,7 +73,7 @@ def test_the_converter_cli_without_sbatch_is_one_line(rh20t_root, tmp_path, no_s
 
     with pytest.raises(SystemExit):
         main(["--src", str(rh20t_root), "--out", str(tmp_path / "out"), "--configs", "4", "--executor", "slurm",
-              "--tasks", "2", "--cluster", '{"partition": "cpu"}'])
+              "--shards", "2", "--cluster", '{"partition": "cpu"}'])
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert "sbatch" in err[-1] and "Traceback" not in "\n".join(err)
     assert _left(tmp_path, "out") == []

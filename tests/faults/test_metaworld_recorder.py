@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _record(out: Path, *tasks: str, extra=()) -> int:
-    argv = [a for t in tasks for a in ("--task", t)]
+    argv = ["--task", *tasks]
     return main([*argv, "--episodes", "1", "--out", str(out), "--size", SIZE, "--no-progress", *extra])
 
 

@@ -45,8 +45,8 @@ def test_episodes_beyond_the_dataset_are_named_before_loading(main_of, monitored
     data = converted_copy(tmp_path) / "rh20t_cfg3"
     total = json.loads((data / "meta" / "info.json").read_text())["total_episodes"]
     proc = main_of(MONITOR)("score", "--encoder", monitored_encoder, "--dataset", data, "--out", tmp_path / "s.csv",
-                            "--episodes", 0, 99)
-    refused(proc, "kepler-monitor", "--episodes 99", str(data), f"{total} episodes")
+                            "--episode-index", 0, 99)
+    refused(proc, "kepler-monitor", "--episode-index 99", str(data), f"{total} episodes")
     assert not (tmp_path / "s.csv").exists()
 
 

@@ -18,12 +18,12 @@ CACHE = "lerobot_kepler.training.cache.cli"
 UR5_DOF7 = {"ur5": {"robot_id": 1, "dof": 7, "joint_velocity": False, "force_sensor": True}}
 
 
-@pytest.mark.parametrize("features, name", [("pixels,pixels", "'pixels'"), ("a=ptvit,a=pixels", "'a'"),
-                                            ("pixels:24,pixels:32", "'pixels'"), ("ptvit,pca64,ptvit", "'ptvit'")])
+@pytest.mark.parametrize("features, name", [("pixels pixels", "'pixels'"), ("a=ptvit a=pixels", "'a'"),
+                                            ("pixels:24 pixels:32", "'pixels'"), ("ptvit pca64 ptvit", "'ptvit'")])
 def test_duplicate_feature_names_are_refused_before_loading(main_of, converted_copy, tmp_path, refused, tree, features, name):
     data = converted_copy(tmp_path) / "rh20t_cfg3"
     before = tree(data)
-    proc = main_of(PROBE)("--dataset", data, "--features", features, "--out", tmp_path / "probe")
+    proc = main_of(PROBE)("--dataset", data, "--features", *features.split(), "--out", tmp_path / "probe")
     refused(proc, "kepler-probe", "--features", name, "given twice", "NAME=")
     assert not (tmp_path / "probe").exists() and tree(data) == before
 

@@ -323,7 +323,7 @@ def test_video_frames_match_the_rendered_state(tmp_path):
 
 def test_cli_writes_a_small_corpus(tmp_path, capsys):
     assert main(["--out", str(tmp_path), "--seed", "1", "--configs", "3", "--scenes-per-config", "1",
-                 "--frames", "10", "--traps", "gap,nan", "--image-size", "64x48"]) == 0
+                 "--frames", "10", "--traps", "gap", "nan", "--image-size", "64x48"]) == 0
     manifest = json.loads((tmp_path / MANIFEST_NAME).read_text())
     robot = [e for e in manifest["scenes"] if not e["human"]]
     assert len(robot) == 1 and robot[0]["traps"] == ["gap", "nan"] and robot[0]["image_size"] == [64, 48]
@@ -363,11 +363,11 @@ def test_spec_options_and_bad_specs(tmp_path):
 
 def test_cli_rejects_unknown_traps_and_configs(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        main(["--out", str(tmp_path), "--traps", "gap,wobble"])
+        main(["--out", str(tmp_path), "--traps", "gap", "wobble"])
     assert "unknown synthetic RH20T trap" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--configs", "9"])
-    assert "unknown RH20T configurations [9]" in capsys.readouterr().err
+    assert "--configs: wants numbers 1..7, got '9'" in capsys.readouterr().err
 
 
 def test_matrix_to_quat_round_trips_every_rotation():

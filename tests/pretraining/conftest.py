@@ -9,7 +9,7 @@ import pytest
 # Small enough for the test budget: 2 blocks of width 192 on 32 px frames in 8 px patches (16 tokens).
 TEST_RUN = dict(model_kwargs={"depth": 2, "patch_size": 8}, image_size=32, proj_hidden=128, batch_size=32,
                 epochs=3, max_frames=128, rankme_frames=64, progress=False)
-CLI_FLAGS = ["--tiny", "--model-kwargs", '{"depth": 2, "patch_size": 8}', "--image-size", "32", "--proj-hidden", "128",
+CLI_FLAGS = ["--tiny", "--backbone-kwargs", '{"depth": 2, "patch_size": 8}', "--image-size", "32", "--proj-hidden", "128",
              "--batch-size", "32", "--epochs", "3", "--max-frames", "128", "--rankme-frames", "64", "--no-progress"]
 
 

@@ -43,7 +43,7 @@ def test_an_unknown_timm_name_is_refused(tmp_path, capsys):
                                                        "--backbone", "vit_nonsense_patch3"])
 
 
-@pytest.mark.parametrize("flag,value", [("--epochs", "-1"), ("--batch-size", "0"), ("--model-kwargs", "[1]"), ("--lr", "nan")])
+@pytest.mark.parametrize("flag,value", [("--epochs", "-1"), ("--batch-size", "0"), ("--backbone-kwargs", "[1]"), ("--lr", "nan")])
 def test_bad_numbers_name_their_flag(tmp_path, capsys, flag, value):
     assert flag in _error(capsys, ["--dataset", str(tmp_path), "--out", str(tmp_path / "o"), flag, value])
 

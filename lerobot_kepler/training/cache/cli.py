@@ -1,9 +1,9 @@
 """`kepler-cache`: precompute the frozen backbone's patch tokens of converted datasets (lerobot_kepler.training.cache).
 
     kepler-cache --dataset out/rh20t --cache cache/vitb16 [--backbone NAME_OR_WEIGHTS] [--backbone-arch ARCH]
-        [--token-dtype float16|bfloat16|int8]
+        [--token-dtype float16|bfloat16|int8] [--backbone-precision auto|bf16|fp32|int8]
     torchrun --nproc_per_node N $(which kepler-cache) ...     # the N ranks split the token shards
-    kepler-cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]   # datatrove tasks (pipeline.py)
+    kepler-cache ... --executor local|slurm|ray [--shards N] [--cluster JSON]   # datatrove tasks (pipeline.py)
 
 A dataset already cached is checked against what its tokens came from (its video files' sizes and sha256,
 its frame timestamps): one replaced or re-converted since is refused, naming it and what changed, unless
@@ -19,8 +19,9 @@ from __future__ import annotations
 import argparse
 import logging
 
-from lerobot_kepler.cli_args import add_backbone_args, backbone_fields, json_object, positive_int, run_cli
-from lerobot_kepler.data.executors import EXECUTORS, check_executor_args
+from lerobot_kepler.cli_args import (ArgumentParser, add_backbone_args, add_backbone_precision, add_executor_args, add_list,
+                                     backbone_fields, positive_int, run_cli)
+from lerobot_kepler.data.executors import check_executor_args
 
 TOKEN_DTYPES = ("float16", "bfloat16", "int8")  # token_shards.TOKEN_DTYPES (tests/training/cache/test_steps.py checks), kept here: it imports torch
 
@@ -29,24 +30,24 @@ PROG = "kepler-cache"
 
 def build_parser() -> argparse.ArgumentParser:
     # DEFAULT_SHARD_ROWS lives in manifest.py, which imports torch: the default is resolved after parsing.
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dataset", nargs="+", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
+    p = ArgumentParser(prog=PROG, description=__doc__)
+    add_list(p, "--dataset", required=True, metavar="PATH", help="converted dataset folder(s) or folder(s) of them")
     p.add_argument("--cache", required=True, help="cache folder")
     add_backbone_args(p)
+    add_backbone_precision(p)
     p.add_argument("--tiny", action="store_true", help="the KeplerEncoderConfig.tiny() backbone")
     p.add_argument("--batch-size", type=positive_int, default=32, help="frames per backbone forward")
-    p.add_argument("--shard-rows", type=positive_int, help="rows per token shard, the unit of work of one task (default manifest.DEFAULT_SHARD_ROWS)")
+    p.add_argument("--shard-rows", type=positive_int, help="rows per token shard, the unit of work of one task (default 16384, about 4.9 GB per ViT-B/16 fp16 shard)")
     p.add_argument("--token-dtype", choices=TOKEN_DTYPES,
                    help="stored token dtype: float16, bfloat16, or int8 with one scale per token (default: the existing "
                         "cache's, else float16)")
     p.add_argument("--rebuild", action="store_true", help="recompute the datasets whose frames changed since they were "
                    "cached (refused otherwise); unchanged datasets are kept")
-    p.add_argument("--executor", choices=EXECUTORS, help="run the shards as datatrove tasks on this executor (default: this "
-                   "process, or the ranks of a torchrun launch)")
-    p.add_argument("--tasks", type=positive_int, help="datatrove tasks (with --executor; default 2)")
+    add_executor_args(p, shards_help="datatrove tasks the token shards are split over (with --executor; default 2)",
+                      cluster_example='{"partition": "gpu", "gpus_per_task": 1}',
+                      executor_help="run the shards as datatrove tasks on this executor (default: this process, or the "
+                                    "ranks of a torchrun launch)")
     p.add_argument("--workers", type=int, default=-1, help="datatrove tasks running at once (with --executor; -1: all)")
-    p.add_argument("--cluster", type=json_object, help='executor settings as JSON, e.g. {"partition": "gpu", "gpus_per_task": 1} '
-                   'or {"address": "auto"} (lerobot_kepler.data.executors.CLUSTER_KEYS)')
     return p
 
 
@@ -54,7 +55,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
     parser = build_parser()
     a = parser.parse_args(argv)
-    check_executor_args(parser, a.executor, a.tasks, a.cluster)
+    check_executor_args(parser, a.executor, a.shards, a.cluster)
 
     def work() -> None:
         from lerobot_kepler.data.datasets import find_datasets
@@ -67,8 +68,9 @@ def main(argv=None) -> int:
         from lerobot_kepler.training.cache.reader import bytes_per_frame
 
         fields = backbone_fields(a.backbone, a.backbone_arch, a.backbone_weights)
-        if a.backbone_kwargs is not None:
-            fields["backbone_kwargs"] = a.backbone_kwargs
+        for name in ("backbone_kwargs", "backbone_precision"):
+            if getattr(a, name) is not None:
+                fields[name] = getattr(a, name)
         config = KeplerEncoderConfig.tiny(**fields) if a.tiny else KeplerEncoderConfig(**fields)
         find_datasets(a.dataset)  # before the backbone loads
         refuse_inside(a.cache, "--cache", {"--dataset": a.dataset})
@@ -77,7 +79,7 @@ def main(argv=None) -> int:
         if a.executor is not None:
             from lerobot_kepler.training.cache.pipeline import run_cache_pipeline
 
-            run_cache_pipeline(a.dataset, a.cache, config, a.executor, a.tasks or 2, a.workers, **options, **(a.cluster or {}))
+            run_cache_pipeline(a.dataset, a.cache, config, a.executor, a.shards or 2, a.workers, **options, **(a.cluster or {}))
             if a.executor == "slurm":
                 print(f"{a.cache}: slurm jobs submitted; they complete the cache (logs in {a.cache}.datatrove_logs)")
                 return

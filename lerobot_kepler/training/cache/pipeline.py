@@ -1,6 +1,6 @@
 """The sharded backbone pass as a datatrove pipeline, on the converter's executors (`data.executors`):
 
-    kepler-cache --dataset ... --cache ... --executor local|slurm|ray [--tasks N] [--cluster JSON]
+    kepler-cache --dataset ... --cache ... --executor local|slurm|ray [--shards N] [--cluster JSON]
 
 The launching process prepares the cache (steps.prepare_cache, under the writer lock), then datatrove runs
 `tasks` tasks of `CacheShards`, task `rank` filling the shards `data.shards.owned_shards` gives it; then

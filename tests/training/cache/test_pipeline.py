@@ -30,7 +30,7 @@ def test_slurm_is_built_with_the_cluster_settings(tmp_path):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--tasks", "2"], "--tasks and --cluster go with --executor local|slurm|ray"),
+    (["--shards", "2"], "--shards and --cluster go with --executor local|slurm|ray"),
     (["--executor", "slurm"], "--cluster: the slurm executor needs a partition"),
     (["--executor", "ray", "--cluster", '{"partitio": "gpu"}'], "--cluster: ['partitio'] are no settings of the ray executor"),
 ])
