@@ -21,13 +21,13 @@ writing); PSNR compares decoded dataset frames with the source frames they came 
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from lerobot_kepler.cli_args import ArgumentParser
 
 REFERENCE = "straightforward"
 DEFAULT = "fast"
@@ -225,7 +225,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="python -m bench.converter", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="a quarter of the scenes and frames (smoke run)")
     print(json.dumps(run(parser.parse_args().quick), indent=1))
 

@@ -15,7 +15,6 @@ Writes <out>/gpu.json.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -23,10 +22,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 from bench import hardware
-from bench.encoder import corpus
+from lerobot_kepler.cli_args import ArgumentParser
+
+# torch, timm and LeRobot are imported where each figure is measured: --help loads none of them.
 
 FULL = {"batch": 64, "repeats": 5, "scenes": 4, "frames": 96, "size": (320, 180), "backbone": {}, "epochs": 2, "tiny": False}
 DRY = {"batch": 2, "repeats": 1, "scenes": 6, "frames": 12, "size": (96, 64), "backbone": {"backbone_kwargs": {"depth": 1}},
@@ -34,6 +33,8 @@ DRY = {"batch": 2, "repeats": 1, "scenes": 6, "frames": 12, "size": (96, 64), "b
 
 
 def _best_s(fn, repeats: int, device: str) -> float:
+    import torch
+
     fn()  # warm-up: kernels, autotuning, caches
     best = float("inf")
     for _ in range(repeats):
@@ -48,6 +49,8 @@ def _best_s(fn, repeats: int, device: str) -> float:
 
 
 def backbone_figures(sizes: dict, device: str, peak: dict) -> dict:
+    import torch
+
     from lerobot_kepler import KeplerEncoderConfig
     from lerobot_kepler.model.backbone import FrozenViTBackbone
 
@@ -70,6 +73,8 @@ def backbone_figures(sizes: dict, device: str, peak: dict) -> dict:
 
 
 def cache_figures(root: Path, cache: Path, sizes: dict, device: str) -> dict:
+    import torch
+
     from lerobot_kepler import KeplerEncoderConfig
     from lerobot_kepler.data.datasets import find_datasets, load_dataset
     from lerobot_kepler.data.frames import iter_frames
@@ -111,10 +116,14 @@ def training_figures(root: Path, cache: Path, out: Path, sizes: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench/gpu.sh", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="bench/gpu.sh", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default=str(Path(__file__).parent / "results"), help="folder for gpu.json")
     p.add_argument("--dry-run", action="store_true", help="toy sizes on the CPU: checks the script, measures nothing of use")
     a = p.parse_args(argv)
+    import torch
+
+    from bench.encoder import corpus
+
     if not a.dry_run and not torch.cuda.is_available():
         p.error("no CUDA device here; pass --dry-run to check the script on the CPU")
     sizes, device = (DRY, "cpu") if a.dry_run else (FULL, "cuda")

@@ -11,8 +11,12 @@ import platform
 import re
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:
+    import torch
+
+# torch is imported inside each measurement: the benches' --help (bench.run, bench.kernel_paths) loads none of it.
 
 # The environment variables that hold torch's CPU kernel libraries to AVX2 on any x86 CPU (aten, oneDNN, MKL,
 # fbgemm): bench/kernel_paths.py's avx2 path, which bench/avx2.sh exports.
@@ -39,6 +43,8 @@ def cpu_flags() -> list[str]:
 
 
 def describe() -> dict:
+    import torch
+
     return {"cpu_model": cpu_model(), "cpu_flags": cpu_flags(), "cpus": os.cpu_count(), "threads": torch.get_num_threads(),
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "isa_caps": {k: os.environ[k] for k in ISA_CAPS if k in os.environ}, "platform": platform.platform(),
@@ -48,6 +54,8 @@ def describe() -> dict:
 def _best_ops_per_s(call, ops: float, repeats: int, device: str = "cpu") -> float:
     """`ops` / the best of `repeats` + 1 calls, in G per second: the first warms up the kernel and its caches
     (and packs an int8 weight), so the best is a later one. CUDA is synchronised around each call."""
+    import torch
+
     best = float("inf")
     for _ in range(repeats + 1):
         if device == "cuda":
@@ -62,26 +70,32 @@ def _best_ops_per_s(call, ops: float, repeats: int, device: str = "cpu") -> floa
 
 def gemm_gflops(dtype: torch.dtype, device: str = "cpu", size: int = GEMM_SIZE, repeats: int = 5) -> float:
     """Best-of-`repeats` rate of one [size, size] @ [size, size] matmul in `dtype`: 2 size^3 FLOP per call."""
+    import torch
+
     a, b = (torch.randn(size, size, device=device).to(dtype) for _ in range(2))
     return _best_ops_per_s(lambda: a @ b, 2 * size**3, repeats, device)
 
 
-@torch.no_grad()
 def int8_gops(size: int = GEMM_SIZE, repeats: int = 5) -> float | None:
     """Best-of-`repeats` rate of the backbone's own int8 kernel (`Int8Linear`: dynamic activation quantization,
     int8 GEMM, fp32 out) on a [size, size] input and weight, in 2 size^3 operations per call; None without
     a quantized engine. The ceiling of `backbone_precision="int8"`, as the fp32 GEMM is fp32's."""
+    import torch
+
     from lerobot_kepler.model.backbone import Int8Linear, int8_engine
 
     if int8_engine() is None:
         return None
     linear, x = Int8Linear(torch.nn.Linear(size, size)), torch.randn(size, size)
-    return _best_ops_per_s(lambda: linear(x), 2 * size**3, repeats)
+    with torch.no_grad():
+        return _best_ops_per_s(lambda: linear(x), 2 * size**3, repeats)
 
 
 def peaks() -> dict:
     """fp32 GEMM GFLOP/s on the CPU always; bf16 where it is native; the int8 linear's rate; the same
     fp32 / bf16 figures on the GPU when there is one."""
+    import torch
+
     from lerobot_kepler.model.backbone import cpu_native_bf16, native_bf16
 
     cpu_bf16 = cpu_native_bf16()
@@ -101,6 +115,7 @@ def fraction_of_peak(items_per_s: float, flop_per_item: float, peak_gflops: floa
 
 def forward_flop(fn, *args) -> float:
     """FLOPs of one call, counted by torch's own FlopCounterMode (matmuls and convolutions)."""
+    import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter, torch.no_grad():

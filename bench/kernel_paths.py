@@ -17,7 +17,6 @@ equal an earlier path's (`kernels`) is recorded as the same run instead of being
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -27,6 +26,7 @@ import time
 from pathlib import Path
 
 from bench import hardware
+from lerobot_kepler.cli_args import ArgumentParser
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "test_isa"
@@ -98,12 +98,11 @@ def readme_table(record: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench.kernel_paths", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="python -m bench.kernel_paths", description=__doc__)
     parser.add_argument("--env", choices=sorted(PATHS), help="print this path's caps as VAR=value words and exit")
-    parser.add_argument("--paths", nargs="+", choices=list(PATHS), default=list(PATHS), help="paths to run (default all)")
-    parser.add_argument("--results", type=Path, default=RESULTS, help=f"folder of the results JSONs (default {RESULTS.relative_to(REPO)})")
-    parser.add_argument("pytest_args", nargs="*", default=["-q", "--timeout=900"], help="pytest's arguments (default -q --timeout=900)")
+    parser.add_argument("--paths", nargs="+", choices=list(PATHS), default=list(PATHS), help="paths to run")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="folder of the results JSONs")
+    parser.add_argument("pytest_args", nargs="*", default=["-q", "--timeout=900"], help="pytest's arguments")
     args = parser.parse_args(argv)
     if args.env:
         print(" ".join(f"{k}={v}" for k, v in PATHS[args.env].items()))

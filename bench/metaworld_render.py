@@ -11,7 +11,6 @@ are comparable only as ratios.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
@@ -19,10 +18,9 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
-from lerobot.envs.metaworld import MetaworldEnv
 
 from lerobot_env_kepler.constants import DEFAULT_SIZE
-from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv, canonical_task
+from lerobot_kepler.cli_args import ArgumentParser, add_list, positive_int
 
 LEROBOT = "lerobot MetaworldEnv (default renderer)"
 FAST = "kepler_metaworld fast (no shadow map, MSAA, reflections)"
@@ -39,6 +37,10 @@ def _ms_per_step(env, steps: int, rng) -> float:
 
 
 def rows(task: str, steps: int, sizes=SIZES) -> list[dict]:
+    from lerobot.envs.metaworld import MetaworldEnv
+
+    from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
+
     rng = np.random.default_rng(0)
     out = []
     lerobot_env = MetaworldEnv(task, obs_type="pixels_agent_pos")
@@ -59,6 +61,8 @@ def rows(task: str, steps: int, sizes=SIZES) -> list[dict]:
 
 
 def run(task: str = "reach-v3", steps: int = 30, sizes=SIZES) -> dict:
+    from lerobot_env_kepler.kepler_metaworld import canonical_task
+
     load_before = os.getloadavg()[0]
     table = rows(canonical_task(task), steps, sizes)
     reference = next(r["ms_per_step"] for r in table if r["path"] == LEROBOT)
@@ -70,16 +74,16 @@ def run(task: str = "reach-v3", steps: int = 30, sizes=SIZES) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.metaworld_render", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default="reach-v3", help="MT1 task (default reach-v3)")
-    p.add_argument("--steps", type=int, default=30, help="timed env steps per row (default 30)")
+    p = ArgumentParser(prog="python -m bench.metaworld_render", description=__doc__)
+    add_list(p, "--task", default=["reach-v3"], metavar="TASK", help="MetaWorld MT1 task(s), each timed in turn")
+    p.add_argument("--steps", type=positive_int, default=30, help="timed env steps per row")
     args = p.parse_args(argv)
-    result = run(args.task, args.steps)
-    print(f"MUJOCO_GL={result['mujoco_gl']}, load {result['load_avg_1min_before']:.1f} -> {result['load_avg_1min_after']:.1f}")
-    for r in result["rows"]:
-        print(f"  {r['path']:<58} {r['size']:>4} px  {r['ms_per_step']:7.1f} ms/step")
-    print(json.dumps(result["figures"], indent=1))
+    for task in args.task:
+        result = run(task, args.steps)
+        print(f"{task}: MUJOCO_GL={result['mujoco_gl']}, load {result['load_avg_1min_before']:.1f} -> {result['load_avg_1min_after']:.1f}")
+        for r in result["rows"]:
+            print(f"  {r['path']:<58} {r['size']:>4} px  {r['ms_per_step']:7.1f} ms/step")
+        print(json.dumps(result["figures"], indent=1))
     return 0
 
 

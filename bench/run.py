@@ -10,7 +10,6 @@ those of every recorded result. `python -m bench.run encoder` runs one; `--resul
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import json
 import pkgutil
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import bench
 from bench import hardware
+from lerobot_kepler.cli_args import ArgumentParser
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -71,8 +71,7 @@ def main(names: list[str], results: Path = RESULTS) -> int:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="python -m bench.run", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"benches to run (default all: {', '.join(bench_names())})")
     parser.add_argument("--results", type=Path, default=RESULTS, help="folder for <name>.json and summary.md")
     args = parser.parse_args()

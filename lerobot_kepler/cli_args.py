@@ -357,3 +357,20 @@ def add_cluster(parser: argparse.ArgumentParser, example: str) -> argparse.Actio
     return parser.add_argument("--cluster", type=json_object, metavar="JSON",
                                help=f"executor settings as JSON, e.g. {example} or {{\"address\": \"auto\"}} (keys: partition, "
                                     "time, cpus_per_task, gpus_per_task, mem_per_cpu_gb, address, ...)")
+
+
+def _add_executor(parser: argparse.ArgumentParser) -> argparse.Action:
+    return parser.add_argument("--executor", choices=EXECUTORS, help="datatrove executor")
+
+
+# Each shared flag's one definition, by flag (tests/docs/test_parsers.py builds each one and compares every
+# tool's option of that spelling with it: same type, nargs, choices, action and default).
+SHARED_FLAGS: dict[str, Callable[[argparse.ArgumentParser], object]] = {
+    "--device": add_device,
+    "--precision": add_precision,
+    "--backbone-precision": add_backbone_precision,
+    "--shards": lambda p: add_shards(p, "shards"),
+    "--cluster": lambda p: add_cluster(p, "{}"),
+    "--executor": _add_executor,
+    **{flag: (lambda f: lambda p: add_backbone_args(p, (f,)))(flag) for flag in BACKBONE_FLAGS},
+}

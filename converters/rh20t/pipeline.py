@@ -23,7 +23,7 @@ from pathlib import Path
 from datatrove.pipeline.base import PipelineStep
 
 from converters.rh20t.flags import add_configs, add_video_codec, configs_of
-from lerobot_kepler.cli_args import EXECUTORS, ArgumentParser, add_shards, json_object, run_cli
+from lerobot_kepler.cli_args import EXECUTORS, ArgumentParser, add_shards, json_object, positive_int, run_cli
 from lerobot_kepler.data.executors import check_launch, make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.data.shards import owned_shards
@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--executor", choices=EXECUTORS, default="local", help="datatrove executor the tasks run on")
     parser.add_argument("--workers", type=int, default=-1, help="tasks running at once (-1: all)")
     add_configs(parser, "configurations to convert, e.g. 1 3 (default: all found)")
-    parser.add_argument("--fps", type=int, default=10, help="dataset fps written to info.json")
+    parser.add_argument("--fps", type=positive_int, default=10, help="dataset fps written to info.json")
     add_video_codec(parser)
     parser.add_argument("--logs-dir", default=None, help="datatrove's logs (default OUT/.datatrove_logs)")
     parser.add_argument("--partition", default=None, help="slurm partition")

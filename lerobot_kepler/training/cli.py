@@ -62,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-joint-sigreg", action="store_true",
                    help="the paper's no-joint-SIGReg ablation: leave SIGReg(z) out of the loss (still logged)")
     p.add_argument("--objective", default=None,
-                   help="named objective, checked once the arguments parse (default: the trainer's default objective); "
-                        "paper (eq. (2) as written), export_terms, subsets")
+                   help="named objective: paper (eq. (2) as written), export_terms, subsets; checked once the arguments "
+                        "parse (default: the trainer's own)")
     p.add_argument("--target", choices=("encoder", "projection"), default=None,
                    help="EMA target: eq. (2)'s EMA encoder with only k visible, or the figure caption's EMA projection "
                         "(default: the named objective's)")
