@@ -19,7 +19,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from lerobot_env_kepler.constants import DEFAULT_SIZE
 from lerobot_kepler.cli_args import ArgumentParser, add_list, positive_int
 
 LEROBOT = "lerobot MetaworldEnv (default renderer)"
@@ -61,6 +60,7 @@ def rows(task: str, steps: int, sizes=SIZES) -> list[dict]:
 
 
 def run(task: str = "reach-v3", steps: int = 30, sizes=SIZES) -> dict:
+    from lerobot_env_kepler.constants import DEFAULT_SIZE  # the plugin package registers with LeRobot on import
     from lerobot_env_kepler.kepler_metaworld import canonical_task
 
     load_before = os.getloadavg()[0]

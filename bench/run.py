@@ -10,6 +10,7 @@ those of every recorded result. `python -m bench.run encoder` runs one; `--resul
 
 from __future__ import annotations
 
+import ast
 import importlib
 import json
 import pkgutil
@@ -25,8 +26,11 @@ RESULTS = Path(__file__).parent / "results"
 
 
 def bench_names() -> list[str]:
+    """The modules of bench/ that define a top-level `run()`: read from their source, so that listing them
+    (in --help) imports no bench and so no torch."""
     names = sorted(m.name for m in pkgutil.iter_modules(bench.__path__) if m.name != "run")
-    return [n for n in names if callable(getattr(importlib.import_module(f"bench.{n}"), "run", None))]
+    return [n for n in names if any(isinstance(node, ast.FunctionDef) and node.name == "run"
+                                    for node in ast.parse((Path(bench.__path__[0]) / f"{n}.py").read_text()).body)]
 
 
 def machine() -> dict:
