@@ -329,7 +329,7 @@ def add_executor_args(parser: argparse.ArgumentParser, shards_help: str, cluster
     add_cluster(parser, cluster_example)
 
 
-def add_device(parser: argparse.ArgumentParser, default: str = "cpu", what: str = "the model") -> argparse.Action:
+def add_device(parser: argparse.ArgumentParser, default: str | None = "cpu", what: str = "the model") -> argparse.Action:
     return parser.add_argument("--device", default=default, metavar="DEVICE",
                                help=f"torch device {what} runs on: cpu, cuda, cuda:N, mps")
 

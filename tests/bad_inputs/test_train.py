@@ -174,3 +174,21 @@ def test_a_dataset_of_a_robot_without_a_schema_is_named(main_of, converted_copy,
     info.write_text(json.dumps(meta))
     proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "cache", "--tiny")
     refused(proc, "kepler-cache", data, "marsrover")
+
+
+def test_cache_device_and_backbone_precision_reach_the_backbone(main_of, converted_copy, tmp_path, refused):
+    data = converted_copy(tmp_path) / "rh20t_cfg3"
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "cache", "--tiny",
+                                                        "--device", "cpu", "--backbone-precision", "fp32")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "bytes per frame" in proc.stdout
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "other", "--tiny",
+                                                        "--device", "tpu")
+    refused(proc, "kepler-cache", "--device tpu")
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "other", "--tiny",
+                                                        "--device", "cpu", "--executor", "local")
+    refused(proc, "kepler-cache", "--device", "--executor")
+    proc = main_of("lerobot_kepler.training.cache.cli")("--dataset", data, "--cache", tmp_path / "other", "--tiny",
+                                                        "--backbone-precision", "fp16")
+    refused(proc, "kepler-cache", "--backbone-precision", "fp16")
+    assert not (tmp_path / "other").exists()

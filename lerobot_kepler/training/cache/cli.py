@@ -19,8 +19,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from lerobot_kepler.cli_args import (ArgumentParser, add_backbone_args, add_backbone_precision, add_executor_args, add_list,
-                                     backbone_fields, positive_int, run_cli)
+from lerobot_kepler.cli_args import (ArgumentParser, add_backbone_args, add_backbone_precision, add_device, add_executor_args,
+                                     add_list, backbone_fields, check_device, positive_int, run_cli)
 from lerobot_kepler.data.executors import check_executor_args
 
 TOKEN_DTYPES = ("float16", "bfloat16", "int8")  # token_shards.TOKEN_DTYPES (tests/training/cache/test_steps.py checks), kept here: it imports torch
@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                       cluster_example='{"partition": "gpu", "gpus_per_task": 1}',
                       executor_help="run the shards as datatrove tasks on this executor (default: this process, or the "
                                     "ranks of a torchrun launch)")
+    add_device(p, default=None, what="the backbone (default: this rank's GPU when there is one, else cpu; not with --executor, "
+                                      "whose tasks take theirs)")
     p.add_argument("--workers", type=int, default=-1, help="datatrove tasks running at once (with --executor; -1: all)")
     return p
 
@@ -56,6 +58,8 @@ def main(argv=None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     check_executor_args(parser, a.executor, a.shards, a.cluster)
+    if a.device is not None and a.executor is not None:
+        parser.error("--device goes without --executor (each datatrove task runs on the GPU its executor gives it)")
 
     def work() -> None:
         from lerobot_kepler.data.datasets import find_datasets
@@ -72,6 +76,8 @@ def main(argv=None) -> int:
             if getattr(a, name) is not None:
                 fields[name] = getattr(a, name)
         config = KeplerEncoderConfig.tiny(**fields) if a.tiny else KeplerEncoderConfig(**fields)
+        if a.device is not None:
+            check_device("--device", a.device)
         find_datasets(a.dataset)  # before the backbone loads
         refuse_inside(a.cache, "--cache", {"--dataset": a.dataset})
         options = {"batch_size": a.batch_size, "shard_rows": a.shard_rows or DEFAULT_SHARD_ROWS, "token_dtype": a.token_dtype,
@@ -84,7 +90,9 @@ def main(argv=None) -> int:
                 print(f"{a.cache}: slurm jobs submitted; they complete the cache (logs in {a.cache}.datatrove_logs)")
                 return
         else:
-            cache_features(a.dataset, a.cache, to_launch_device(FrozenViTBackbone(config)), **options)
+            backbone = FrozenViTBackbone(config)
+            backbone = to_launch_device(backbone) if a.device is None else backbone.to(a.device)
+            cache_features(a.dataset, a.cache, backbone, **options)
         if launch_rank()[0] == 0:  # one line per run, not per rank
             print(f"{a.cache}: {bytes_per_frame(a.cache):.0f} bytes per frame")
 
