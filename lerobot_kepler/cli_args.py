@@ -217,7 +217,8 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         if action.choices is not None and action.metavar is not None and "choices" not in text:
             text += f" (choices: {', '.join(map(str, action.choices))})"
         default = action.default
-        if default not in (None, False, argparse.SUPPRESS) and not isinstance(action, argparse._HelpAction) \
+        # `is`, not `in`: a default of 0 equals False and is shown
+        if not any(default is skip for skip in (None, False, argparse.SUPPRESS)) and not isinstance(action, argparse._HelpAction) \
                 and "%(default)" not in text and "default" not in text:
             text += f" (default: {_shown(default)})".replace("%", "%%")
         return text

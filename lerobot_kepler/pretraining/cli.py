@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=positive_int, help="global batch size")
     p.add_argument("--image-size", type=positive_int, help="global view size; the encoder's image_size must match")
     p.add_argument("--local-size", type=positive_int, help="local view size (default 96/224 of --image-size)")
-    p.add_argument("--seed", type=non_negative_int, help="seed of the init, the views and the frame order")
+    p.add_argument("--seed", type=non_negative_int, help="seed of the initialisation, the frame order and the crops")
     p.add_argument("--lr", type=positive_float, help="peak AdamW lr (default 2e-3 * batch / 256)")
     p.add_argument("--weight-decay", type=float, help="AdamW weight decay")
     p.add_argument("--warmup-epochs", type=float, help="epochs of linear learning-rate warmup")

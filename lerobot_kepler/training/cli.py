@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=positive_int, default=256, help="global batch size")
     p.add_argument("--lr", type=positive_float, default=1e-3, help="peak AdamW learning rate")
     p.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
-    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the split shuffle, the init and the masks")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the initialisation, the batch order and the sampled rows")
     p.add_argument("--variant", default="fused", help="fused, or a control: vision_only (z_v alone), vision_only_views (z_v of every camera)")
     add_list(p, "--robots", metavar="ROBOT", help="specialist: train on these robot types only (e.g. ur5)")
     p.add_argument("--budget-frames", type=positive_int, help="data-budget control: random subset of N train rows")

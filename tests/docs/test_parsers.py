@@ -74,7 +74,8 @@ def test_every_option_has_help_that_shows_its_default_and_choices(tool_parsers):
                 failures.append(f"{tool} {flag}: no help")
                 continue
             shown = formatter._format_action_invocation(action) + " " + formatter._expand_help(action)
-            if action.default not in (None, False, argparse.SUPPRESS) and _shown(action.default) not in shown:
+            shows_default = not any(action.default is skip for skip in (None, False, argparse.SUPPRESS))  # 0 is shown
+            if shows_default and _shown(action.default) not in shown:
                 failures.append(f"{tool} {flag}: default {action.default!r} not in its help: {shown!r}")
             missing = [c for c in action.choices or () if str(c) not in shown]
             if missing:
