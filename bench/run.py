@@ -10,7 +10,7 @@ those of every recorded result. `python -m bench.run encoder` runs one; `--resul
 
 from __future__ import annotations
 
-import argparse
+import ast
 import importlib
 import json
 import pkgutil
@@ -20,13 +20,17 @@ from pathlib import Path
 
 import bench
 from bench import hardware
+from lerobot_kepler.cli_args import ArgumentParser
 
 RESULTS = Path(__file__).parent / "results"
 
 
 def bench_names() -> list[str]:
+    """The modules of bench/ that define a top-level `run()`: read from their source, so that listing them
+    (in --help) imports no bench and so no torch."""
     names = sorted(m.name for m in pkgutil.iter_modules(bench.__path__) if m.name != "run")
-    return [n for n in names if callable(getattr(importlib.import_module(f"bench.{n}"), "run", None))]
+    return [n for n in names if any(isinstance(node, ast.FunctionDef) and node.name == "run"
+                                    for node in ast.parse((Path(bench.__path__[0]) / f"{n}.py").read_text()).body)]
 
 
 def machine() -> dict:
@@ -71,8 +75,7 @@ def main(names: list[str], results: Path = RESULTS) -> int:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="python -m bench.run", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"benches to run (default all: {', '.join(bench_names())})")
     parser.add_argument("--results", type=Path, default=RESULTS, help="folder for <name>.json and summary.md")
     args = parser.parse_args()
