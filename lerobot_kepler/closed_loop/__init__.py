@@ -15,6 +15,8 @@
 | `policies` | `lerobot-train` of every row, the `kepler_latent` step put into the act_z_v checkpoint |
 | `evaluate` | `lerobot-eval` per policy; expert and random baselines on the same seeds and env; the expert check |
 | `seed_bootstrap` | success over training seeds and episodes: the two-level bootstrap, paired differences |
+| `probe` | the held-out R^2 of a scene target read linearly from a feature: cross-validated ridge, cluster bootstrap |
+| `probe_stage` | the probe stage: object and goal position from z_v, tokens, raw pixels, act_images' ResNet, per task |
 | `report` | results.json, results.md, the success-rate plot and the rollout strip |
 | `readme` | the README's tables from results.json (readme_section.md) |
 

@@ -8,6 +8,7 @@ records without demonstration counts, budgets or training seeds are one-seed, eq
 
 from __future__ import annotations
 
+from lerobot_kepler.closed_loop.probe import BASELINE, FEATURES, RESULTS_KEY
 from lerobot_kepler.closed_loop.report import BUDGETS, GROUPS, ORDER
 
 SETTINGS = ("demos", "train_steps", "episode_length", "size", "batch_size", "backbone_epochs", "encoder_epochs")
@@ -87,7 +88,42 @@ def readme_section(results: dict) -> str:
                       and r.get("budget", "equal_steps") == budget}
                 if len(at) > 1:
                     lines.append(f"| {_short(task)} | {p} | " + " | ".join(_cell(at[n]) if n in at else "-" for n in counts) + " |")
-    return "\n".join(lines + settings(results)) + "\n"
+    return "\n".join(lines + probe_table(results) + settings(results)) + "\n"
+
+
+def _r2(x) -> str:
+    return "n/a" if x is None or x != x else f"{x:.2f}"
+
+
+def _signed(x) -> str:
+    return "n/a" if x is None or x != x else f"{x:+.2f}"
+
+
+def probe_table(results: dict) -> list[str]:
+    """Per task and target, the held-out R^2 of each feature's linear read-out of the scene and each feature
+    minus raw pixels (closed_loop.probe), where results.json has the probe."""
+    probes, tasks = results.get(RESULTS_KEY) or {}, results["config"]["tasks"]
+    if not probes:
+        return []
+    names = [f for f in FEATURES if any(s["feature"] == f for p in probes.values() for s in p["scores"])]
+    others = [f for f in names if f != BASELINE]
+    held = sorted({p["n_held_out_episodes"] for p in probes.values()})
+    lines = ["", "Do the features read the scene? Held-out R^2 of a ridge read-out of the object's and the goal's position "
+             "(penalty by GroupKFold cross-validation on the train episodes), 95% cluster-bootstrap interval over "
+             f"{'/'.join(map(str, held))} held-out demonstration episodes; the differences are paired on the same resamples:", "",
+             "| task | target | " + " | ".join(names) + " | " + " | ".join(f"{f} − {BASELINE}" for f in others) + " |",
+             "|---" * (2 + len(names) + len(others)) + "|"]
+    for task in sorted(probes, key=lambda t: tasks.index(t) if t in tasks else 99):
+        result = probes[task]
+        for target in dict.fromkeys(s["target"] for s in result["scores"]):
+            score = {s["feature"]: s for s in result["scores"] if s["target"] == target}
+            diff = {d["a"]: d for d in result["differences"] if d["target"] == target}
+            cells = [f"{_r2(score[f]['r2'])} [{_r2(score[f]['ci_low'])}, {_r2(score[f]['ci_high'])}]" if f in score else "-"
+                     for f in names]
+            cells += [f"{_signed(diff[f]['difference'])} [{_signed(diff[f]['ci_low'])}, {_signed(diff[f]['ci_high'])}]"
+                      if f in diff else "-" for f in others]
+            lines.append(f"| {_short(task)} | {target} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def settings(results: dict) -> list[str]:

@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_env_kepler.kepler_metaworld import KeplerMetaworldEnv
-from lerobot_kepler.closed_loop import evaluate, policies, readme, recipes, report, stages
+from lerobot_kepler.closed_loop import evaluate, policies, probe, probe_stage, readme, recipes, report, stages
 from lerobot_kepler.closed_loop.budget import wall_clock_steps
 from lerobot_kepler.closed_loop.config import StudyConfig
 from lerobot_kepler.closed_loop.rows import BASELINES, ROWS
@@ -44,15 +44,16 @@ def prepare(cfg: StudyConfig, task: str, stage=lambda name, fn, *a: fn(*a)) -> t
     return demos_root, encoder_dir, backbone, {p: made[ROWS[p].data] for p in cfg.policies}
 
 
-def run_task(cfg: StudyConfig, task: str) -> tuple[dict, dict]:
-    """Every stage of one task at cfg's demonstration count; returns ({(budget, policy): [evaluation per
-    training seed]}, {"trainings": {(budget, policy): [training per seed]}, "backbone", "wall_clock"})."""
+def run_task(cfg: StudyConfig, task: str, with_probe: bool = True) -> tuple[dict, dict]:
+    """Every stage of one task at cfg's demonstration count (and, `with_probe`, the probe of its features:
+    probe_stage.run_stage); returns ({(budget, policy): [evaluation per training seed]}, {"trainings": {(budget,
+    policy): [training per seed]}, "backbone", "wall_clock", "budgets", "probe"})."""
     n_seeds = cfg.seeds_for(task)
     budgets = [recipes.train_run(cfg, cfg.policies[0])["budget"] if cfg.policies else "equal_steps"]
     budgets += ["wall_clock"] if cfg.wall_clock_budget else []
     steps = ["demos", *(["backbone", "encoder"] if any(ROWS[p].needs_encoder for p in cfg.policies) else []),
              *[f"train {p} {b} seed {k}" for b in budgets for p in cfg.policies for k in range(n_seeds)],
-             *[f"eval {p}" for p in BASELINES]]
+             *[f"eval {p}" for p in BASELINES], *(["probe"] if with_probe else [])]
     bar = tqdm(steps, desc=task, disable=not cfg.progress)
 
     def stage(name, fn, *args):
@@ -61,7 +62,7 @@ def run_task(cfg: StudyConfig, task: str) -> tuple[dict, dict]:
         bar.update(1)
         return value
 
-    _, encoder_dir, backbone, data = prepare(cfg, task, stage)
+    demos_root, encoder_dir, backbone, data = prepare(cfg, task, stage)
     done: dict = {}
     trainings: dict = {}
     allotted: dict = {}
@@ -82,8 +83,13 @@ def run_task(cfg: StudyConfig, task: str) -> tuple[dict, dict]:
         evaluation = stage(f"eval {p}", evaluate.eval_baseline, cfg, task, p)
         for budget in budgets:  # they do not train: the same episodes serve every budget's comparisons
             done[(budget, p)] = [evaluation]
+    scene = None
+    if with_probe:  # act_images' first training seed at the first budget: the checkpoint the table's row starts from
+        act = trainings.get((budgets[0], "act_images"), [None])[0]
+        kinds = {ROWS[p].data: data[p] for p in cfg.policies if ROWS[p].data in ("z_v", "tokens")}
+        scene = stage("probe", probe_stage.run_stage, cfg, task, demos_root, kinds, encoder_dir, act)
     bar.close()
-    return done, {"trainings": trainings, "backbone": backbone, "wall_clock": allotted, "budgets": budgets}
+    return done, {"trainings": trainings, "backbone": backbone, "wall_clock": allotted, "budgets": budgets, "probe": scene}
 
 
 def expert_frames(cfg: StudyConfig, task: str) -> list[np.ndarray]:
@@ -116,11 +122,12 @@ def run(cfg: StudyConfig) -> dict:
     for n, sub, tasks in points:
         for task in tasks:
             try:
-                done, info = run_task(sub, task)
+                done, info = run_task(sub, task, with_probe=n == cfg.n_demos)
             except (RuntimeError, ValueError, FileExistsError) as err:
                 raise StageError(f"{task} ({n} demos): {err}") from err
             key = task if n == cfg.n_demos else f"{task} ({n} demos)"
-            per_task[key] = {"expert_demos": stages.read_done(sub.task_dir(task) / "demos"), "wall_clock": info["wall_clock"]}
+            per_task[key] = {"expert_demos": stages.read_done(sub.task_dir(task) / "demos"), "wall_clock": info["wall_clock"],
+                             "probe": info["probe"]}
             for (budget, policy), runs in done.items():
                 evaluations[(task, n, budget, policy)] = runs
                 if policy in BASELINES and budget != info["budgets"][0]:
@@ -134,7 +141,8 @@ def run(cfg: StudyConfig) -> dict:
                 report.strip(rows, cfg.out / f"rollout_strip_{task}.png", f"{task}, seed {cfg.eval_seed}: first evaluation episode")
             results = report.write_results(cfg.out, asdict(cfg), records, report.comparisons(evaluations), {
                 "demos": {t: {k: v for k, v in d["expert_demos"].items() if k not in ("tried", "config")} for t, d in per_task.items()},
-                "wall_clock": {t: d["wall_clock"] for t, d in per_task.items() if d["wall_clock"]}})
+                "wall_clock": {t: d["wall_clock"] for t, d in per_task.items() if d["wall_clock"]},
+                probe.RESULTS_KEY: {t: d["probe"] for t, d in per_task.items() if d["probe"]}})
             (cfg.out / README_FILE).write_text(readme.readme_section(results))
             report.plot([r for r in records if r["demos"] == cfg.n_demos and r["budget"] == records[0]["budget"]],
                         cfg.out / "success_rate.png")

@@ -56,3 +56,27 @@ def test_results_of_the_earlier_format_render():
     assert f"Evaluation env seeds from {results['config']['eval_seed']}" in text and results["machine"]["cpu"] in text
     for r in results["records"]:
         assert f"{100 * r['value']:.0f}% [{100 * r['ci_low']:.0f}, {100 * r['ci_high']:.0f}]" in text
+
+
+def _probe(task: str) -> dict:
+    def score(feature, target, r2):
+        return {"feature": feature, "target": target, "r2": r2, "ci_low": r2 - 0.1, "ci_high": r2 + 0.05}
+
+    scores = [score("z_v", "object", 0.61), score("pixels", "object", 0.83), score("act_images", "object", 0.9),
+              score("z_v", "goal", 0.2), score("pixels", "goal", 0.4)]
+    differences = [{"a": "z_v", "b": "pixels", "target": "object", "difference": -0.22, "ci_low": -0.35, "ci_high": -0.1},
+                   {"a": "act_images", "b": "pixels", "target": "object", "difference": 0.07, "ci_low": 0.01, "ci_high": 0.12},
+                   {"a": "z_v", "b": "pixels", "target": "goal", "difference": -0.2, "ci_low": -0.3, "ci_high": -0.05}]
+    return {task: {"scores": scores, "differences": differences, "n_held_out_episodes": 9}}
+
+
+def test_the_scene_probe_table_renders_where_the_study_ran_it():
+    results = _results()
+    assert "Held-out R^2" not in readme_section(results)
+    results["scene_probe"] = _probe("pick-place-v3")
+    text = readme_section(results)
+    assert "| task | target | z_v | pixels | act_images | z_v − pixels | act_images − pixels |" in text
+    assert "| pick-place | object | 0.61 [0.51, 0.66] | 0.83 [0.73, 0.88] | 0.90 [0.80, 0.95] | -0.22 [-0.35, -0.10] | " \
+           "+0.07 [+0.01, +0.12] |" in text
+    assert "| pick-place | goal | 0.20 [0.10, 0.25] | 0.40 [0.30, 0.45] | - | -0.20 [-0.30, -0.05] | - |" in text
+    assert "9 held-out demonstration episodes" in text
