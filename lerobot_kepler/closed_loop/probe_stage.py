@@ -133,14 +133,14 @@ def settings(cfg: StudyConfig, present: list[str], act_run: dict | None) -> dict
 
 def run_stage(cfg: StudyConfig, task: str, demos_root: Path, datasets: dict[str, Path], encoder_dir: Path | None,
               act_training: dict | None) -> dict:
-    """The task's probe, resumable (<task>/probe/DONE.json): `datasets` {"z_v" | "tokens": its dataset} where
+    """The task's probe, resumable (<task>/probe/<features>/DONE.json): `datasets` {"z_v" | "tokens": its dataset} where
     the study made them, `encoder_dir` where it trained one, `act_training` act_images' training record
     (policies.train_policy) where that row was trained. Returns probe()'s result with "features" (each
     one's source and width) and "targets" (each one's scene_state columns)."""
     present = ["pixels", *(["z_v"] if "z_v" in datasets or encoder_dir else []), *(["tokens"] if "tokens" in datasets else []),
                *(["act_images"] if act_training else [])]
     act_run = {k: act_training[k] for k in ("train_steps", "optimizer_lr", "train_seed", "budget")} if act_training else None
-    folder = cfg.task_dir(task) / "probe"
+    folder = cfg.task_dir(task) / "probe" / "+".join(present)  # a study of other rows probes other features: its own folder
     made_with = settings(cfg, present, act_run)
     if stages.reusable(folder, made_with, cfg.resume_anyway):
         return stages.read_done(folder)

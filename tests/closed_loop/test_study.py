@@ -1,8 +1,9 @@
-"""The closed-loop study end to end at toy size (2 demos, 2 lerobot-train steps, 2 lerobot-eval episodes):
+"""The closed-loop study end to end at toy size (4 demos, 2 lerobot-train steps, 2 lerobot-eval episodes):
 its reported success counts are the env's own `is_success` records, a rerun resumes without redoing a
 stage, the z_v that `lerobot-eval` computes live from the rendered frame (the `kepler_latent` step
 saved in the act_z_v checkpoint) equals the dataset column `kepler-encode-dataset` wrote for that frame,
-and a row trained at two seeds and again for the steps a wall-clock budget buys reports both."""
+and a row trained at two seeds and again for the steps a wall-clock budget buys reports both; the probe stage
+scores every feature the rows made."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -23,15 +25,18 @@ from lerobot_env_kepler.latent_tap import read_tap
 from lerobot_kepler.closed_loop import stages
 from lerobot_kepler.closed_loop.budget import wall_clock_steps
 from lerobot_kepler.closed_loop.cli import main
-from lerobot_kepler.closed_loop.config import TRAIN_SEED, VALIDATION_SEED
+from lerobot_kepler.closed_loop.config import BASELINES, TRAIN_SEED, VALIDATION_SEED
 from lerobot_kepler.closed_loop.evaluate import env_success_count
 from lerobot_kepler.closed_loop.policies import LATENT_TAP_FILE
+from lerobot_kepler.closed_loop.probe import ALPHAS, BASELINE, RESULTS_KEY
+from lerobot_kepler.evaluation.extractors.pixels import PIXELS_SIZE
 from lerobot_kepler.model.modeling_kepler import KeplerEncoder
 from lerobot_kepler.spec.features import IMAGE
 
 from .. import tolerances as tol
 
 TASK = "reach-v3"
+DEMOS = 4  # reach-v3's seeds 0-3 split train, test, train, val: two episodes on each side for the probe
 EPISODES = 2
 LENGTH = 80
 ENV_STATE = "observation.environment_state"
@@ -40,9 +45,9 @@ ENV_STATE = "observation.environment_state"
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("closed_loop")
-    argv = ["--task", TASK, "--demos", "2", "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(out),
-            "--policies", "act_z_v", "--tiny", "--tap-latents", "--episode-length", str(LENGTH), "--batch-size", "4",
-            "--no-progress"]
+    argv = ["--task", TASK, "--demos", str(DEMOS), "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(out),
+            "--policies", "act_z_v", "act_images", "--tiny", "--tap-latents", "--episode-length", str(LENGTH),
+            "--batch-size", "4", "--no-progress"]
     assert main(argv) == 0
     return out
 
@@ -51,13 +56,13 @@ def study(tmp_path_factory) -> Path:
 def test_reported_successes_are_the_envs_own(study):
     results = json.loads((study / "results.json").read_text())
     records = {r["policy"]: r for r in results["records"]}
-    assert sorted(records) == ["act_z_v", "expert", "random"]
+    assert sorted(records) == ["act_images", "act_z_v", "expert", "random"]
     for policy, r in records.items():
         assert r["metric"] == "success_rate" and r["n_episodes"] == EPISODES
         assert r["ci_low"] <= r["value"] <= r["ci_high"]
-        # The env plugin logs every step whose info has is_success (lerobot-eval's own env for act_z_v).
+        # The env plugin logs every step whose info has is_success (lerobot-eval's own env for the trained rows).
         folder = study / TASK / "eval" / policy
-        assert r["successes"] == env_success_count(folder / "seed0" if policy == "act_z_v" else folder), policy
+        assert r["successes"] == env_success_count(folder if policy in BASELINES else folder / "seed0"), policy
     assert records["expert"]["successes"] == EPISODES  # reach-v3's expert succeeds well within 80 steps
     assert records["act_z_v"]["train_samples_per_s"] > 0 and records["act_z_v"]["eval_s_per_episode"] > 0
     for png in ("success_rate.png", f"rollout_strip_{TASK}.png"):
@@ -75,12 +80,36 @@ def test_the_z_v_training_set_holds_only_what_act_reads(study):
 
 
 @pytest.mark.slow
+def test_the_probe_reads_every_feature_the_study_made(study):
+    """The rows trained here made z_v (act_z_v's dataset) and act_images' ResNet; raw pixels always exist; no
+    token row ran, so no tokens. Each reads the object's and the goal's position on the demos' held-out
+    episodes, and each non-pixel feature is paired against pixels."""
+    results = json.loads((study / "results.json").read_text())
+    scene = results[RESULTS_KEY][TASK]
+    dim = KeplerEncoder.from_pretrained(study / TASK / "encoder" / "pretrained_model").config.dim
+    assert {n: f["dim"] for n, f in scene["features"].items()} == {"z_v": dim, "pixels": 3 * PIXELS_SIZE**2, "act_images": 512}
+    splits = pd.read_csv(study / TASK / "demos" / "splits.csv")
+    assert (scene["n_train_episodes"], scene["n_held_out_episodes"]) == ((splits.split == "train").sum(), (splits.split != "train").sum())
+    assert scene["targets"]["goal"] == ["goal_x", "goal_y", "goal_z"]  # reach-v3 draws its goal per seed
+    assert set(scene["targets"]) == {"object", "goal"}
+    scores = {(s["feature"], s["target"]): s for s in scene["scores"]}
+    assert set(scores) == {(f, t) for f in scene["features"] for t in scene["targets"]}
+    for s in scores.values():
+        assert s["r2"] <= 1 and s["alpha"] in ALPHAS and s["cv_folds"] == scene["n_train_episodes"]
+    for d in scene["differences"]:
+        assert d["b"] == BASELINE and d["a"] != BASELINE
+        assert d["difference"] == pytest.approx(scores[(d["a"], d["target"])]["r2"] - scores[(BASELINE, d["target"])]["r2"])
+    assert len(scene["differences"]) == 2 * len(scene["targets"])
+    assert "Held-out R^2" in (study / "readme_section.md").read_text()
+
+
+@pytest.mark.slow
 def test_rerun_resumes_without_redoing_a_stage(study):
     marks = sorted((study / TASK).glob("**/DONE.json"))
     before = {p: p.stat().st_mtime_ns for p in marks}
-    assert main(["--task", TASK, "--demos", "2", "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
-                 "--policies", "act_z_v", "--tiny", "--tap-latents", "--episode-length", str(LENGTH), "--batch-size", "4",
-                 "--no-progress"]) == 0
+    assert main(["--task", TASK, "--demos", str(DEMOS), "--train-steps", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
+                 "--policies", "act_z_v", "act_images", "--tiny", "--tap-latents", "--episode-length", str(LENGTH),
+                 "--batch-size", "4", "--no-progress"]) == 0
     assert len(marks) >= 7 and {p: p.stat().st_mtime_ns for p in marks} == before
 
 
@@ -124,7 +153,7 @@ def test_live_latent_in_lerobot_eval_equals_the_dataset_column(study):
 def searched(study) -> Path:
     """The recipe search on act_state (no encoder: the demos stage is reused), one learning rate, checkpoints
     at steps 1 and 2, scored on 2 validation episodes."""
-    assert main(["--search", "--task", TASK, "--demos", "2", "--eval-episodes", str(EPISODES), "--out", str(study),
+    assert main(["--search", "--task", TASK, "--demos", str(DEMOS), "--eval-episodes", str(EPISODES), "--out", str(study),
                  "--policies", "act_state", "--tiny", "--episode-length", str(LENGTH), "--batch-size", "4",
                  "--search-lr", "1e-4", "--search-steps", "1", "2", "--validation-episodes", "2", "--no-progress"]) == 0
     return study / "recipes.json"
@@ -149,7 +178,7 @@ def test_training_seeds_and_the_wall_clock_budget(study, searched):
     results.json with this run's rows."""
     budget = 2.0
     steps = json.loads(searched.read_text())["recipes"]["act"]["steps"]
-    assert main(["--task", TASK, "--demos", "2", "--recipes", str(searched), "--eval-episodes", str(EPISODES), "--out", str(study),
+    assert main(["--task", TASK, "--demos", str(DEMOS), "--recipes", str(searched), "--eval-episodes", str(EPISODES), "--out", str(study),
                  "--policies", "act_state", "--tiny", "--episode-length", str(LENGTH), "--batch-size", "4",
                  "--train-seeds", "2", "--wall-clock-budget", str(budget), "--no-progress"]) == 0
     results = json.loads((study / "results.json").read_text())
