@@ -21,8 +21,9 @@ FEATURES = ("z_v", "tokens", "pixels", "act_images")  # the report's order
 BASELINE = "pixels"  # every other feature's paired difference is against it
 # The ridge penalties the cross-validation chooses among, by decades around the paper's 10 (metrics.RIDGE_ALPHA):
 # below 0.1 the solve on standardised features wider than the rows is ill-conditioned, above 1e6 every
-# prediction is the train mean.
-ALPHAS = tuple(float(a) for a in np.logspace(-1, 6, 8))
+# prediction is the train mean. Largest first: GridSearchCV keeps the first of tied penalties, and on a tie
+# (folds whose targets do not vary score 0 at every penalty) the strongest is the safest.
+ALPHAS = tuple(float(a) for a in np.logspace(6, -1, 8))
 CV_FOLDS = 5  # GroupKFold folds over the train episodes (fewer when there are fewer episodes)
 MIN_CLUSTERS = 2  # held-out episodes the bootstrap needs; fewer: no interval (NaN)
 
