@@ -15,6 +15,9 @@ from sklearn.model_selection import GridSearchCV, GroupKFold
 from threadpoolctl import threadpool_limits
 
 from lerobot_kepler import bootstrap, metrics
+# The evaluation's floor of held-out groups for a cluster bootstrap: with fewer, a resample that draws one
+# episode again and again has a target that hardly varies, and the percentile interval runs to -1e3.
+from lerobot_kepler.evaluation.scoring import MIN_CLUSTERS
 
 RESULTS_KEY = "scene_probe"  # results.json's key: {task: probe_stage.run_stage's result}
 FEATURES = ("z_v", "tokens", "pixels", "act_images")  # the report's order
@@ -25,7 +28,6 @@ BASELINE = "pixels"  # every other feature's paired difference is against it
 # (folds whose targets do not vary score 0 at every penalty) the strongest is the safest.
 ALPHAS = tuple(float(a) for a in np.logspace(6, -1, 8))
 CV_FOLDS = 5  # GroupKFold folds over the train episodes (fewer when there are fewer episodes)
-MIN_CLUSTERS = 2  # held-out episodes the bootstrap needs; fewer: no interval (NaN)
 
 
 def fit_ridge(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> tuple[object, float, int]:
@@ -81,4 +83,4 @@ def probe(features: dict[str, np.ndarray], targets: dict[str, np.ndarray], held_
                                         **{k: test[k] for k in ("se", "ci_low", "ci_high", "p")}})
     return {"scores": scores, "differences": differences, "n_train_episodes": int(len(np.unique(groups[train]))),
             "n_held_out_episodes": int(len(np.unique(clusters))), "n_held_out": int(held_out.sum()),
-            "interval": "cluster bootstrap over held-out episodes" if resample else "none (fewer than 2 held-out episodes)"}
+            "interval": "cluster bootstrap over held-out episodes" if resample else f"none (fewer than {MIN_CLUSTERS} held-out episodes)"}

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from lerobot_env_kepler.kepler_metaworld import SCENE_NAMES
-from lerobot_kepler.closed_loop.probe import ALPHAS, fit_ridge, probe
+from lerobot_kepler.closed_loop.probe import ALPHAS, MIN_CLUSTERS, fit_ridge, probe
 from lerobot_kepler.closed_loop.probe_stage import position_columns
 from lerobot_kepler.evaluation.extractors.pixels import RawPixels
 
@@ -95,8 +95,9 @@ def test_position_columns_are_found_by_name():
 
 def test_too_few_held_out_episodes_give_no_interval(case):
     features, positions, _, episode, _ = case
-    held_out = episode == 0
+    held_out = episode < MIN_CLUSTERS - 1
     result = probe({"pixels": features["pixels"]}, {"object": positions}, held_out, episode, stream="blob")
     assert np.isnan(result["scores"][0]["ci_low"]) and result["interval"].startswith("none")
+    assert np.isfinite(result["scores"][0]["r2"])  # the score itself stands
     with pytest.raises(ValueError, match="train and held-out"):
         probe(features, {"object": positions}, np.ones(len(episode), bool), episode, stream="blob")
