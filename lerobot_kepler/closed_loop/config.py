@@ -72,6 +72,8 @@ class StudyConfig:
             if outside:
                 raise ValueError(f"--sweep-tasks {outside}: not among --task {self.tasks}")
         self.demos = sorted(set([self.demos] if isinstance(self.demos, int) else self.demos))
+        if self.tiny:  # the tiny networks train one epoch each; recorded so, results.json states what ran
+            self.backbone_epochs = self.encoder_epochs = 1
         self.out = Path(self.out)
         if self.out.exists() and not self.out.is_dir():
             raise ValueError(f"--out {self.out}: is a file, not a folder")

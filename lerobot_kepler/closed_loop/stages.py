@@ -42,8 +42,8 @@ def settings(cfg: StudyConfig, stage: str, policy: str | None = None, run: dict 
     caught at every stage below it), and the device it ran on. `run` is a training run's own settings
     (recipes.train_run: steps, learning rate, training seed, budget; evaluation seeds), cfg's first by default."""
     demos = {"demos": cfg.n_demos, "demo_seed": DEMO_SEED, "size": cfg.size}
-    backbone = {**demos, "backbone_epochs": 1 if cfg.tiny else cfg.backbone_epochs, "tiny": cfg.tiny, "device": cfg.device}
-    encoder = {**backbone, "pretrain_backbone": cfg.pretrain_backbone, "encoder_epochs": 1 if cfg.tiny else cfg.encoder_epochs,
+    backbone = {**demos, "backbone_epochs": cfg.backbone_epochs, "tiny": cfg.tiny, "device": cfg.device}
+    encoder = {**backbone, "pretrain_backbone": cfg.pretrain_backbone, "encoder_epochs": cfg.encoder_epochs,
                "kepler_train_args": list(cfg.kepler_train_args)}
     evaluation = {"eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed, "episode_length": cfg.episode_length,
                   "size": cfg.size}
@@ -178,7 +178,7 @@ def backbone(cfg: StudyConfig, task: str, demos_root: Path) -> dict:
     pre = PretrainConfig.tiny(datasets=[str(demos_root)], out=str(folder), image_size=cfg.size)
     made_with = settings(cfg, "backbone")
     if not reusable(folder, made_with, cfg.resume_anyway):
-        epochs = 1 if cfg.tiny else cfg.backbone_epochs
+        epochs = cfg.backbone_epochs
         seconds = run_cli([bin_path("kepler-pretrain-backbone"), "--dataset", str(demos_root), "--out", str(fresh(folder)),
                            "--tiny", "--image-size", str(cfg.size), "--epochs", str(epochs), "--no-progress"],
                           cfg.task_dir(task) / "logs" / "backbone.log", extra_env=device_env(cfg.device))
@@ -192,7 +192,7 @@ def encoder(cfg: StudyConfig, task: str, demos_root: Path, backbone_info: dict) 
     folder = cfg.task_dir(task) / "encoder"
     made_with = settings(cfg, "encoder")
     if not reusable(folder, made_with, cfg.resume_anyway):
-        epochs = 1 if cfg.tiny else cfg.encoder_epochs
+        epochs = cfg.encoder_epochs
         args = [bin_path("kepler-train"), "--dataset", str(demos_root), "--out", str(fresh(folder)), "--tiny",
                 "--image-size", str(cfg.size), "--epochs", str(epochs), "--batch-size", "64", "--no-progress"]
         if cfg.pretrain_backbone:

@@ -80,3 +80,16 @@ def test_the_scene_probe_table_renders_where_the_study_ran_it():
            "+0.07 [+0.01, +0.12] |" in text
     assert "| pick-place | goal | 0.20 [0.10, 0.25] | 0.40 [0.30, 0.45] | - | -0.20 [-0.30, -0.05] | - |" in text
     assert "9 held-out demonstration episodes" in text
+
+
+def test_the_settings_line_states_the_epochs_a_tiny_study_ran(tmp_path):
+    """--tiny trains the backbone and the encoder one epoch each; the settings line says 1, not the defaults."""
+    from dataclasses import asdict
+
+    from lerobot_kepler.closed_loop.config import StudyConfig
+
+    tiny, full = (StudyConfig(tasks=["reach-v3"], out=tmp_path / name, demos=2, train_steps=2, eval_episodes=1,
+                                     tiny=name == "tiny") for name in ("tiny", "full"))
+    assert (tiny.backbone_epochs, tiny.encoder_epochs) == (1, 1) and full.backbone_epochs > 1
+    results = {**_results(), "config": {**asdict(tiny), "tasks": ["pick-place-v3"], "wall_clock_budget": 600.0}, "machine": {"cpu": "x", "cpus": 2, "device": "cpu"}}
+    assert "backbone epochs 1, encoder epochs 1" in readme_section(results)
