@@ -25,7 +25,7 @@ from tqdm import tqdm
 from converters.rh20t.configs import CONFIGS
 from converters.rh20t.reader import SceneFileError
 from converters.rh20t.scenes import LoadedScene, ScenePlan, load_scene
-from converters.rh20t.video import create_kwargs
+from converters.rh20t.video import ADAPTIVE_CRF, create_kwargs, scene_crf
 from lerobot_kepler.spec import features as kf
 
 # LeRobot (and through it torch) is imported where a dataset is written or merged, so planning,
@@ -95,12 +95,16 @@ def skipped_report(plan: ScenePlan, reason: str, detail: str) -> dict:
     return {"scene": plan.name, "cfg": plan.cfg, "status": "skipped", "reason": reason, "detail": detail}
 
 
-def _load_or_skip(plan: ScenePlan, size: tuple[int, int]) -> LoadedScene | dict:
-    """The loaded scene, or the report of why it is skipped."""
+def _load_or_skip(plan: ScenePlan, size: tuple[int, int], encoder: str) -> LoadedScene | dict:
+    """The loaded scene (with its video CRF where `encoder` chooses one per scene), or the report of why
+    it is skipped."""
     if plan.skip_reason is not None:
         return skipped_report(plan, plan.skip_reason, plan.detail)
     try:
-        return load_scene(plan, size)
+        loaded = load_scene(plan, size)
+        if encoder in ADAPTIVE_CRF:
+            loaded.video_crf = scene_crf(loaded.frames)
+        return loaded
     except SceneFileError as err:
         return skipped_report(plan, err.reason, str(err))
     except Exception as err:  # malformed input the reader did not foresee: skip, never stop the run
@@ -108,14 +112,15 @@ def _load_or_skip(plan: ScenePlan, size: tuple[int, int]) -> LoadedScene | dict:
         return skipped_report(plan, "unexpected_error", f"{plan.path}: {type(err).__name__}: {err}")
 
 
-def _prefetched(plans: list[ScenePlan], size: tuple[int, int]):
-    """(plan, loaded scene or skip report) in order; scene i+1 is read in a background thread while
-    the caller writes scene i (decoding releases the GIL while the writer waits on its encoder)."""
+def _prefetched(plans: list[ScenePlan], size: tuple[int, int], encoder: str):
+    """(plan, loaded scene or skip report) in order; scene i+1 is read (and its CRF probed) in a background
+    thread while the caller writes scene i (decoding and encoding release the GIL while the writer waits
+    on its encoder)."""
     with ThreadPoolExecutor(max_workers=1) as pool:
-        pending = pool.submit(_load_or_skip, plans[0], size) if plans else None
+        pending = pool.submit(_load_or_skip, plans[0], size, encoder) if plans else None
         for i, plan in enumerate(plans):
             current = pending
-            pending = pool.submit(_load_or_skip, plans[i + 1], size) if i + 1 < len(plans) else None
+            pending = pool.submit(_load_or_skip, plans[i + 1], size, encoder) if i + 1 < len(plans) else None
             yield plan, current.result()
 
 
@@ -130,7 +135,7 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
 
     dataset = None
     reports, rows = [], []
-    for plan, loaded in tqdm(_prefetched(plans, size), total=len(plans), desc=f"rh20t cfg{cfg} shard {rank}", leave=False):
+    for plan, loaded in tqdm(_prefetched(plans, size, encoder), total=len(plans), desc=f"rh20t cfg{cfg} shard {rank}", leave=False):
         if isinstance(loaded, dict):  # a skipped scene's report
             reports.append(loaded)
             continue
@@ -141,12 +146,13 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
             )
         task = task_string(plan)
         for episode in loaded.episodes:
-            dataset.add_episode(episode_frames(episode, loaded.frames, task))
+            dataset.add_episode(episode_frames(episode, loaded.frames, task), crf=loaded.video_crf)
         rows.extend(_sidecar_rows(plan, loaded))
         reports.append({
             "scene": plan.name, "cfg": plan.cfg, "status": "converted", "camera": loaded.camera,
             "episodes": len(loaded.episodes), "frames": int(sum(len(e) for e in loaded.episodes)),
             "repairs": loaded.repairs, "dropped_ticks": loaded.dropped_ticks,
+            **({} if loaded.video_crf is None else {"video_crf": loaded.video_crf}),
         })
     if dataset is not None:
         dataset.finalize()

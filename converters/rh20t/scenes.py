@@ -70,6 +70,7 @@ class LoadedScene:
     rating: int | None
     repairs: list[str]
     dropped_ticks: dict[str, int]
+    video_crf: int | None = None  # set where the encoder setting chooses a CRF per scene (dataset_shards.py)
 
 
 def find_scenes(src: Path) -> list[Path]:

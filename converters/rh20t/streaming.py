@@ -13,6 +13,16 @@ writer gives on the same frames (tests/converters/test_encoders.py).
 
 It plugs in through `LeRobotDataset._build_streaming_encoder`, the factory `create` calls; the
 episode buffer, parquet and metadata writes and the concatenation of episode videos stay LeRobot's.
+An episode may carry its own CRF (`ConverterDataset.add_episode(frames, crf=...)`: the "fast"
+setting's per-scene CRF, converters/rh20t/video.py); its other codec options are the dataset's.
+
+One fixed cost per frame goes: LeRobot's `_save_episode_data` passes each episode through
+`embed_images`, a per-row `datasets` map (with a schema round trip and a fingerprint per row) that
+embeds image files into the table; with no image feature (the converter's camera is a video) it
+returns the table unchanged, and was the largest cost of a short scene's conversion (the profile
+in bench/results/converter.json). `ConverterDataset.add_episode` skips it for datasets whose
+features need no embedding (`datasets`' own `require_storage_embed`), and only inside its own
+`save_episode`; the rows written are the same (tests/converters/test_streaming.py).
 Feeding, finishing and cancelling are StreamingVideoEncoder's own; only the thread differs, and
 `ConverterDataset.add_episode` ends the threads' input before `save_episode`, so they flush and
 compute the image statistics while LeRobot computes the other features' (LeRobot sends the end of
@@ -31,6 +41,8 @@ from pathlib import Path
 
 import av
 import numpy as np
+import lerobot.datasets.dataset_writer as lerobot_writer
+from datasets.features.features import require_storage_embed
 from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.video_utils import StreamingVideoEncoder, _CameraEncoderThread
@@ -42,7 +54,10 @@ class _SampledStatsThread(_CameraEncoderThread):
     """Encodes one camera's episode from its queue; puts ("ok", stats | None) or ("error", msg).
 
     Frames: RGB uint8 [H, W, 3] (what the converter feeds); stats as `get_feature_stats` over
-    images [n, 3, h, w] with axis (0, 2, 3), shapes [1, 3, 1, 1] (count [1]), None under 2 frames."""
+    images [n, 3, h, w] with axis (0, 2, 3), shapes [1, 3, 1, 1] (count [1]), None under 2 frames.
+    `crf`: this episode's, in place of the encoder config's (None: the config's)."""
+
+    crf: int | None = None
 
     def run(self) -> None:
         container = stream = None
@@ -63,6 +78,8 @@ class _SampledStatsThread(_CameraEncoderThread):
                     Path(self.video_path).parent.mkdir(parents=True, exist_ok=True)
                     container = av.open(str(self.video_path), "w")
                     options = self.video_encoder.get_codec_options(self.encoder_threads, as_strings=True)
+                    if self.crf is not None:
+                        options["crf"] = str(self.crf)
                     stream = container.add_stream(self.video_encoder.vcodec, self.fps, options=options)
                     stream.pix_fmt = self.video_encoder.pix_fmt
                     stream.height, stream.width = frame.shape[:2]
@@ -90,7 +107,10 @@ class _SampledStatsThread(_CameraEncoderThread):
 
 
 class SampledStatsStreamingEncoder(StreamingVideoEncoder):
-    """StreamingVideoEncoder whose per-camera threads are `_SampledStatsThread`s (RGB cameras only)."""
+    """StreamingVideoEncoder whose per-camera threads are `_SampledStatsThread`s (RGB cameras only);
+    `crf`, when set, is the CRF of the episodes started from then on."""
+
+    crf: int | None = None
 
     def start_episode(self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None) -> None:
         if depth_video_keys:
@@ -107,6 +127,7 @@ class SampledStatsStreamingEncoder(StreamingVideoEncoder):
                 self._video_paths[key], self.fps, self._rgb_encoder, self._frame_queues[key],
                 self._result_queues[key], self._stop_events[key], self._encoder_threads,
             )
+            self._threads[key].crf = self.crf
             self._threads[key].start()
         self._episode_active = True
 
@@ -117,18 +138,41 @@ class SampledStatsStreamingEncoder(StreamingVideoEncoder):
             frame_queue.put(None)
 
 
+@contextlib.contextmanager
+def _without_noop_embedding(features: dict):
+    """While writing an episode of `features` (LeRobot's), LeRobot's writer skips `embed_images` when no
+    column needs embedding: it would return the same table, one `datasets` map step per row later."""
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    if any(require_storage_embed(f) for f in get_hf_features_from_features(features).values()):
+        yield
+        return
+    original = lerobot_writer.embed_images
+    lerobot_writer.embed_images = lambda dataset: dataset
+    try:
+        yield
+    finally:
+        lerobot_writer.embed_images = original
+
+
 class ConverterDataset(LeRobotDataset):
     """LeRobotDataset whose `create(..., streaming_encoding=True)` streams through
     `SampledStatsStreamingEncoder`; everything else is LeRobot's."""
 
-    def add_episode(self, frames) -> None:
-        """`add_frame` each frame dict, then `save_episode`; streamed videos finish alongside the stats."""
+    def add_episode(self, frames, crf: int | None = None) -> None:
+        """`add_frame` each frame dict, then `save_episode`; streamed videos finish alongside the stats.
+        `crf`: the episode's video CRF (streamed settings only; None: the setting's own)."""
+        encoder = self.writer._streaming_encoder  # None unless streaming_encoding
+        if crf is not None and encoder is None:
+            raise ValueError("a per-episode crf needs a streamed encoder setting")
+        if encoder is not None:
+            encoder.crf = crf
         for frame in frames:
             self.add_frame(frame)
-        encoder = self.writer._streaming_encoder  # None unless streaming_encoding
         if encoder is not None:
             encoder.end_input()
-        self.save_episode()
+        with _without_noop_embedding(self.meta.features):
+            self.save_episode()
 
     @staticmethod
     def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):

@@ -5,12 +5,15 @@ LeRobotDataset writer:
 - "baseline": LeRobot 0.6.1 defaults: every frame is written as a PNG, and `save_episode`
   encodes the PNGs with libsvtav1 (crf 30, g=2, preset 12).
 - "fast" (the converter's default): `streaming_encoding=True` feeds frames straight to a PyAV
-  encoder thread (no PNG round trip) and libx264 `preset=ultrafast`, crf 23, g=2 (LeRobot's
-  keyframe interval, so random access stays cheap when training), with CABAC entropy coding put
-  back (ultrafast turns it off): it is lossless, so the decoded frames are bit-identical to
-  ultrafast's, and the files are about 8% smaller. On camera-like 640x360 footage (texture +
-  sensor noise) crf 23 gives about LeRobot's default size at a higher PSNR, several times faster
-  than SVT-AV1 (bench/converter.py; crf 18 gave files 2-3x larger).
+  encoder thread (no PNG round trip) and libx264 `preset=ultrafast`, g=2 (LeRobot's keyframe
+  interval, so random access stays cheap when training), with CABAC entropy coding put back
+  (ultrafast turns it off): it is lossless, so the decoded frames are bit-identical to
+  ultrafast's, and the files are about 8% smaller. The CRF is chosen per scene (`scene_crf`):
+  x264's bits against SVT-AV1's differ with the content (a static texture: about equal at crf 23;
+  a moving one or stronger sensor noise: 1.4-1.8x), so one constant CRF either overshoots LeRobot's
+  default size on noisy footage or throws away quality on clean footage. A probe encodes a few
+  keyframe pairs of the scene with LeRobot's default codec and with x264 at each CRF of CRF_RANGE,
+  and keeps the lowest CRF whose bytes are at most PROBE_SIZE_RATIO times AV1's.
 - "av1": streaming, with LeRobot's own codec settings (libsvtav1 crf 30, g=2, preset 12): the
   default's files and quality without the PNG round trip, slower than "fast".
 The streamed settings run through converters/rh20t/streaming.py (LeRobot's streaming encoder with
@@ -21,11 +24,14 @@ the cost of holding up to one episode's frames twice in memory.
 
 from __future__ import annotations
 
+import os
+
 import av.logging
 import numpy as np
 
 ENCODER_SETTINGS = {  # name: what it does (bench/converter.py records it beside its figures)
-    "fast": "streaming, libx264 ultrafast + CABAC, crf 23 g 2",
+    "fast": "streaming, libx264 ultrafast + CABAC, g 2, crf 23-30 per scene (the lowest within 1.35x of "
+            "libsvtav1 crf 30's bytes on a probe of 4 keyframe pairs)",
     "baseline": "LeRobot 0.6.1 default: PNG frames, libsvtav1 preset 12 crf 30 g 2 at save_episode",
     "av1": "streaming, libsvtav1 preset 12 crf 30 g 2 (LeRobot's codec settings, no PNG)",
 }
@@ -37,6 +43,17 @@ _STREAMING_CODECS = {
     "fast": {"vcodec": "h264", "preset": "ultrafast", "crf": 23, "g": 2, "extra_options": {"coder": 1}},  # coder 1: CABAC
     "av1": {"vcodec": "libsvtav1", "preset": 12, "crf": 30, "g": 2},
 }
+
+
+# "fast"'s per-scene CRF: from 23 (the files of a clean camera-like scene come out at about AV1's size,
+# at a higher PSNR) to 30 (LeRobot's own CRF number)
+CRF_RANGE = range(23, 31)
+PROBE_PAIRS = 4  # keyframe pairs (g=2: an I and a P frame each) spread over the scene
+# The probe's bytes ratio came within 6% of the whole scene's on the bench's corpora (bench/converter.py),
+# so aiming at 1.35 keeps whole scenes under the 1.5x goal; aiming lower (1.25) cost the noisiest corpus
+# its PSNR parity with AV1 for files it did not need to shrink
+PROBE_SIZE_RATIO = 1.35
+ADAPTIVE_CRF = ("fast",)  # the settings whose CRF `scene_crf` chooses
 
 
 def create_kwargs(encoder: str) -> dict:
@@ -54,6 +71,54 @@ def create_kwargs(encoder: str) -> dict:
     }
 
 
+def _encoded_bytes(frames: np.ndarray, encoder, crf: int | None = None) -> int:
+    """Bytes of `frames` [n, H, W, 3] uint8 encoded in memory at 10 fps with an `RGBEncoderConfig`'s codec,
+    options and pixel format, as LeRobot's encoder thread writes them (`crf`: in place of the config's)."""
+    import io
+    from fractions import Fraction
+
+    options = encoder.get_codec_options(as_strings=True)
+    if crf is not None:
+        options["crf"] = str(crf)
+    buffer = io.BytesIO()
+    with av.open(buffer, "w", format="mp4") as out:
+        stream = out.add_stream(encoder.vcodec, 10, options=options)
+        stream.pix_fmt, (stream.height, stream.width) = encoder.pix_fmt, frames.shape[1:3]
+        for i, image in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+            frame.pts, frame.time_base = i, Fraction(1, 10)
+            out.mux(stream.encode(frame))
+        out.mux(stream.encode())
+    return buffer.getbuffer().nbytes
+
+
+def probe_ratios(frames: np.ndarray) -> dict[int, float]:
+    """x264 "fast" bytes over LeRobot's default codec's (libsvtav1 crf 30) on PROBE_PAIRS consecutive frame
+    pairs spread over `frames` [n, H, W, 3] uint8 (n >= 2), for the CRFs of CRF_RANGE in order up to the
+    first within PROBE_SIZE_RATIO (the bytes fall as the CRF rises: the rest need no encode)."""
+    from lerobot.configs import RGBEncoderConfig
+
+    starts = np.unique(np.linspace(0, len(frames) - 2, PROBE_PAIRS).round().astype(int))
+    probe = frames[np.stack([starts, starts + 1], axis=1).reshape(-1)]  # a, a+1, b, b+1, ...: one GOP each
+    reference = _encoded_bytes(probe, RGBEncoderConfig(**_STREAMING_CODECS["av1"]))
+    fast = RGBEncoderConfig(**_STREAMING_CODECS["fast"])
+    ratios = {}
+    for crf in CRF_RANGE:
+        ratios[crf] = _encoded_bytes(probe, fast, crf) / reference
+        if ratios[crf] <= PROBE_SIZE_RATIO:
+            break
+    return ratios
+
+
+def scene_crf(frames: np.ndarray) -> int:
+    """"fast"'s CRF for a scene's frames [n, H, W, 3] uint8: the lowest of CRF_RANGE whose probe bytes are at
+    most PROBE_SIZE_RATIO times AV1's; the highest when none is; the lowest for a scene under 2 frames."""
+    if len(frames) < 2:
+        return CRF_RANGE[0]
+    ratios = probe_ratios(frames)
+    return next((crf for crf, ratio in ratios.items() if ratio <= PROBE_SIZE_RATIO), CRF_RANGE[-1])
+
+
 def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
     """Peak signal-to-noise ratio (scikit-image's) of two uint8 image stacks of the same shape, over the whole
     stack (one mean squared error); inf when they are equal."""
@@ -66,5 +131,8 @@ def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
 def quiet_ffmpeg() -> None:
     """Keep FFmpeg to errors: LeRobot re-installs FFmpeg's default log callback after each episode,
     which otherwise prints libx264's statistics for every episode; FFmpeg's own level (PyAV's
-    `set_libav_level`, AV_LOG_ERROR) keeps that callback to errors."""
+    `set_libav_level`, AV_LOG_ERROR) keeps that callback to errors. SVT-AV1 logs on its own (its
+    banner for every encoder, so for every scene's probe): SVT_LOG=1 keeps it to errors, unless the
+    user set SVT_LOG."""
     av.logging.set_libav_level(av.logging.ERROR)
+    os.environ.setdefault("SVT_LOG", "1")

@@ -53,3 +53,50 @@ def test_streamed_stats_are_the_default_paths(tmp_path):
             got = np.asarray(row[f"stats/{IMAGE}/{stat}"]).astype(value.dtype)  # stored as float64 lists
             np.testing.assert_array_equal(got, value, err_msg=f"episode {e}: {stat}")
         assert row[f"stats/{IMAGE}/count"] == [min(len(frames), 100)]
+
+
+def test_episodes_skip_the_noop_embedding_and_write_the_same_rows(tmp_path):
+    """Without an image feature LeRobot's `embed_images` returns the table it was given (one `datasets` map
+    step per row later): `add_episode` skips it then, and only then, and the parquet rows are the same."""
+    import datasets
+    import lerobot.datasets.dataset_writer as lerobot_writer
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    from converters.rh20t.streaming import _without_noop_embedding
+
+    original = lerobot_writer.embed_images
+    state = {"dtype": "float32", "shape": (13, 13), "names": None}  # a 2-D feature, as the converter's ee window
+    features = {IMAGE: FEATURE, "observation.ee_window": state}
+    rows = {"observation.ee_window": np.random.default_rng(0).normal(size=(5, 13, 13)).astype(np.float32)}
+    hf = get_hf_features_from_features(features)
+    episode = datasets.Dataset.from_dict(rows, features=hf, split="train")
+    with _without_noop_embedding(features):
+        skipped = lerobot_writer.embed_images(episode)
+        assert skipped is episode  # the map step is gone ...
+    assert lerobot_writer.embed_images is original  # ... while writing only
+    embedded, kept = original(episode).with_format("arrow")[:], skipped.with_format("arrow")[:]
+    assert kept.equals(embedded) and kept.schema.equals(embedded.schema, check_metadata=True)  # ... and the rows are LeRobot's
+    with _without_noop_embedding({**features, "observation.images.still": {"dtype": "image", "shape": (H, W, 3),
+                                                                            "names": ["height", "width", "channels"]}}):
+        assert lerobot_writer.embed_images is original  # an image column is still embedded
+
+
+def test_an_episodes_crf_reaches_its_video_only(tmp_path):
+    """`add_episode(..., crf=)` encodes that episode at that CRF (x264 writes its settings into the stream),
+    the next one at the setting's own."""
+    from converters.rh20t.streaming import ConverterDataset
+    from converters.rh20t.video import create_kwargs
+
+    root = tmp_path / "ds"
+    dataset = ConverterDataset.create("local/crf", 10, {IMAGE: FEATURE}, root=root, video_backend="pyav",
+                                      **create_kwargs("fast"))
+    own = create_kwargs("fast")["rgb_encoder"].crf
+    seen = []
+    for crf in (own + 5, None):
+        dataset.add_episode(({IMAGE: f, "task": "t"} for f in _frames(6, seed=2)), crf=crf)
+        (video,) = (root / "videos").rglob("*.mp4")
+        seen.append(video.read_bytes().count(b" crf="))
+    dataset.finalize()
+    data = video.read_bytes()
+    assert f" crf={own + 5}.0".encode() in data and f" crf={own}.0".encode() in data  # both episodes' settings
+    assert seen == [1, 2]

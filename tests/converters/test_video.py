@@ -41,3 +41,28 @@ def test_psnr_is_over_the_whole_stack_and_infinite_for_equal_stacks():
     b[0] ^= 8  # one frame off by 8 levels: mse 64 / 4 frames = 16 over the stack
     assert abs(psnr_db(a, b) - 10 * np.log10(255**2 / 16)) < 1e-9
     assert psnr_db(a, a) == float("inf")
+
+
+def _clip(noise: float, n: int = 12) -> np.ndarray:
+    """[n, 96, 160, 3] uint8: a smooth panning gradient plus independent per-frame noise of sigma `noise`."""
+    rng = np.random.default_rng(0)
+    ramp = np.linspace(30, 220, 320)[None, :, None] + np.linspace(0, 20, 96)[:, None, None] + np.arange(3) * 10
+    return np.stack([np.clip(np.roll(ramp, 3 * t, axis=1)[:, :160] + rng.normal(0, noise, (96, 160, 3)), 0, 255)
+                     .astype(np.uint8) for t in range(n)])
+
+
+def test_the_crf_follows_the_content():
+    """The same scene with and without sensor noise gets another CRF (x264's bits against AV1's differ with
+    the content: AV1 codes the smooth gradient far better); every CRF the probe passed over was above
+    PROBE_SIZE_RATIO, and the chosen one is within it unless it is the last."""
+    from converters.rh20t.video import CRF_RANGE, PROBE_SIZE_RATIO, probe_ratios, scene_crf
+
+    chosen = {}
+    for noise in (0.0, 12.0):
+        ratios = probe_ratios(_clip(noise))
+        chosen[noise] = scene_crf(_clip(noise))
+        assert list(ratios) == list(CRF_RANGE[:len(ratios)]) and chosen[noise] == max(ratios)
+        assert all(r > PROBE_SIZE_RATIO for r in list(ratios.values())[:-1])
+        assert ratios[chosen[noise]] <= PROBE_SIZE_RATIO or chosen[noise] == CRF_RANGE[-1]
+    assert chosen[12.0] != chosen[0.0]
+    assert scene_crf(_clip(0.0, n=1)) == CRF_RANGE[0]  # nothing to probe
