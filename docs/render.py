@@ -144,6 +144,54 @@ def machine(data: dict) -> str:
     return text + "."
 
 
+def converter_goals(data: dict) -> str:
+    """The converter bench's goals per CPU kind (bench/converter.py's CPU_KINDS, and the run's own kind): the
+    measured kind's row per corpus and goal, the other kinds "not measured on this kind"; then each missed
+    goal by how much, the CPU and load of the run, and the short path's profile (where its time goes)."""
+    bench = _module("bench/converter.py")
+    cpu, load = data["cpu"], data["loadavg"]
+    corpora = [name for name in data if isinstance(data[name], dict) and "speedup" in data[name]]
+    lines = ["| CPU kind | corpus | speed (goal) | size (goal) | PSNR vs reference | video CRF per scene | goals met |",
+             "|---|---|---|---|---|---|---|"]
+    misses = []
+    for kind in dict.fromkeys((*bench.CPU_KINDS, cpu["kind"])):
+        if kind != cpu["kind"]:
+            lines.append(f"| {kind} | every corpus | not measured on this kind | not measured on this kind | "
+                         "not measured on this kind | - | - |")
+            continue
+        for name in corpora:
+            r, met = data[name], data["targets_met"]
+            size_goal = f"{name}_size" in met
+            speed_ok, size_ok = met[f"{name}_speedup"], met.get(f"{name}_size", True)
+            psnr_ok = met.get(f"{name}_psnr", True)
+            crfs = r["converter"].get("video_crf")
+            lines.append(f"| {kind} | {name} | {r['speedup']}x (>= {r['target_speedup']}x) | {r['size_ratio']}x"
+                         f"{' (<= ' + str(data['max_size_ratio']) + 'x)' if size_goal else ' (no goal)'} | "
+                         f"{r['psnr_gain_db']:+} dB{' (>= 0)' if size_goal else ''} | "
+                         f"{', '.join(map(str, crfs)) if crfs else '-'} | {'yes' if speed_ok and size_ok and psnr_ok else 'no'} |")
+            if not speed_ok:
+                misses.append(f"{name}: {r['speedup']}x against the {r['target_speedup']}x speed goal "
+                              f"({1 - r['speedup'] / r['target_speedup']:.0%} short)")
+            if not size_ok:
+                misses.append(f"{name}: {r['size_ratio']}x the reference's size against {data['max_size_ratio']}x "
+                              f"({r['size_ratio'] / data['max_size_ratio'] - 1:.0%} over)")
+            if not psnr_ok:
+                misses.append(f"{name}: {r['psnr_gain_db']:+} dB PSNR against the reference (goal: no lower)")
+    flags = ", ".join(cpu["flags"]) or "none"
+    out = ["\n".join(lines), "",
+           f"CPU: {cpu['model']} (lscpu), kind {cpu['kind']}, avx512* / amx* flags: {flags}; load average "
+           f"(1, 5, 15 min) {', '.join(map(str, load['start']))} before the run, {', '.join(map(str, load['end']))} after."]
+    out += ["", "Goals missed: " + "; ".join(misses) + "." if misses else "Every goal met on this kind."]
+    prof = data["profile"]
+    out += ["", f"Where the {prof['corpus']} path's time goes (one `convert` under cProfile, {prof['wall_s']} s wall; "
+            "cumulative seconds of each stage, its callees included; the encoder and prefetch threads run beside "
+            "the main one, so the fractions sum past 1):", "",
+            "| stage | calls | seconds | fraction of wall |", "|---|---|---|---|"]
+    out += [f"| {st['what'].strip()}{'' if st['what'] == st['what'].lstrip() else ' (within the above)'} | "
+            f"{st['calls']} | {st['seconds']} | {st['fraction']} |" for st in prof["stages"]]
+    return "\n".join(out) + "\n"
+
+
 def policy_training(data: dict) -> str:
     """ACT training samples/s on z_v + state against images at three sizes (bench/policy_training.py)."""
     sps = data["samples_per_s"]
@@ -163,6 +211,7 @@ RENDERERS: dict[str, Callable] = {
     "objective-per-robot": objective_per_robot,
     "shuffled-gap": shuffled_gap, "act-comparison": act_comparison, "closed-loop": closed_loop,
     "bench-figures": bench_figures, "machine": machine, "policy-training": policy_training,
+    "converter-goals": converter_goals,
 }
 
 

@@ -16,13 +16,14 @@ episode buffer, parquet and metadata writes and the concatenation of episode vid
 An episode may carry its own CRF (`ConverterDataset.add_episode(frames, crf=...)`: the "fast"
 setting's per-scene CRF, converters/rh20t/video.py); its other codec options are the dataset's.
 
-One fixed cost per frame goes: LeRobot's `_save_episode_data` passes each episode through
+Two costs of LeRobot's `_save_episode_data` go (`lean_episode_rows`): it passes each episode through
 `embed_images`, a per-row `datasets` map (with a schema round trip and a fingerprint per row) that
 embeds image files into the table; with no image feature (the converter's camera is a video) it
 returns the table unchanged, and was the largest cost of a short scene's conversion (the profile
-in bench/results/converter.json). `ConverterDataset.add_episode` skips it for datasets whose
-features need no embedding (`datasets`' own `require_storage_embed`), and only inside its own
-`save_episode`; the rows written are the same (tests/converters/test_streaming.py).
+in bench/results/converter.json); and `datasets.Dataset.from_dict` hashes every row for a
+fingerprint that nothing reads there. `ConverterDataset.add_episode` skips both for datasets whose
+features need no embedding (checked once per dataset), and only inside its own `save_episode`;
+the rows written are the same (tests/converters/test_streaming.py).
 Feeding, finishing and cancelling are StreamingVideoEncoder's own; only the thread differs, and
 `ConverterDataset.add_episode` ends the threads' input before `save_episode`, so they flush and
 compute the image statistics while LeRobot computes the other features' (LeRobot sends the end of
@@ -138,21 +139,33 @@ class SampledStatsStreamingEncoder(StreamingVideoEncoder):
             frame_queue.put(None)
 
 
-@contextlib.contextmanager
-def _without_noop_embedding(features: dict):
-    """While writing an episode of `features` (LeRobot's), LeRobot's writer skips `embed_images` when no
-    column needs embedding: it would return the same table, one `datasets` map step per row later."""
+def needs_embedding(features: dict) -> bool:
+    """Whether a LeRobot feature dict has a column `embed_images` embeds (`datasets`' own predicate)."""
     from lerobot.datasets.feature_utils import get_hf_features_from_features
 
-    if any(require_storage_embed(f) for f in get_hf_features_from_features(features).values()):
+    return any(require_storage_embed(f) for f in get_hf_features_from_features(features).values())
+
+
+@contextlib.contextmanager
+def lean_episode_rows(embedding: bool):
+    """While LeRobot writes an episode's rows of a dataset without an embedded column (`embedding` False):
+    its `embed_images` would return the table it was given, one `datasets` map step per row later, so it
+    is skipped; and the throwaway `datasets.Dataset` the rows pass through gets a random fingerprint (what
+    `datasets` itself falls back to) instead of a dill hash of every row: the fingerprint only names the
+    cache files of later transforms, and that Dataset is turned into an arrow table with none."""
+    if embedding:
         yield
         return
-    original = lerobot_writer.embed_images
+    import datasets.arrow_dataset as hf_dataset
+    from datasets.fingerprint import generate_random_fingerprint
+
+    embed, fingerprint = lerobot_writer.embed_images, hf_dataset.generate_fingerprint
     lerobot_writer.embed_images = lambda dataset: dataset
+    hf_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
     try:
         yield
     finally:
-        lerobot_writer.embed_images = original
+        lerobot_writer.embed_images, hf_dataset.generate_fingerprint = embed, fingerprint
 
 
 class ConverterDataset(LeRobotDataset):
@@ -171,7 +184,9 @@ class ConverterDataset(LeRobotDataset):
             self.add_frame(frame)
         if encoder is not None:
             encoder.end_input()
-        with _without_noop_embedding(self.meta.features):
+        if not hasattr(self, "_embedding"):  # once per dataset
+            self._embedding = needs_embedding(self.meta.features)
+        with lean_episode_rows(self._embedding):
             self.save_episode()
 
     @staticmethod

@@ -12,7 +12,7 @@ LeRobotDataset writer:
   x264's bits against SVT-AV1's differ with the content (a static texture: about equal at crf 23;
   a moving one or stronger sensor noise: 1.4-1.8x), so one constant CRF either overshoots LeRobot's
   default size on noisy footage or throws away quality on clean footage. A probe encodes a few
-  keyframe pairs of the scene with LeRobot's default codec and with x264 at each CRF of CRF_RANGE,
+  keyframe pairs of the scene (one per 50 frames, 2 to 4) with LeRobot's default codec and with x264 at each CRF of CRF_RANGE,
   and keeps the lowest CRF whose bytes are at most PROBE_SIZE_RATIO times AV1's.
 - "av1": streaming, with LeRobot's own codec settings (libsvtav1 crf 30, g=2, preset 12): the
   default's files and quality without the PNG round trip, slower than "fast".
@@ -31,7 +31,7 @@ import numpy as np
 
 ENCODER_SETTINGS = {  # name: what it does (bench/converter.py records it beside its figures)
     "fast": "streaming, libx264 ultrafast + CABAC, g 2, crf 23-30 per scene (the lowest within 1.35x of "
-            "libsvtav1 crf 30's bytes on a probe of 4 keyframe pairs)",
+            "libsvtav1 crf 30's bytes on a probe of 2-4 keyframe pairs)",
     "baseline": "LeRobot 0.6.1 default: PNG frames, libsvtav1 preset 12 crf 30 g 2 at save_episode",
     "av1": "streaming, libsvtav1 preset 12 crf 30 g 2 (LeRobot's codec settings, no PNG)",
 }
@@ -48,8 +48,11 @@ _STREAMING_CODECS = {
 # "fast"'s per-scene CRF: from 23 (the files of a clean camera-like scene come out at about AV1's size,
 # at a higher PSNR) to 30 (LeRobot's own CRF number)
 CRF_RANGE = range(23, 31)
-PROBE_PAIRS = 4  # keyframe pairs (g=2: an I and a P frame each) spread over the scene
-# The probe's bytes ratio came within 6% of the whole scene's on the bench's corpora (bench/converter.py),
+# Keyframe pairs (g=2: an I and a P frame each) spread over the scene: one per 50 frames, 2 to 4, so the
+# probe's AV1 encode (about 8x x264's time a frame here, plus its set-up) stays a few % of the scene's work
+PROBE_PAIRS = (2, 4)
+PROBE_FRAMES_PER_PAIR = 50
+# The probe's bytes ratio (4 pairs) came within 6% of the whole 200-frame scene's on the bench's corpora (bench/converter.py),
 # so aiming at 1.35 keeps whole scenes under the 1.5x goal; aiming lower (1.25) cost the noisiest corpus
 # its PSNR parity with AV1 for files it did not need to shrink
 PROBE_SIZE_RATIO = 1.35
@@ -93,12 +96,13 @@ def _encoded_bytes(frames: np.ndarray, encoder, crf: int | None = None) -> int:
 
 
 def probe_ratios(frames: np.ndarray) -> dict[int, float]:
-    """x264 "fast" bytes over LeRobot's default codec's (libsvtav1 crf 30) on PROBE_PAIRS consecutive frame
-    pairs spread over `frames` [n, H, W, 3] uint8 (n >= 2), for the CRFs of CRF_RANGE in order up to the
+    """x264 "fast" bytes over LeRobot's default codec's (libsvtav1 crf 30) on consecutive frame pairs spread
+    over `frames` [n, H, W, 3] uint8 (n >= 2; PROBE_PAIRS), for the CRFs of CRF_RANGE in order up to the
     first within PROBE_SIZE_RATIO (the bytes fall as the CRF rises: the rest need no encode)."""
     from lerobot.configs import RGBEncoderConfig
 
-    starts = np.unique(np.linspace(0, len(frames) - 2, PROBE_PAIRS).round().astype(int))
+    pairs = min(PROBE_PAIRS[1], max(PROBE_PAIRS[0], len(frames) // PROBE_FRAMES_PER_PAIR))
+    starts = np.unique(np.linspace(0, len(frames) - 2, pairs).round().astype(int))
     probe = frames[np.stack([starts, starts + 1], axis=1).reshape(-1)]  # a, a+1, b, b+1, ...: one GOP each
     reference = _encoded_bytes(probe, RGBEncoderConfig(**_STREAMING_CODECS["av1"]))
     fast = RGBEncoderConfig(**_STREAMING_CODECS["fast"])

@@ -4,6 +4,8 @@ also where the default path downsamples (frames of 300 px and more) and subsampl
 
 from __future__ import annotations
 
+import json
+
 import av
 import numpy as np
 import pyarrow as pa
@@ -55,30 +57,37 @@ def test_streamed_stats_are_the_default_paths(tmp_path):
         assert row[f"stats/{IMAGE}/count"] == [min(len(frames), 100)]
 
 
-def test_episodes_skip_the_noop_embedding_and_write_the_same_rows(tmp_path):
+def test_episodes_skip_the_noop_embedding_and_write_the_same_rows():
     """Without an image feature LeRobot's `embed_images` returns the table it was given (one `datasets` map
-    step per row later): `add_episode` skips it then, and only then, and the parquet rows are the same."""
+    step per row later), and the rows' fingerprint hash is read by nothing: `lean_episode_rows` skips both
+    then, and only then, while writing only, and the episode's arrow table is the same."""
     import datasets
+    import datasets.arrow_dataset as hf_dataset
     import lerobot.datasets.dataset_writer as lerobot_writer
     from lerobot.datasets.feature_utils import get_hf_features_from_features
 
-    from converters.rh20t.streaming import _without_noop_embedding
+    from converters.rh20t.streaming import lean_episode_rows, needs_embedding
 
-    original = lerobot_writer.embed_images
+    originals = lerobot_writer.embed_images, hf_dataset.generate_fingerprint
     state = {"dtype": "float32", "shape": (13, 13), "names": None}  # a 2-D feature, as the converter's ee window
     features = {IMAGE: FEATURE, "observation.ee_window": state}
     rows = {"observation.ee_window": np.random.default_rng(0).normal(size=(5, 13, 13)).astype(np.float32)}
     hf = get_hf_features_from_features(features)
-    episode = datasets.Dataset.from_dict(rows, features=hf, split="train")
-    with _without_noop_embedding(features):
-        skipped = lerobot_writer.embed_images(episode)
-        assert skipped is episode  # the map step is gone ...
-    assert lerobot_writer.embed_images is original  # ... while writing only
-    embedded, kept = original(episode).with_format("arrow")[:], skipped.with_format("arrow")[:]
-    assert kept.equals(embedded) and kept.schema.equals(embedded.schema, check_metadata=True)  # ... and the rows are LeRobot's
-    with _without_noop_embedding({**features, "observation.images.still": {"dtype": "image", "shape": (H, W, 3),
-                                                                            "names": ["height", "width", "channels"]}}):
-        assert lerobot_writer.embed_images is original  # an image column is still embedded
+    lerobots = originals[0](datasets.Dataset.from_dict(rows, features=hf, split="train")).with_format("arrow")[:]
+    assert not needs_embedding(features)
+    with lean_episode_rows(needs_embedding(features)):
+        episode = datasets.Dataset.from_dict(rows, features=hf, split="train")
+        assert lerobot_writer.embed_images(episode) is episode  # the map step is gone
+        lean = episode.with_format("arrow")[:]
+    assert (lerobot_writer.embed_images, hf_dataset.generate_fingerprint) == originals  # while writing only
+    assert lean.equals(lerobots) and lean.schema.equals(lerobots.schema)  # the same rows and types
+    # and the same features in the schema's metadata; the embed map's output fingerprint is not written
+    written, lerobot_written = (json.loads(t.schema.metadata[b"huggingface"]) for t in (lean, lerobots))
+    assert written == {"info": lerobot_written["info"]}
+    still = {"dtype": "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
+    assert needs_embedding({**features, "observation.images.still": still})
+    with lean_episode_rows(needs_embedding({**features, "observation.images.still": still})):
+        assert (lerobot_writer.embed_images, hf_dataset.generate_fingerprint) == originals  # an image is still embedded
 
 
 def test_an_episodes_crf_reaches_its_video_only(tmp_path):
