@@ -178,7 +178,11 @@ def converter_goals(data: dict) -> str:
             if not psnr_ok:
                 misses.append(f"{name}: {r['psnr_gain_db']:+} dB PSNR against the reference (goal: no lower)")
     flags = ", ".join(cpu["flags"]) or "none"
-    out = ["\n".join(lines), "",
+    textured = [n for n in corpora if data[n]["camera_like"]]
+    goals = (f"Goals: at least {data[textured[0]]['target_speedup']}x the straightforward path's speed on camera-like "
+             f"scenes ({', '.join(textured)}) with videos at most {data['max_size_ratio']}x its size and no lower PSNR; "
+             + "; ".join(f"at least {data[n]['target_speedup']}x on {n}" for n in corpora if n not in textured) + ".")
+    out = [goals, "", "\n".join(lines), "",
            f"CPU: {cpu['model']} (lscpu), kind {cpu['kind']}, avx512* / amx* flags: {flags}; load average "
            f"(1, 5, 15 min) {', '.join(map(str, load['start']))} before the run, {', '.join(map(str, load['end']))} after."]
     out += ["", "Goals missed: " + "; ".join(misses) + "." if misses else "Every goal met on this kind."]
