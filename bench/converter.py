@@ -42,7 +42,8 @@ DEFAULT = "fast"
 # name: how the corpus is generated. scenes; frames: per scene (an int, or [lo, hi] drawn per scene from `seed`);
 # size (W, H); texture: None (the synthetic render as is) or the camera-like overlay: Gaussian octaves
 # [[grain px, grey levels], ...] panned `pan` px per frame (x, y), plus per-frame sensor noise of sigma `noise`
-# grey levels; seed: of the scenes and their overlay; runs: of the reference and of the default
+# grey levels; seed: of the scenes and their overlay; runs: of the reference and of the default; others: False
+# skips the other encoder settings' runs (the bench's time stays under a quarter of an hour)
 CORPORA = {
     "short": {"scenes": 24, "frames": 50, "size": (320, 180), "texture": None, "seed": 0,
               "runs": 3},  # short runs are the noisier ones on a shared machine
@@ -52,7 +53,7 @@ CORPORA = {
                       "texture": {"octaves": [[1, 5.0], [3, 8.0], [12, 10.0]], "pan": [1.5, 0.5], "noise": 3.0}},
     # content the other three do not hold: its own seed, a coarser and stronger texture drifting slowly the
     # other way, twice the sensor noise, and scene lengths that vary (as RH20T's do)
-    "camera_varied": {"scenes": 4, "frames": [150, 250], "size": (640, 360), "seed": 1009, "runs": 2,
+    "camera_varied": {"scenes": 4, "frames": [150, 250], "size": (640, 360), "seed": 1009, "runs": 2, "others": False,
                       "texture": {"octaves": [[3, 9.0], [12, 12.0], [48, 14.0]], "pan": [-0.6, 0.3], "noise": 6.0}},
 }
 TARGETS = {"short": 2.0, "camera": 5.0, "camera_moving": 5.0, "camera_varied": 5.0}
@@ -306,8 +307,9 @@ def figure_row(name: str, r: dict) -> dict:
     frames = f"{frames[0]}-{frames[1]}" if isinstance(frames, list) else frames
     texture = r["camera_like"]
     what = (f"{r['scenes']} x {frames} frames, {r['image_size'][0]}x{r['image_size'][1]}"
-            f"{', camera-like (' + name.removeprefix('camera').strip('_') + ' texture, noise ' + str(texture['noise']) + ')' if texture else ''}"
-            ": converter vs straightforward LeRobot default path")
+            + (f", camera-like ({name}: texture pan {texture['pan'][0]}, {texture['pan'][1]} px a frame, sensor noise "
+               f"sigma {texture['noise']})" if texture else "")
+            + ": converter vs straightforward LeRobot default path")
 
     def cells(x: dict) -> str:
         return f"{x['frames_per_s']} frames/s, {x['video_mb']} MB, {x['psnr_db']} dB"

@@ -12,8 +12,10 @@ LeRobotDataset writer:
   x264's bits against SVT-AV1's differ with the content (a static texture: about equal at crf 23;
   a moving one or stronger sensor noise: 1.4-1.8x), so one constant CRF either overshoots LeRobot's
   default size on noisy footage or throws away quality on clean footage. A probe encodes a few
-  keyframe pairs of the scene (one per 50 frames, 2 to 4) with LeRobot's default codec and with x264 at each CRF of CRF_RANGE,
-  and keeps the lowest CRF whose bytes are at most PROBE_SIZE_RATIO times AV1's.
+  keyframe pairs of the scene (one per 50 frames, 2 to 4) with LeRobot's default codec and with
+  x264 at the CRFs of CRF_RANGE, and keeps the lowest CRF whose bytes are at most PROBE_SIZE_RATIO
+  times AV1's. Each scene's CRF is in conversion_report.json (`video_crf`) and in the stream's own
+  x264 settings; info.json's `video.crf` is the setting's, the lowest of the range.
 - "av1": streaming, with LeRobot's own codec settings (libsvtav1 crf 30, g=2, preset 12): the
   default's files and quality without the PNG round trip, slower than "fast".
 The streamed settings run through converters/rh20t/streaming.py (LeRobot's streaming encoder with
@@ -52,8 +54,8 @@ CRF_RANGE = range(23, 31)
 # probe's AV1 encode (about 8x x264's time a frame here, plus its set-up) stays a few % of the scene's work
 PROBE_PAIRS = (2, 4)
 PROBE_FRAMES_PER_PAIR = 50
-# The probe's bytes ratio (4 pairs) came within 6% of the whole 200-frame scene's on the bench's corpora (bench/converter.py),
-# so aiming at 1.35 keeps whole scenes under the 1.5x goal; aiming lower (1.25) cost the noisiest corpus
+# The probe's bytes ratio (4 pairs) came within 6% of the whole 200-frame scene's on the bench's corpora
+# (bench/converter.py), so aiming at 1.35 keeps whole scenes under the 1.5x goal; aiming lower (1.25) cost the noisiest corpus
 # its PSNR parity with AV1 for files it did not need to shrink
 PROBE_SIZE_RATIO = 1.35
 ADAPTIVE_CRF = ("fast",)  # the settings whose CRF `scene_crf` chooses
