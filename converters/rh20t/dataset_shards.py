@@ -34,6 +34,10 @@ from lerobot_kepler.spec import features as kf
 logger = logging.getLogger(__name__)
 
 SIDECAR = "meta/rh20t_episodes.parquet"
+# Episodes LeRobot's metadata keeps in memory before it writes their rows to meta/episodes (its default: 10,
+# a parquet flush every 10 episodes): a shard's, so they are written once, at `finalize` (or where LeRobot
+# starts a new episodes file). An interrupted shard is redone from scratch, so nothing waits on a flush.
+EPISODE_METADATA_BUFFER = 1 << 20
 
 
 def repo_id_of(cfg: int) -> str:
@@ -142,7 +146,8 @@ def write_shard(plans: list[ScenePlan], shards_dir: Path, rank: int, cfg: int, f
         if dataset is None:
             dataset = ConverterDataset.create(
                 repo_id_of(cfg), fps, kf.converted_features(size[1], size[0]), root=root,
-                robot_type=CONFIGS[cfg].robot_type, video_backend="pyav", **create_kwargs(encoder),
+                robot_type=CONFIGS[cfg].robot_type, video_backend="pyav", metadata_buffer_size=EPISODE_METADATA_BUFFER,
+                **create_kwargs(encoder),
             )
         task = task_string(plan)
         for episode in loaded.episodes:
