@@ -166,7 +166,7 @@ def straightforward(src: Path, out: Path) -> list[Path]:
 
 
 def timed_convert(src: Path, out: Path, encoder: str) -> dict:
-    """One timed conversion of `src` (encoder: a `--encoder` setting, or REFERENCE) and its figures
+    """One timed conversion of `src` (encoder: a setting of converters.rh20t.video.ENCODERS, or REFERENCE) and its figures
     (the converter's: with each scene's video CRF where its setting chooses one)."""
     import pandas as pd
 
