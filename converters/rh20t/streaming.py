@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
+import shutil
 import tempfile
 import threading
 from fractions import Fraction
@@ -168,9 +169,54 @@ def lean_episode_rows(embedding: bool):
         lerobot_writer.embed_images, hf_dataset.generate_fingerprint = embed, fingerprint
 
 
+class DeferredVideoJoins:
+    """LeRobot's `_save_episode_video` joins each episode's mp4 to the current video file by re-muxing the
+    whole file so far (`concatenate_video_files([file, episode], file)`): a shard's re-muxing grows with the
+    square of its episodes. While an episode is saved (`joining`), that join is queued instead (the episode's
+    mp4 kept aside, LeRobot deleting its folder), the file's size as LeRobot reads it includes the queued
+    episodes (so it starts a new file where it would have), and `flush` joins each file's queue in one
+    re-mux: once per file instead of once per episode. The metadata (timestamps from each episode's own
+    duration) is LeRobot's unchanged."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.queued: dict[Path, list[Path]] = {}
+
+    def _join(self, inputs, output, *args, **kwargs) -> None:
+        file, episode = (Path(p) for p in inputs)
+        if file != Path(output) or len(inputs) != 2:  # not the writer's append: LeRobot's own
+            return self._concatenate(inputs, output, *args, **kwargs)
+        kept = Path(tempfile.mkdtemp(dir=self.root, prefix=".queued_")) / episode.name
+        episode.rename(kept)
+        self.queued.setdefault(file, []).append(kept)
+
+    def _size_in_mb(self, path) -> float:
+        return sum(p.stat().st_size for p in (Path(path), *self.queued.get(Path(path), []))) / 1024**2
+
+    @contextlib.contextmanager
+    def joining(self):
+        self._concatenate, size = lerobot_writer.concatenate_video_files, lerobot_writer.get_file_size_in_mb
+        lerobot_writer.concatenate_video_files, lerobot_writer.get_file_size_in_mb = self._join, self._size_in_mb
+        try:
+            yield
+        finally:
+            lerobot_writer.concatenate_video_files, lerobot_writer.get_file_size_in_mb = self._concatenate, size
+
+    def flush(self) -> None:
+        """Join every queued episode to its file, in order, one re-mux per file."""
+        from lerobot.datasets.video_utils import concatenate_video_files
+
+        for file, episodes in self.queued.items():
+            concatenate_video_files([file, *episodes], file)
+            for episode in episodes:
+                shutil.rmtree(episode.parent)
+        self.queued.clear()
+
+
 class ConverterDataset(LeRobotDataset):
     """LeRobotDataset whose `create(..., streaming_encoding=True)` streams through
-    `SampledStatsStreamingEncoder`; everything else is LeRobot's."""
+    `SampledStatsStreamingEncoder`, and whose episode videos join their file once per file
+    (`DeferredVideoJoins`, flushed by `finalize`); everything else is LeRobot's."""
 
     def add_episode(self, frames, crf: int | None = None) -> None:
         """`add_frame` each frame dict, then `save_episode`; streamed videos finish alongside the stats.
@@ -186,8 +232,15 @@ class ConverterDataset(LeRobotDataset):
             encoder.end_input()
         if not hasattr(self, "_embedding"):  # once per dataset
             self._embedding = needs_embedding(self.meta.features)
-        with lean_episode_rows(self._embedding):
+            self._joins = DeferredVideoJoins(self.root)
+        with lean_episode_rows(self._embedding), self._joins.joining():
             self.save_episode()
+
+    def finalize(self) -> None:
+        """LeRobot's `finalize`, after the queued video joins (every video file complete)."""
+        if hasattr(self, "_joins"):
+            self._joins.flush()
+        super().finalize()
 
     @staticmethod
     def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):

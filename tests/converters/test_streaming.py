@@ -100,12 +100,39 @@ def test_an_episodes_crf_reaches_its_video_only(tmp_path):
     dataset = ConverterDataset.create("local/crf", 10, {IMAGE: FEATURE}, root=root, video_backend="pyav",
                                       **create_kwargs("fast"))
     own = create_kwargs("fast")["rgb_encoder"].crf
-    seen = []
     for crf in (own + 5, None):
         dataset.add_episode(({IMAGE: f, "task": "t"} for f in _frames(6, seed=2)), crf=crf)
-        (video,) = (root / "videos").rglob("*.mp4")
-        seen.append(video.read_bytes().count(b" crf="))
     dataset.finalize()
+    (video,) = (root / "videos").rglob("*.mp4")
     data = video.read_bytes()
-    assert f" crf={own + 5}.0".encode() in data and f" crf={own}.0".encode() in data  # both episodes' settings
-    assert seen == [1, 2]
+    assert data.count(b" crf=") == 2 and f" crf={own + 5}.0".encode() in data and f" crf={own}.0".encode() in data
+
+
+def test_episode_videos_join_their_file_once_and_read_back_at_their_timestamps(tmp_path):
+    """The episodes' joins are queued and made in one re-mux at `finalize`: before it the file holds the first
+    episode only, while LeRobot already reads the queued episodes' bytes as the file's size (so it starts a new
+    file where it would have); after it, every episode's frames decode at its own timestamps."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from converters.rh20t.streaming import ConverterDataset
+    from converters.rh20t.video import create_kwargs, psnr_db
+
+    root = tmp_path / "ds"
+    dataset = ConverterDataset.create("local/joins", 10, {IMAGE: FEATURE}, root=root, video_backend="pyav",
+                                      **create_kwargs("fast"))
+    episodes = [_frames(n, seed=10 + n) for n in (7, 12, 9)]
+    for frames in episodes:
+        dataset.add_episode({IMAGE: f, "task": "t"} for f in frames)
+    (video,) = (root / "videos").rglob("*.mp4")
+    with av.open(str(video)) as container:
+        assert container.streams.video[0].frames == len(episodes[0])  # the rest are queued
+    queued = dataset._joins.queued[video]
+    assert len(queued) == 2 and dataset._joins._size_in_mb(video) * 1024**2 == sum(
+        p.stat().st_size for p in (video, *queued))
+    dataset.finalize()
+    assert not list(root.glob(".queued_*"))
+    with av.open(str(video)) as container:
+        assert sum(1 for _ in container.decode(video=0)) == sum(map(len, episodes))
+    readback = LeRobotDataset("local/joins", root=root, video_backend="pyav")
+    got = np.stack([(readback[i][IMAGE].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for i in range(len(readback))])
+    assert psnr_db(got, np.concatenate(episodes)) > 30.0  # each frame is its own: a shifted one would be far off
