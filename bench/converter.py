@@ -236,14 +236,15 @@ PROFILE_STAGES = {
     "  parquet rows: datasets.Dataset.from_dict (per-episode fingerprint)": ("arrow_dataset.py", "from_dict"),
     "  parquet write (one ParquetWriter per data file)": ("core.py", "write_table"),
     "  wait for the episode's video and image statistics": ("video_utils.py", "finish_episode"),
-    "  append the episode video to the file (remux of the file so far)": ("video_utils.py", "concatenate_video_files"),
     "  episode metadata and stats writes": ("dataset_metadata.py", "save_episode"),
     "encoder thread: x264 encode + image statistics (per episode)": ("streaming.py", "run"),
     "  statistics (get_feature_stats: the images' in the encoder thread, the rest's in save_episode)": (
         "compute_stats.py", "get_feature_stats"),
     "  PyAV encode": ("~", "<method 'encode' of 'av.video.stream.VideoStream' objects>"),
     "  container opens (encoders, probes, the remux's)": ("~", "<av.container.core.open>"),
-    "finalize + merge (once per shard)": ("convert.py", "finish_config"),
+    "shard finalize: the queued video joins and LeRobot's finalize (once per shard)": ("streaming.py", "finalize"),
+    "  video joins (one re-mux per file)": ("video_utils.py", "concatenate_video_files"),
+    "merge of the shards and the conversion record (once per configuration)": ("convert.py", "finish_config"),
 }
 
 
