@@ -11,6 +11,7 @@ endif
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+DEMO_STAMP := $(VENV)/.installed-demo
 
 .PHONY: install demo test test-fast test-isa bench docs clean
 
@@ -35,7 +36,16 @@ $(STAMP): pyproject.toml policies_stub/pyproject.toml env_plugin/pyproject.toml
 
 install: $(STAMP)
 
-demo: $(STAMP)
+# The demo needs the package alone (no simulator, Ray, docs or test tools); a full install serves it too.
+$(DEMO_STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null || \
+	  { echo "error: need Python >= 3.12 (found '$(PYTHON)'); run 'make PYTHON=/path/to/python3.12'" >&2; exit 1; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@if [ -f $(STAMP) ] && [ $(STAMP) -nt pyproject.toml ]; then echo "full install present"; else \
+	  $(PY) -m pip install -q --upgrade pip && $(PY) -m pip install -q -e .; fi
+	touch $(DEMO_STAMP)
+
+demo: $(DEMO_STAMP)
 	$(PY) -m examples.demo --out demo_out
 
 test: $(STAMP)
