@@ -325,7 +325,7 @@ EXECUTORS = ("local", "slurm", "ray")  # the datatrove executors lerobot_kepler.
 def add_executor_args(parser: argparse.ArgumentParser, shards_help: str, cluster_example: str, executor_help: str) -> None:
     """--executor / --shards / --cluster of the tools that run shards as datatrove tasks (kepler-cache, the
     RH20T converter); --tasks is the old spelling of --shards."""
-    parser.add_argument("--executor", choices=EXECUTORS, help=executor_help)
+    add_executor(parser, executor_help)
     add_shards(parser, shards_help)
     add_cluster(parser, cluster_example)
 
@@ -354,14 +354,16 @@ def add_shards(parser: argparse.ArgumentParser, help: str, **kwargs) -> argparse
     return action
 
 
-def add_cluster(parser: argparse.ArgumentParser, example: str) -> argparse.Action:
+def add_cluster(parser: argparse.ArgumentParser, example: str, help: str | None = None) -> argparse.Action:
+    """--cluster: the executor's settings as JSON; `help` in place of the text built from `example`."""
     return parser.add_argument("--cluster", type=json_object, metavar="JSON",
-                               help=f"executor settings as JSON, e.g. {example} or {{\"address\": \"auto\"}} (keys: partition, "
-                                    "time, cpus_per_task, gpus_per_task, mem_per_cpu_gb, address, ...)")
+                               help=help or f"executor settings as JSON, e.g. {example} or {{\"address\": \"auto\"}} (keys: partition, "
+                                            "time, cpus_per_task, gpus_per_task, mem_per_cpu_gb, address, ...)")
 
 
-def _add_executor(parser: argparse.ArgumentParser) -> argparse.Action:
-    return parser.add_argument("--executor", choices=EXECUTORS, help="datatrove executor")
+def add_executor(parser: argparse.ArgumentParser, help: str = "datatrove executor", **kwargs) -> argparse.Action:
+    """--executor: which datatrove executor runs the shards (EXECUTORS); `kwargs` e.g. a default."""
+    return parser.add_argument("--executor", choices=EXECUTORS, help=help, **kwargs)
 
 
 # Each shared flag's one definition, by flag (tests/docs/test_parsers.py builds each one and compares every
@@ -372,6 +374,6 @@ SHARED_FLAGS: dict[str, Callable[[argparse.ArgumentParser], object]] = {
     "--backbone-precision": add_backbone_precision,
     "--shards": lambda p: add_shards(p, "shards"),
     "--cluster": lambda p: add_cluster(p, "{}"),
-    "--executor": _add_executor,
+    "--executor": add_executor,
     **{flag: (lambda f: lambda p: add_backbone_args(p, (f,)))(flag) for flag in BACKBONE_FLAGS},
 }

@@ -23,7 +23,7 @@ from pathlib import Path
 from datatrove.pipeline.base import PipelineStep
 
 from converters.rh20t.flags import add_configs, add_video_codec, configs_of
-from lerobot_kepler.cli_args import EXECUTORS, ArgumentParser, add_shards, json_object, positive_int, run_cli
+from lerobot_kepler.cli_args import ArgumentParser, add_cluster, add_executor, add_shards, positive_int, run_cli
 from lerobot_kepler.data.executors import check_launch, make_executor
 from lerobot_kepler.data.outputs import writer_lock
 from lerobot_kepler.data.shards import owned_shards
@@ -108,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--src", required=True, help="RH20T root (holding RH20T_cfgN/) or one RH20T_cfgN folder")
     parser.add_argument("--out", required=True, help="output folder, on a filesystem every node shares")
     add_shards(parser, "shards per configuration, one datatrove task each (required)", required=True)
-    parser.add_argument("--executor", choices=EXECUTORS, default="local", help="datatrove executor the tasks run on")
+    add_executor(parser, "datatrove executor the tasks run on", default="local")
     parser.add_argument("--workers", type=int, default=-1, help="tasks running at once (-1: all)")
     add_configs(parser, "configurations to convert, e.g. 1 3 (default: all found)")
     parser.add_argument("--fps", type=positive_int, default=10, help="dataset fps written to info.json")
@@ -117,8 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--partition", default=None, help="slurm partition")
     parser.add_argument("--cpus-per-task", type=int, default=None,
                         help="CPUs per task (default: Slurm 4; Ray min(4, the largest node's CPUs))")
-    parser.add_argument("--cluster", type=json_object, metavar="JSON",
-                        help="executor settings as JSON (overrides the two above)")
+    add_cluster(parser, "", help="executor settings as JSON (overrides the two above)")
     return parser
 
 
