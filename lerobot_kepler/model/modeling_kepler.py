@@ -164,7 +164,7 @@ class KeplerEncoder(nn.Module, PyTorchModelHubMixin, **card.MIXIN_CARD):
     def _backbone_in_file(self, include: bool | None):
         """`include_backbone` for the saves inside (None: the one in effect, default True); the mixin calls
         `_save_pretrained(folder)` with no options, so the choice travels on the instance."""
-        previous = self.__dict__.get("_include_backbone", True)
+        previous = self._include_backbone
         include = previous if include is None else include
         if not include and not self.config.backbone_weights:
             raise ValueError("include_backbone=False needs config.backbone_weights: a random backbone must travel with the checkpoint")
